@@ -1,0 +1,19 @@
+"""ccjax: differentiable Catmull-Clark subdivision surfaces for JAX."""
+
+from ._errors import InputError as InputError
+from ._errors import TopologyError as TopologyError
+from ._errors import TopologyErrorCode as TopologyErrorCode
+from ._mesh import Mesh as Mesh
+from ._obj import ObjParseError as ObjParseError
+from ._obj import load_obj as load_obj
+from ._obj import save_obj as save_obj
+from ._operator import StencilOperator as StencilOperator
+from ._operator import SubdivisionOperator as SubdivisionOperator
+from ._operator import check_positions as check_positions
+from ._operator import subdivide as subdivide
+from ._operator import subdivision_operator as subdivision_operator
+from ._refine import refine as refine
+from ._trimesh import to_trimesh as to_trimesh
+from ._data import bundled_cage as bundled_cage
+
+__version__ = "0.1.0"

@@ -1,0 +1,68 @@
+"""Shared test scaffolding: named shapes, generated meshes, point-set matching, finite differences."""
+
+import pathlib
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+import ccjax
+
+DATA = pathlib.Path(__file__).parent / "data"
+FIXTURES = pathlib.Path(__file__).parent / "reference" / "fixtures"
+
+
+def shape(name: str, **kwargs):
+    """`(mesh, positions)` of a test shape by name: OpenSubdiv's `catmark_<name>` or a Crane cage."""
+    crane = {"spot": "spot_control_mesh.obj", "blub": "blub_control_mesh.obj", "bob": "bob_controlmesh.obj"}
+    path = DATA / crane.get(name, f"catmark_{name}.obj")
+    return ccjax.load_obj(path, **kwargs)
+
+
+def grid(n: int, m: int, *, wrap_u: bool = False, wrap_v: bool = False):
+    """An `n x m` quad grid in the plane z = 0 (a cylinder or torus topology when wrapped).
+
+    **Returns:** `(faces (n m', 4), positions)`, vertex `(i, j)` at index `i * (m + 1 - wrap_v) + j`.
+    """
+    nu, nv = n + (not wrap_u), m + (not wrap_v)
+    i, j = np.meshgrid(np.arange(n), np.arange(m), indexing="ij")
+
+    def vid(a, b):
+        return (a % nu) * nv + (b % nv)
+
+    faces = np.stack([vid(i, j), vid(i + 1, j), vid(i + 1, j + 1), vid(i, j + 1)], axis=-1).reshape(-1, 4)
+    gi, gj = np.meshgrid(np.arange(nu), np.arange(nv), indexing="ij")
+    positions = np.stack([gi, gj, np.zeros_like(gi)], axis=-1).reshape(-1, 3).astype(np.float64)
+    return faces, positions
+
+
+def torus(n: int, m: int, major: float = 2.0, minor: float = 1.0):
+    """An `n x m` quad torus: `(faces, positions)`."""
+    faces, _ = grid(n, m, wrap_u=True, wrap_v=True)
+    i, j = np.meshgrid(np.arange(n), np.arange(m), indexing="ij")
+    theta, phi = 2 * np.pi * i / n, 2 * np.pi * j / m
+    ring = major + minor * np.cos(phi)
+    positions = np.stack([ring * np.cos(theta), ring * np.sin(theta), minor * np.sin(phi)], axis=-1)
+    return faces, positions.reshape(-1, 3)
+
+
+def diagonal(points) -> float:
+    points = np.asarray(points)
+    return float(np.linalg.norm(points.max(axis=0) - points.min(axis=0)))
+
+
+def point_set_distance(a, b) -> float:
+    """Symmetric Hausdorff distance between two point sets (nearest neighbours both ways)."""
+    a, b = np.asarray(a, np.float64), np.asarray(b, np.float64)
+    return max(cKDTree(b).query(a)[0].max(), cKDTree(a).query(b)[0].max())
+
+
+def subset_distance(subset, superset) -> float:
+    """Largest distance from a point of `subset` to its nearest point of `superset`."""
+    return float(cKDTree(np.asarray(superset, np.float64)).query(np.asarray(subset, np.float64))[0].max())
+
+
+def bspline_basis(t):
+    """Uniform cubic B-spline basis `[1, t, t^2, t^3] B` with the seed's matrix `B`; `(len(t), 4)`."""
+    B = np.array([[1, 4, 1, 0], [-3, 0, 3, 0], [3, -6, 3, 0], [-1, 3, -3, 1]]) / 6.0
+    t = np.asarray(t, np.float64)
+    return np.stack([np.ones_like(t), t, t**2, t**3], axis=-1) @ B
