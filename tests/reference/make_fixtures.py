@@ -50,6 +50,23 @@ CRANE = {  # name: (relative path, levels)
     "bob": ("crane/bob/bob_controlmesh.obj", (1, 2)),
 }
 INTERPOLATE_BOUNDARY = {1: "edge_and_corner", 2: "edge_only"}
+NOTES = """Notes:
+
+- Variant `tag-free` is the shape with its crease/corner tags ignored, evaluated
+  in both boundary modes; `with tags` is the shape with its own tags.
+- Repeated-vertex faces, observed with bpy 5.0.1: at level 1, nonman_quadpole8
+  gives 66 vertices in Blender against 73 from OpenSubdiv's topology rules
+  (17 + 40 edges + 16 faces; 8 of the 40 edges are degenerate), nonman_edges
+  447 against 464.
+- Creases on boundary edges are dropped before they reach Blender: OpenSubdiv
+  makes boundary edges infinitely sharp anyway, and this keeps Blender's
+  two-edge-vertex rule from sharpening boundary corners.
+- Non-manifold shapes that are kept (fan, nonman_edge100, nonman_verts,
+  val2_nonman, gregory_test4, nonman_bareverts, ...) were checked against an
+  independent re-implementation of OpenSubdiv's rules (non-manifold edges and
+  vertices made infinitely sharp): they agree to float32 precision. Vertices
+  that no face uses are copied through unchanged, as in OpenSubdiv.
+"""
 
 
 def unsupported_tags(tags) -> list[str]:
@@ -73,9 +90,9 @@ def topology_problems(faces) -> list[str]:
     """Topology Blender's mesh cannot carry to OpenSubdiv unchanged."""
     bad = [i for i, f in enumerate(faces) if len(set(f)) != len(f)]
     if bad:
-        return [f"{len(bad)} face(s) with a repeated vertex (degenerate edges): Blender's "
-                "edge list cannot hold them, so the refined vertex count differs from "
-                "OpenSubdiv's (which makes a separate edge instance for each)"]
+        return [f"{len(bad)} face(s) with a repeated vertex: OpenSubdiv makes a separate "
+                "edge instance for each degenerate or repeated face edge, Blender's mesh "
+                "has one edge per vertex pair, so the refined vertex counts differ"]
     return []
 
 
@@ -152,6 +169,7 @@ class Writer:
                  "Blender's Subdivision Surface modifier cannot reproduce faithfully.", "",
                  "| shape | variant | reason |", "| --- | --- | --- |"]
         lines += [f"| {s} | {v} | {r} |" for s, v, r in self.skipped]
+        lines += ["", NOTES]
         (self.out / "SKIPPED.md").write_text("\n".join(lines) + "\n")
 
 

@@ -7,7 +7,8 @@ separate oracle virtualenv only (``.venv-oracle``, ``pip install bpy==5.0.1
 numpy``); ``bpy`` is imported lazily inside the functions that need it, so
 :func:`parse_obj` works without Blender.
 
-Conventions (verified empirically with bpy 5.0.1, see ``make_fixtures.py``):
+Conventions (checked empirically with bpy 5.0.1 against hand computation and an
+independent re-implementation of the OpenSubdiv rules):
 
 * ``boundary="edge_only"``       -> ``boundary_smooth='ALL'``
   (OpenSubdiv ``VTX_BOUNDARY_EDGE_ONLY``);
