@@ -148,7 +148,7 @@ def _transpose(ct, x, *arrays, layout, t_layout):
 def _batch(batched_args, batch_dims, *, layout, t_layout):
     x, *arrays = batched_args
     bx, *b_arrays = batch_dims
-    if any(b is not batching.not_mapped for b in b_arrays):
+    if any(b is not None for b in b_arrays):
         raise NotImplementedError("vmap over ccjax operators themselves is not supported; vmap over the points")
     x = jnp.moveaxis(x, bx, 1)
     return stencil_apply_p.bind(x, *arrays, layout=layout, t_layout=t_layout), 1
