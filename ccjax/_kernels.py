@@ -49,20 +49,27 @@ def bucket_rows(
     `cols (K, rows)` int32 and `weights (K, rows)` of `dtype`.
     """
     matrix = sp.csr_array(matrix)
-    matrix.sort_indices()
     n_out = matrix.shape[0]
     row_width = np.diff(matrix.indptr)
     widths = _merged_widths(row_width, min_bucket_rows)
     bucket_of_row = np.searchsorted(widths, row_width)
     order = np.argsort(bucket_of_row, kind="stable")
+    bounds = np.searchsorted(bucket_of_row[order], np.arange(len(widths) + 1))
+    indices = np.append(matrix.indices, 0).astype(np.int32)  # a trailing zero entry serves the padding
+    data = np.append(matrix.data, 0).astype(dtype)
     cols, weights = [], []
     for b, width in enumerate(widths):
-        rows = order[np.searchsorted(bucket_of_row[order], b) : np.searchsorted(bucket_of_row[order], b, "right")]
-        k = np.arange(width)
-        valid = k[:, None] < row_width[rows][None, :]
-        index = np.where(valid, matrix.indptr[rows][None, :] + k[:, None], 0)
-        cols.append(np.where(valid, matrix.indices[index] if matrix.nnz else 0, 0).astype(np.int32))
-        weights.append(np.where(valid, matrix.data[index] if matrix.nnz else 0, 0).astype(dtype))
+        rows = order[bounds[b] : bounds[b + 1]]
+        start, row_nnz = matrix.indptr[rows], row_width[rows]
+        bucket_cols = np.empty((int(width), len(rows)), dtype=np.int32)
+        bucket_weights = np.empty((int(width), len(rows)), dtype=dtype)
+        exact = bool(np.all(row_nnz == width))
+        for k in range(int(width)):  # a loop over the few entries of a row, vectorised over rows
+            at = start + k if exact else np.where(k < row_nnz, start + k, matrix.nnz)
+            bucket_cols[k] = indices[at]
+            bucket_weights[k] = data[at]
+        cols.append(bucket_cols)
+        weights.append(bucket_weights)
     has_perm = not np.array_equal(order, np.arange(n_out))
     arrays = cols + weights
     if has_perm:

@@ -101,18 +101,52 @@ class StencilOperator(eqx.Module):
         return self.to_scipy().toarray()
 
 
+class _Hierarchy:
+    """Host-side record of a refinement: the meshes of every level and the per-level scipy matrices.
+
+    Hashed by identity (it is static metadata of a `SubdivisionOperator`); per-level device operators are
+    built on first use of `SubdivisionOperator.levels` and kept here.
+    """
+
+    def __init__(self, meshes: list[Mesh], matrices: list[sp.csr_array], dtype):
+        self.meshes = meshes
+        self.matrices = matrices
+        self.dtype = dtype
+        self.level_operators: tuple[StencilOperator, ...] | None = None
+
+
 class SubdivisionOperator(eqx.Module):
     """`k` levels of Catmull-Clark refinement as one operator from the control points to level `k`.
 
-    **Attributes:** `mesh` (the level-`k` `Mesh`), `base_mesh`, `levels` (the per-level `StencilOperator`s,
-    level 1 first), `composite` (the `StencilOperator` from the control points straight to level `k`).
-    `op(x)`, `op.T`, `op.shape`, `op.nnz` and `op.to_scipy()` refer to the composite.
+    **Attributes:** `mesh` (the level-`k` `Mesh`), `base_mesh`, `meshes` (levels `0..k`), `levels` (the
+    per-level `StencilOperator`s, level 1 first, built on first access), `composite` (the `StencilOperator`
+    from the control points straight to level `k`). `op(x)`, `op.T`, `op.shape`, `op.nnz` and
+    `op.to_scipy()` refer to the composite.
     """
 
     composite: StencilOperator
-    levels: tuple[StencilOperator, ...]
-    mesh: Mesh = eqx.field(static=True)
-    base_mesh: Mesh = eqx.field(static=True)
+    hierarchy: _Hierarchy = eqx.field(static=True)
+
+    @property
+    def mesh(self) -> Mesh:
+        return self.hierarchy.meshes[-1]
+
+    @property
+    def base_mesh(self) -> Mesh:
+        return self.hierarchy.meshes[0]
+
+    @property
+    def meshes(self) -> tuple[Mesh, ...]:
+        return tuple(self.hierarchy.meshes)
+
+    @property
+    def levels(self) -> tuple[StencilOperator, ...]:
+        hierarchy = self.hierarchy
+        if hierarchy.level_operators is None:
+            hierarchy.level_operators = tuple(
+                StencilOperator.from_scipy(m, dtype=hierarchy.dtype) for m in hierarchy.matrices
+            )
+        return hierarchy.level_operators
 
     def __call__(self, x: jax.Array) -> jax.Array:
         return self.composite(x)
@@ -177,12 +211,7 @@ def subdivision_operator(mesh: Mesh, levels: int = 1, *, dtype=None) -> Subdivis
     """
     meshes, matrices = refinement_matrices(mesh, levels)
     composite = compose(matrices, mesh.n_vertices)
-    return SubdivisionOperator(
-        StencilOperator.from_scipy(composite, dtype=dtype),
-        tuple(StencilOperator.from_scipy(m, dtype=dtype) for m in matrices),
-        meshes[-1],
-        mesh,
-    )
+    return SubdivisionOperator(StencilOperator.from_scipy(composite, dtype=dtype), _Hierarchy(meshes, matrices, dtype))
 
 
 def check_positions(mesh: Mesh, positions) -> np.ndarray:
