@@ -15,5 +15,6 @@ from ._operator import subdivision_operator as subdivision_operator
 from ._refine import refine as refine
 from ._trimesh import to_trimesh as to_trimesh
 from ._data import bundled_cage as bundled_cage
+from ._limit import LimitEvaluator as LimitEvaluator, LimitOperator as LimitOperator, limit_operator as limit_operator
 
 __version__ = "0.1.0"

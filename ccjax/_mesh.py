@@ -136,7 +136,7 @@ class Mesh:
         mesh = cls.__new__(cls)
         mesh._init_arrays(face_verts, face_sizes, n_vertices, boundary, crease_method, triangle_rule)
         for name, value in (derived or {}).items():
-            mesh.__dict__[name] = _readonly(value)
+            mesh.__dict__[name] = tuple(map(_readonly, value)) if isinstance(value, tuple) else _readonly(value)
         mesh._edge_sharpness = None if edge_sharpness is None else _readonly(edge_sharpness)
         mesh._vertex_sharpness = None if vertex_sharpness is None else _readonly(vertex_sharpness)
         mesh._holes = None if holes is None else _readonly(holes)
@@ -389,6 +389,30 @@ class Mesh:
     def has_tags(self) -> bool:
         """Whether any crease, corner or hole is set."""
         return bool(self.edge_sharpness.any() or self.vertex_sharpness.any() or self.holes.any())
+
+    def without_holes(self) -> "Mesh":
+        """The faces that are not holes, as a mesh over the same vertices (for export and display).
+
+        Vertex indices are unchanged (vertices only hole faces used become unused) and the result has no
+        holes; creases on the surviving edges and corner sharpness are kept. Removing faces can leave
+        vertices where two fans meet, so the result is not validated: refine the mesh with its holes.
+        """
+        if not self.holes.any():
+            return self
+        keep = ~self.holes
+        corners = np.repeat(keep, self.face_sizes)
+        mesh = Mesh._trusted(
+            self.face_verts[corners],
+            self.face_sizes[keep],
+            self.n_vertices,
+            vertex_sharpness=self.vertex_sharpness,
+            boundary=self.boundary,
+            crease_method=self.crease_method,
+            triangle_rule=self.triangle_rule,
+        )
+        if self.edge_sharpness.any():
+            mesh._edge_sharpness = _readonly(self.edge_sharpness[self.edge_index(mesh.edges)])
+        return mesh
 
     def edge_index(self, pairs) -> np.ndarray:
         """`(k,)` int64 indices into `edges` of the vertex pairs `(k, 2)`, or -1 where no such edge exists."""

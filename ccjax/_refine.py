@@ -8,14 +8,49 @@ Child face order: parent corner `c` (of face `f`, at vertex `v`) becomes child q
 `(vertex point of v, edge point of c's outgoing edge, face point of f, edge point of c's incoming edge)`.
 So the children of face `f` are `face_offsets[f]:face_offsets[f + 1]`, and each child quad starts at the
 parent corner it belongs to.
+
+Rules (OpenSubdiv's `Sdc` Catmark scheme, see `_rules.py` for the crease arithmetic):
+
+- Face points: the average of the face's vertices.
+- Edge points: smooth `(a + b + F1 + F2) / 4`, the midpoint on sharp edges (boundary edges are infinitely
+  sharp); a semi-sharp edge of sharpness `s` whose children become smooth blends `s * midpoint + (1 - s) *
+  smooth`. With `triangle_rule="smooth"`, an edge next to triangles weights each face point
+  `(w1 + w2) / 2` (`w = 0.47` for a triangle, 1/4 otherwise) and each end `(1 - (w1 + w2)) / 2`.
+- Vertex points: by the vertex's `Rule`: smooth/dart `((n - 2) v + (sum of neighbours + sum of face points) / n) / n`,
+  crease `(a + 6 v + b) / 8` along its two sharp edges, corner `v`; blended with the child's rule when the
+  rule changes (a sharpness decays to zero). Isolated vertices are copied.
+- Boundaries: `"edge_only"` sharpens boundary edges (boundary vertices get the crease rule); `"edge_and_corner"`
+  also makes vertices with one face and two edges infinitely sharp corners; `"none"` refines exactly as
+  `"edge_only"` but, as OpenSubdiv's `VTX_BOUNDARY_NONE`, marks as holes every face at a boundary vertex
+  that has an incident boundary edge not tagged infinitely sharp (see `effective_holes`).
+- Holes do not change any stencil (OpenSubdiv's uniform refinement also refines and interpolates them);
+  the children of a hole face are holes (`child.holes`), and `Mesh.without_holes()` drops them.
+
+The child carries the refined tags: edge sharpness in the child's `edges` order (halves of parent edges get
+the decayed sharpness, edges inside parent faces 0), vertex sharpness decayed (0 on face and edge points),
+and the hole mask, so refining repeatedly follows semi-sharp creases across levels. Meshes without creases,
+corners or smooth triangles take a fast path that derives every rule from the topology alone.
 """
+
+import functools
 
 import numpy as np
 import scipy.sparse as sp
 
-from ._mesh import Mesh
+from ._mesh import Mesh, expand_ranges
+from ._rules import (
+    INFINITE_SHARPNESS,
+    Rule,
+    child_edge_sharpness,
+    decrement_sharpness,
+    fractional_weights,
+    incidences,
+    vertex_rules,
+)
 
-__all__ = ["refine", "child_faces"]
+__all__ = ["refine", "child_faces", "effective_holes", "RefinedMesh"]
+
+SMOOTH_TRIANGLE_FACE_WEIGHT = 0.47  # OpenSubdiv's CATMARK_SMOOTH_TRI_EDGE_WEIGHT (from Hbr)
 
 
 def refine(mesh: Mesh) -> tuple[Mesh, sp.csr_array]:
@@ -24,117 +59,497 @@ def refine(mesh: Mesh) -> tuple[Mesh, sp.csr_array]:
     **Returns:** `(child, stencils)`: the child `Mesh` and a `(n_child_vertices, n_vertices)` CSR matrix
     with `child_positions = stencils @ positions`.
     """
-    _check_supported(mesh)
-    face_points = face_point_stencils(mesh)
-    stencils = sp.vstack(
-        [vertex_point_stencils(mesh, face_points), face_points, edge_point_stencils(mesh, face_points)],
-        format="csr",
-    )
-    stencils.sum_duplicates()
-    return child_mesh(mesh), sp.csr_array(stencils)
+    if _has_crease_rules(mesh):
+        creases = _Creases(mesh)
+        edge_masks, vertex_masks = creases.edge_masks(), creases.vertex_masks()
+    else:
+        creases = None
+        edge_masks, vertex_masks = _topological_edge_masks(mesh), _topological_vertex_masks(mesh)
+    stencils = _assemble(mesh, edge_masks, vertex_masks)
+    return child_mesh(mesh, creases), stencils
 
 
-def _check_supported(mesh: Mesh) -> None:
-    unsupported = []
-    if mesh.boundary == "none" and mesh.is_boundary_edge.any():
-        unsupported.append('boundary="none" (VTX_BOUNDARY_NONE) on a mesh with boundary edges')
-    if mesh.edge_sharpness.any():
-        unsupported.append(f"edge creases ({np.count_nonzero(mesh.edge_sharpness)} sharp edges)")
-    if mesh.vertex_sharpness.any():
-        unsupported.append(f"corner sharpness ({np.count_nonzero(mesh.vertex_sharpness)} sharp vertices)")
-    if mesh.holes.any():
-        unsupported.append(f"holes ({np.count_nonzero(mesh.holes)} faces)")
-    if mesh.triangle_rule == "smooth" and (mesh.face_sizes == 3).any():
-        unsupported.append('triangle_rule="smooth"')
-    if unsupported:
-        raise NotImplementedError("ccjax refinement does not support yet: " + "; ".join(unsupported))
+def _has_crease_rules(mesh: Mesh) -> bool:
+    """Whether any rule depends on sharpness or the triangle option (else the topology decides)."""
+    smooth_triangles = mesh.triangle_rule == "smooth" and bool((mesh.face_sizes == 3).any())
+    return smooth_triangles or bool(mesh.edge_sharpness.any() or mesh.vertex_sharpness.any())
 
 
-def face_point_stencils(mesh: Mesh) -> sp.csr_array:
-    """`(n_faces, n_vertices)`: each face point is the average of its face's vertices."""
-    weights = 1.0 / mesh.face_sizes[mesh.corner_face]
-    return sp.csr_array((weights, (mesh.corner_face, mesh.face_verts)), shape=(mesh.n_faces, mesh.n_vertices))
+# ------------------------------------------------------------------------------------------------- masks
+#
+# An edge mask is `(end_weight (E,), face_weight (E,))`: the edge point is `end_weight * (a + b) + face_weight
+# * (F1 + F2)`. A vertex mask is `(smooth (V,), self_weight (V,), (rows, cols, weights))`: the vertex point
+# is `smooth * (smooth rule) + self_weight * v`, plus crease neighbours `weights` of vertices `cols` in rows.
 
 
-def _edge_midpoints(mesh: Mesh) -> sp.csr_array:
-    """`(n_edges, n_vertices)`: the midpoint of each edge."""
-    rows = np.repeat(np.arange(mesh.n_edges), 2)
-    return sp.csr_array((np.full(rows.size, 0.5), (rows, mesh.edges.ravel())), shape=(mesh.n_edges, mesh.n_vertices))
+def _smooth_edge_weights(mesh: Mesh) -> tuple[np.ndarray, np.ndarray]:
+    """`(end_weight, face_weight)` of the smooth edge rule, `(E,)` each (triangle option included)."""
+    if mesh.triangle_rule != "smooth" or not (mesh.face_sizes == 3).any():
+        return np.full(mesh.n_edges, 0.25), np.full(mesh.n_edges, 0.25)
+    is_triangle = mesh.face_sizes[mesh.corner_face] == 3
+    triangles = np.bincount(mesh.corner_edge, weights=is_triangle, minlength=mesh.n_edges)
+    interior = mesh.edge_n_faces == 2
+    face = np.where(interior, 0.25 + 0.5 * (SMOOTH_TRIANGLE_FACE_WEIGHT - 0.25) * triangles, 0.25)
+    return 0.5 * (1.0 - 2.0 * face), face
 
 
-def edge_point_stencils(mesh: Mesh, face_points: sp.csr_array) -> sp.csr_array:
-    """`(n_edges, n_vertices)`: smooth edge points `(a + b + F1 + F2) / 4`; boundary edge points are midpoints."""
-    edge_face = sp.csr_array(
-        (np.ones(mesh.n_corners), (mesh.corner_edge, mesh.corner_face)), shape=(mesh.n_edges, mesh.n_faces)
-    )
-    interior = (~mesh.is_boundary_edge).astype(np.float64)
-    midpoint_weight = np.where(mesh.is_boundary_edge, 1.0, 0.5)
-    return _row_scale(midpoint_weight) @ _edge_midpoints(mesh) + _row_scale(0.25 * interior) @ (edge_face @ face_points)
+def _topological_edge_masks(mesh: Mesh) -> tuple[np.ndarray, np.ndarray]:
+    boundary = mesh.is_boundary_edge
+    return np.where(boundary, 0.5, 0.25), np.where(boundary, 0.0, 0.25)
 
 
-def vertex_point_stencils(mesh: Mesh, face_points: sp.csr_array) -> sp.csr_array:
-    """`(n_vertices, n_vertices)`: the vertex points.
+def _topological_vertex_masks(mesh: Mesh):
+    boundary = mesh.is_boundary_vertex
+    corner = boundary & _sharpened_corners(mesh)
+    crease = boundary & ~corner
+    isolated = mesh.vertex_n_faces == 0
+    smooth = (~boundary & ~isolated).astype(np.float64)
+    vertex, other, _ = incidences(mesh.edges[mesh.is_boundary_edge])
+    keep = crease[vertex]
+    crease_entries = (vertex[keep], other[keep], np.full(np.count_nonzero(keep), 0.125))
+    return smooth, 0.75 * crease + corner + isolated, crease_entries
 
-    Interior vertices of valence `n`: `F/n + 2M/n + (n-3)P/n` (`F` the average of the adjacent face points,
-    `M` of the incident edge midpoints). Boundary vertices: `(a + 6P + b)/8` with `a, b` their boundary
-    neighbours; with `boundary="edge_and_corner"`, vertices with a single face stay put. Isolated vertices
-    stay put.
+
+def _sharpened_corners(mesh: Mesh) -> np.ndarray:
+    """`(V,)` bool: vertices `"edge_and_corner"` makes infinitely sharp (one face, two edges)."""
+    if mesh.boundary != "edge_and_corner":
+        return np.zeros(mesh.n_vertices, dtype=bool)
+    return (mesh.vertex_n_faces == 1) & (mesh.vertex_valence == 2)
+
+
+class _Creases:
+    """The sharpness of one level as the rules see it, and what it decays to in the child.
+
+    `edge`/`vertex` are the effective parent sharpness (boundary edges and sharpened corners infinite);
+    `child_edge (E, 2)` the sharpness of each edge's half at end `j`, `child_vertex` the vertex points'.
     """
-    n_verts = mesh.n_vertices
+
+    def __init__(self, mesh: Mesh):
+        self.mesh = mesh
+        self.edge = np.where(mesh.is_boundary_edge, INFINITE_SHARPNESS, mesh.edge_sharpness)
+        self.vertex = np.where(_sharpened_corners(mesh), INFINITE_SHARPNESS, mesh.vertex_sharpness)
+        self.child_edge = child_edge_sharpness(self.edge, mesh.edges, mesh.n_vertices, mesh.crease_method)
+        self.child_vertex = decrement_sharpness(self.vertex)
+
+    def edge_masks(self) -> tuple[np.ndarray, np.ndarray]:
+        smooth_end, smooth_face = _smooth_edge_weights(self.mesh)
+        s = self.edge
+        child_is_crease = (self.child_edge > 0.0).all(axis=1)
+        sharp = s > 0.0
+        blend = np.where(child_is_crease, 1.0, s)  # weight of the midpoint rule (unclamped, as OpenSubdiv)
+        end = np.where(sharp, 0.5 * blend + (1.0 - blend) * smooth_end, smooth_end)
+        face = np.where(sharp, (1.0 - blend) * smooth_face, smooth_face)
+        return end, face
+
+    def vertex_masks(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        mesh = self.mesh
+        vertex, other, edge = incidences(mesh.edges)
+        parent_sharp = self.edge[edge]
+        child_sharp = self.child_edge.reshape(-1)
+        n = mesh.n_vertices
+        parent_rule = vertex_rules(self.vertex, np.bincount(vertex, weights=parent_sharp > 0, minlength=n))
+        child_rule = vertex_rules(self.child_vertex, np.bincount(vertex, weights=child_sharp > 0, minlength=n))
+        transition = fractional_weights(self.vertex, self.child_vertex, vertex, parent_sharp, child_sharp)
+
+        smooth_like = np.uint8(Rule.SMOOTH | Rule.DART)
+        parent_smooth = (parent_rule & smooth_like) != 0
+        same = parent_rule == child_rule
+        parent_weight = np.where(parent_smooth, 0.0, np.where(same, 1.0, transition))
+        child_weight = np.where(parent_smooth | same, 0.0, 1.0 - transition)
+        isolated = mesh.vertex_n_faces == 0
+
+        smooth = np.where(parent_smooth, 1.0, np.where((child_rule & smooth_like) != 0, child_weight, 0.0))
+        smooth = np.where(isolated, 0.0, smooth)
+        crease_parent = np.where(parent_rule == Rule.CREASE, parent_weight, 0.0)
+        crease_child = np.where(child_rule == Rule.CREASE, child_weight, 0.0)
+        corner = np.where(parent_rule == Rule.CORNER, parent_weight, 0.0)
+        corner += np.where(child_rule == Rule.CORNER, child_weight, 0.0)
+        self_weight = 0.75 * (crease_parent + crease_child) + corner + isolated
+        incidence_weight = 0.125 * (
+            np.where(parent_sharp > 0, crease_parent[vertex], 0.0) + np.where(child_sharp > 0, crease_child[vertex], 0.0)
+        )
+        keep = np.flatnonzero(incidence_weight)
+        return smooth, self_weight, (vertex[keep], other[keep], incidence_weight[keep])
+
+    def child_edge_tags(self) -> np.ndarray:
+        """`(E, 2)` sharpness stored on the child halves: decayed, boundary halves from the user's value."""
+        on_boundary = self.mesh.is_boundary_edge
+        user = decrement_sharpness(self.mesh.edge_sharpness)
+        return np.where(on_boundary[:, None], user[:, None], self.child_edge)
+
+
+# ---------------------------------------------------------------------------------------------- assembly
+
+
+def _face_corner_slots(mesh: Mesh, first: int, skip_last: int):
+    """Yields `(slot, source, target)`: for corners `source` (`None`: all corners), the corner `target`
+    lying `first + slot` steps further in the face, for every slot up to `k - 1 - skip_last` steps."""
+    if (mesh.face_sizes == 4).all():
+        steps = {2: mesh.corner_next[mesh.corner_next], 3: mesh.corner_prev}
+        for slot, step in enumerate(range(first, 4 - skip_last)):
+            yield slot, None, steps[step]
+        return
+    size = mesh.face_sizes[mesh.corner_face]
+    for slot in range(int(mesh.face_sizes.max()) - first - skip_last):
+        source = np.flatnonzero(size > first + skip_last + slot)
+        local = (mesh.corner_local[source] + first + slot) % size[source]
+        yield slot, source, mesh.face_offsets[mesh.corner_face[source]] + local
+
+
+def corners_by_vertex(mesh: Mesh) -> np.ndarray:
+    """`(C,)` int64: the corners grouped by vertex (CSR with `mesh.vertex_corner_offsets`), any order within.
+
+    Refined meshes derive it from their parent; otherwise a stable sort of `face_verts`.
+    """
+    cached = getattr(mesh, "_corners_by_vertex", None)
+    if cached is None:
+        cached = np.argsort(mesh.face_verts, kind="stable")
+        mesh.__dict__["_corners_by_vertex"] = cached
+    return cached
+
+
+def _offset_in_group(mesh: Mesh, block: np.ndarray | int) -> np.ndarray:
+    """`(C,)` int64: where corner `c`'s block starts within its vertex's row, blocks `block` long."""
+    order = corners_by_vertex(mesh)
+    start = mesh.vertex_corner_offsets[mesh.face_verts[order]]
+    offset = np.empty(mesh.n_corners, dtype=np.int64)
+    if np.isscalar(block):
+        offset[order] = block * (np.arange(mesh.n_corners) - start)
+    else:
+        cumulative = np.zeros(mesh.n_corners + 1, dtype=np.int64)
+        np.cumsum(block[order], out=cumulative[1:])
+        offset[order] = cumulative[:-1] - cumulative[start]
+    return offset
+
+
+def _assemble(mesh: Mesh, edge_masks, vertex_masks) -> sp.csr_array:
+    """The `(V + F + E, V)` stencil matrix from the per-edge and per-vertex mask coefficients.
+
+    The CSR arrays are written in place, row by row: vertex rows `[v, smooth-rule blocks of v's corners,
+    crease neighbours]`, face rows `[face corners]`, edge rows `[a, b, other corners of each face]`.
+    """
+    n_v, n_f, n_e, n_c = mesh.n_vertices, mesh.n_faces, mesh.n_edges, mesh.n_corners
+    quads = bool((mesh.face_sizes == 4).all())
+    size = mesh.face_sizes[mesh.corner_face]
+    inv_size = np.full(n_c, 0.25) if quads else 1.0 / size
+    end_weight, face_weight = edge_masks
+    smooth, self_weight, (crease_rows, crease_cols, crease_weights) = vertex_masks
+    verts, twin, corner_edge = mesh.face_verts, mesh.corner_twin, mesh.corner_edge
+
+    # Row lengths: a block of `k - 2` entries per smooth corner of a vertex, and per face of an edge.
+    all_smooth = bool((smooth > 0.0).all())
+    smooth_corner = None if all_smooth else smooth[verts] > 0.0
+    block = 2 if quads and all_smooth else np.where(smooth_corner if smooth_corner is not None else True, size - 2, 0)
+    if np.isscalar(block):
+        smooth_len = block * mesh.vertex_n_faces
+    else:
+        smooth_len = np.bincount(verts, weights=block, minlength=n_v).astype(np.int64)
+    vertex_len = 1 + smooth_len + np.bincount(crease_rows, minlength=n_v)
+    all_faces = bool((face_weight != 0.0).all())
+    if quads and all_faces:
+        edge_block = 2
+        edge_len = 2 + 2 * mesh.edge_n_faces
+    else:
+        edge_block = np.where(face_weight[corner_edge] != 0.0, size - 2, 0)
+        edge_len = 2 + np.bincount(corner_edge, weights=edge_block, minlength=n_e).astype(np.int64)
+    indptr = np.zeros(n_v + n_f + n_e + 1, dtype=np.int64)
+    np.cumsum(np.concatenate([vertex_len, mesh.face_sizes, edge_len]), out=indptr[1:])
+    nnz = int(indptr[-1])
+    index_dtype = np.int32 if max(nnz, n_v) < 2**31 - 1 else np.int64
+    indices = np.empty(nnz, dtype=index_dtype)
+    data = np.empty(nnz, dtype=np.float64)
+
+    # Vertex rows: v itself, then per smooth corner its next neighbour and the rest of its face.
     valence = mesh.vertex_valence.astype(np.float64)
-    interior = (~mesh.is_boundary_vertex) & (mesh.vertex_n_faces > 0)
-    inv_n2 = np.where(interior, 1.0 / np.maximum(valence, 1.0) ** 2, 0.0)
-    vertex_face = sp.csr_array(
-        (np.ones(mesh.n_corners), (mesh.face_verts, mesh.corner_face)), shape=(n_verts, mesh.n_faces)
-    )
-    edge_ids = np.repeat(np.arange(mesh.n_edges), 2)
-    vertex_edge = sp.csr_array((np.ones(edge_ids.size), (mesh.edges.ravel(), edge_ids)), shape=(n_verts, mesh.n_edges))
-    smooth = _row_scale(inv_n2) @ (vertex_face @ face_points + 2.0 * (vertex_edge @ _edge_midpoints(mesh)))
-    self_weight = np.where(interior, (valence - 3.0) / np.maximum(valence, 1.0), 1.0)
+    scale = np.where(smooth > 0.0, smooth / np.maximum(valence, 1.0) ** 2, 0.0)
+    face_share = 0.25 * mesh.vertex_n_faces if quads else np.bincount(verts, weights=inv_size, minlength=n_v)
+    row = indptr[:n_v]
+    indices[row] = np.arange(n_v)
+    data[row] = smooth * (valence - 2.0) / np.maximum(valence, 1.0) + scale * face_share + self_weight
+    if smooth_len.any():
+        start = row[verts] + 1 + _offset_in_group(mesh, block)
+        corners = slice(None) if all_smooth else np.flatnonzero(smooth_corner)
+        at = start[corners]
+        weight = scale[verts[corners]]
+        indices[at] = verts[mesh.corner_next[corners]]
+        data[at] = weight * (1.0 + inv_size[corners] + inv_size[twin[corners]])
+        for slot, source, target in _face_corner_slots(mesh, 2, 1):
+            if source is None:
+                source, target = corners, target[corners]
+            elif not all_smooth:
+                keep = smooth_corner[source]
+                source, target = source[keep], target[keep]
+            at = start[source] + 1 + slot
+            indices[at] = verts[target]
+            data[at] = scale[verts[source]] * inv_size[source]
+    if crease_rows.size:
+        order = np.argsort(crease_rows, kind="stable")
+        first = np.zeros(n_v + 1, dtype=np.int64)
+        np.cumsum(np.bincount(crease_rows, minlength=n_v), out=first[1:])
+        rank = np.empty(crease_rows.size, dtype=np.int64)
+        rank[order] = np.arange(crease_rows.size) - first[crease_rows[order]]
+        at = row[crease_rows] + 1 + smooth_len[crease_rows] + rank
+        indices[at] = crease_cols
+        data[at] = crease_weights
 
-    boundary_edges = mesh.edges[mesh.is_boundary_edge]
-    crease_rows = np.concatenate([boundary_edges[:, 0], boundary_edges[:, 1]])
-    crease_cols = np.concatenate([boundary_edges[:, 1], boundary_edges[:, 0]])
-    crease = mesh.is_boundary_vertex.copy()
-    if mesh.boundary == "edge_and_corner":
-        crease &= mesh.vertex_n_faces > 1
-    self_weight = np.where(crease, 0.75, self_weight)
-    keep = crease[crease_rows]
-    neighbours = sp.csr_array(
-        (np.full(keep.sum(), 0.125), (crease_rows[keep], crease_cols[keep])), shape=(n_verts, n_verts)
-    )
-    return smooth + neighbours + sp.diags_array(self_weight, format="csr")
+    # Face rows: the corners in order.
+    face_start = int(indptr[n_v])
+    indices[face_start : face_start + n_c] = verts
+    data[face_start : face_start + n_c] = inv_size
+
+    # Edge rows: both ends, then the other corners of the first corner's face, then of its twin's.
+    row = indptr[n_v + n_f : n_v + n_f + n_e]
+    face_sum = 0.25 * mesh.edge_n_faces if quads else np.bincount(corner_edge, weights=inv_size, minlength=n_e)
+    ends = end_weight + face_weight * face_sum
+    indices[row] = mesh.edges[:, 0]
+    indices[row + 1] = mesh.edges[:, 1]
+    data[row] = ends
+    data[row + 1] = ends
+    if edge_len.max(initial=2) > 2:
+        second = (twin >= 0) & (twin < np.arange(n_c))
+        if np.isscalar(edge_block):
+            start = row[corner_edge] + 2 + edge_block * second
+        else:
+            start = row[corner_edge] + 2 + np.where(second, edge_block[np.maximum(twin, 0)], 0)
+        weight = face_weight[corner_edge] * inv_size
+        for slot, source, target in _face_corner_slots(mesh, 2, 0):
+            if source is None:
+                source = slice(None)
+            if not all_faces:
+                keep = edge_block[source] > 0
+                source = np.flatnonzero(keep) if isinstance(source, slice) else source[keep]
+                target = target[keep]
+            at = start[source] + slot
+            indices[at] = verts[target]
+            data[at] = weight[source]
+
+    matrix = sp.csr_array((data, indices, indptr.astype(index_dtype)), shape=(n_v + n_f + n_e, n_v))
+    matrix.sum_duplicates()
+    return matrix
 
 
-def _row_scale(weights: np.ndarray) -> sp.dia_array:
-    return sp.diags_array(np.asarray(weights, dtype=np.float64), format="csr")
+# ------------------------------------------------------------------------------------------- child mesh
 
 
 def child_faces(mesh: Mesh) -> np.ndarray:
     """`(n_corners, 4)` int64: the child quads, one per parent corner (see the module docstring)."""
-    face_point = mesh.n_vertices + mesh.corner_face
+    faces = np.empty((mesh.n_corners, 4), dtype=np.int64)
     edge_base = mesh.n_vertices + mesh.n_faces
-    return np.stack(
-        [
-            mesh.face_verts,
-            edge_base + mesh.corner_edge,
-            face_point,
-            edge_base + mesh.corner_edge[mesh.corner_prev],
-        ],
-        axis=1,
-    )
+    faces[:, 0] = mesh.face_verts
+    np.add(mesh.corner_edge, edge_base, out=faces[:, 1])
+    np.add(mesh.corner_face, mesh.n_vertices, out=faces[:, 2])
+    faces[:, 3] = faces[mesh.corner_prev, 1]
+    return faces
 
 
-def child_mesh(mesh: Mesh) -> Mesh:
-    """The refined topology (all quads), with tags carried to the children."""
-    faces = child_faces(mesh)
+def effective_holes(mesh: Mesh) -> np.ndarray:
+    """`(F,)` bool: the faces that produce no surface, `mesh.holes` plus the faces `boundary="none"` drops.
+
+    With `"none"` (OpenSubdiv's `VTX_BOUNDARY_NONE`), a boundary vertex with an incident boundary edge whose
+    sharpness is below infinite (`< 10`) makes every face around it a hole; tagging the boundary edges
+    infinitely sharp keeps those faces.
+    """
+    holes = mesh.holes
+    if mesh.boundary != "none" or not mesh.is_boundary_edge.any():
+        return holes
+    soft = mesh.is_boundary_edge & (mesh.edge_sharpness < INFINITE_SHARPNESS)
+    excluding = np.bincount(mesh.edges[soft].reshape(-1), minlength=mesh.n_vertices) > 0
+    touches = np.bincount(mesh.corner_face, weights=excluding[mesh.face_verts], minlength=mesh.n_faces) > 0
+    return holes | touches
+
+
+def child_mesh(mesh: Mesh, creases: "_Creases | None" = None) -> "RefinedMesh":
+    """The refined topology (all quads) with the tags carried over; its tables derive from `mesh`'s."""
     n_child = mesh.n_vertices + mesh.n_faces + mesh.n_edges
-    return Mesh._trusted(
-        faces.reshape(-1),
+    holes = effective_holes(mesh)
+    child = RefinedMesh._trusted(
+        child_faces(mesh).reshape(-1),
         np.full(mesh.n_corners, 4, dtype=np.int64),
         n_child,
-        holes=mesh.holes[mesh.corner_face] if mesh.holes.any() else None,
+        holes=holes[mesh.corner_face] if holes.any() else None,
         boundary=mesh.boundary,
         crease_method=mesh.crease_method,
         triangle_rule=mesh.triangle_rule,
     )
+    child._parent = _ParentTables(mesh)
+    if creases is None and (mesh.edge_sharpness.any() or mesh.vertex_sharpness.any()):
+        creases = _Creases(mesh)
+    if creases is not None:
+        half_edge_ids, _ = child._child_edge_ids
+        edge_sharpness = np.zeros(2 * mesh.n_edges + mesh.n_corners)
+        edge_sharpness[half_edge_ids] = creases.child_edge_tags()
+        vertex_sharpness = np.zeros(n_child)
+        vertex_sharpness[: mesh.n_vertices] = decrement_sharpness(mesh.vertex_sharpness)
+        if edge_sharpness.any():
+            child._edge_sharpness = _readonly(edge_sharpness)
+        if vertex_sharpness.any():
+            child._vertex_sharpness = _readonly(vertex_sharpness)
+    return child
+
+
+class _ParentTables:
+    """The parent arrays a refined mesh derives its own tables from (references, not copies)."""
+
+    NAMES = (
+        "edges", "corner_edge", "corner_prev", "corner_next", "corner_twin", "corner_face", "face_offsets",
+        "face_sizes", "edge_n_faces", "vertex_valence", "vertex_n_faces", "is_boundary_vertex",
+    )
+
+    def __init__(self, mesh: Mesh):
+        for name in self.NAMES:
+            setattr(self, name, getattr(mesh, name))
+        self.corners_by_vertex = corners_by_vertex(mesh)
+        self.n_vertices, self.n_faces, self.n_edges, self.n_corners = (
+            mesh.n_vertices, mesh.n_faces, mesh.n_edges, mesh.n_corners
+        )
+
+
+def _readonly(array: np.ndarray) -> np.ndarray:
+    array = np.ascontiguousarray(array)
+    array.setflags(write=False)
+    return array
+
+
+_LAZY_TABLES = (
+    "_child_edge_ids", "_edge_keys_and_corner_edge", "edge_n_faces", "corner_twin", "vertex_valence",
+    "vertex_n_faces", "is_boundary_vertex", "_corners_by_vertex",
+)
+
+
+class RefinedMesh(Mesh):
+    """A `Mesh` made by `refine`: its edge, twin and vertex tables derive from the parent's on first use.
+
+    Child edges, sorted by `(min, max)` vertex as `Mesh.edges` requires, are first the halves of parent
+    edges `(v, edge point of e)` ordered by `(v, e)`, then the edges `(face point of f, edge point of e)`
+    inside faces, ordered by `(f, e)`; so no table needs a sort. The parent's arrays are released once
+    every table is built. Everything else behaves as `Mesh`.
+    """
+
+    _parent: "_ParentTables | None" = None
+
+    def _derived(self, name: str, value):
+        self.__dict__[name] = value
+        if all(table in self.__dict__ for table in _LAZY_TABLES):
+            self._parent = None
+        return value
+
+    @functools.cached_property
+    def _child_edge_ids(self) -> tuple[np.ndarray, np.ndarray]:
+        """`(half (E, 2), inner (C,))`: child edge ids of parent edge `e`'s half at end `j`, and of corner
+        `c`'s edge (face point, edge point of its outgoing edge)."""
+        p = self._parent
+        lo, hi = p.edges[:, 0], p.edges[:, 1]
+        edge_ids = np.arange(p.n_edges)
+        # Vertex v lists first the edges where it is the larger end, then those where it is the smaller.
+        start = np.zeros(p.n_vertices + 1, dtype=np.int64)
+        np.cumsum(p.vertex_valence, out=start[1:])
+        as_max = np.bincount(hi, minlength=p.n_vertices)
+        first_as_min = np.searchsorted(lo, np.arange(p.n_vertices))
+        half = np.empty((p.n_edges, 2), dtype=np.int64)
+        half[:, 0] = start[lo] + as_max[lo] + (edge_ids - first_as_min[lo])
+        by_max = np.argsort(hi, kind="stable")
+        max_start = np.zeros(p.n_vertices + 1, dtype=np.int64)
+        np.cumsum(as_max, out=max_start[1:])
+        rank = np.empty(p.n_edges, dtype=np.int64)
+        rank[by_max] = edge_ids - max_start[hi[by_max]]
+        half[:, 1] = start[hi] + rank
+        inner = 2 * p.n_edges + p.face_offsets[p.corner_face] + _rank_within_faces(p)
+        return self._derived("_child_edge_ids", (_readonly(half), _readonly(inner)))
+
+    @functools.cached_property
+    def _edge_keys_and_corner_edge(self) -> tuple[np.ndarray, np.ndarray]:
+        p = self._parent
+        half, inner = self._child_edge_ids
+        n_child = self.n_vertices
+        edge_point = p.n_vertices + p.n_faces + np.arange(p.n_edges)
+        keys = np.empty(2 * p.n_edges + p.n_corners, dtype=np.int64)
+        keys[half[:, 0]] = p.edges[:, 0] * n_child + edge_point
+        keys[half[:, 1]] = p.edges[:, 1] * n_child + edge_point
+        keys[inner] = (p.n_vertices + p.corner_face) * n_child + edge_point[p.corner_edge]
+        v = self.face_verts[0::4]
+        out_edge, in_edge = p.corner_edge, p.corner_edge[p.corner_prev]
+        corner_edge = np.empty((p.n_corners, 4), dtype=np.int64)
+        corner_edge[:, 0] = half[out_edge, (p.edges[out_edge, 1] == v).view(np.int8)]
+        corner_edge[:, 1] = inner
+        corner_edge[:, 2] = inner[p.corner_prev]
+        corner_edge[:, 3] = half[in_edge, (p.edges[in_edge, 1] == v).view(np.int8)]
+        return self._derived("_edge_keys_and_corner_edge", (_readonly(keys), _readonly(corner_edge.reshape(-1))))
+
+    @functools.cached_property
+    def edge_n_faces(self) -> np.ndarray:
+        p = self._parent
+        half, inner = self._child_edge_ids
+        counts = np.empty(2 * p.n_edges + p.n_corners, dtype=np.int64)
+        counts[half] = p.edge_n_faces[:, None]
+        counts[inner] = 2
+        return self._derived("edge_n_faces", _readonly(counts))
+
+    @functools.cached_property
+    def corner_twin(self) -> np.ndarray:
+        p = self._parent
+        twin, prev, nxt = p.corner_twin, p.corner_prev, p.corner_next
+        out = np.empty((p.n_corners, 4), dtype=np.int64)
+        out[:, 0] = np.where(twin >= 0, 4 * nxt[twin] + 3, -1)
+        np.multiply(nxt, 4, out=out[:, 1])
+        out[:, 1] += 2
+        np.multiply(prev, 4, out=out[:, 2])
+        out[:, 2] += 1
+        twin_prev = twin[prev]
+        out[:, 3] = np.where(twin_prev >= 0, 4 * twin_prev, -1)
+        return self._derived("corner_twin", _readonly(out.reshape(-1)))
+
+    @functools.cached_property
+    def vertex_valence(self) -> np.ndarray:
+        p = self._parent
+        return self._derived(
+            "vertex_valence", _readonly(np.concatenate([p.vertex_valence, p.face_sizes, 2 + p.edge_n_faces]))
+        )
+
+    @functools.cached_property
+    def vertex_n_faces(self) -> np.ndarray:
+        p = self._parent
+        return self._derived(
+            "vertex_n_faces", _readonly(np.concatenate([p.vertex_n_faces, p.face_sizes, 2 * p.edge_n_faces]))
+        )
+
+    @functools.cached_property
+    def is_boundary_vertex(self) -> np.ndarray:
+        p = self._parent
+        inside = np.zeros(p.n_faces, dtype=bool)
+        return self._derived(
+            "is_boundary_vertex", _readonly(np.concatenate([p.is_boundary_vertex, inside, p.edge_n_faces == 1]))
+        )
+
+    @functools.cached_property
+    def _corners_by_vertex(self) -> np.ndarray:
+        """Corners grouped by child vertex: vertex points as their parents, face points by corner, edge
+        points by the parent edge's corners (the first corner's pair, then its twin's)."""
+        p = self._parent
+        corners = np.arange(p.n_corners)
+        second = (p.corner_twin >= 0) & (p.corner_twin < corners)
+        pair_start = np.zeros(p.n_edges + 1, dtype=np.int64)
+        np.cumsum(2 * p.edge_n_faces, out=pair_start[1:])
+        at = pair_start[p.corner_edge] + 2 * second
+        out = np.empty(4 * p.n_corners, dtype=np.int64)
+        n_vertex_part, n_face_part = p.n_corners, p.n_corners
+        np.multiply(p.corners_by_vertex, 4, out=out[:n_vertex_part])
+        face_part = out[n_vertex_part : n_vertex_part + n_face_part]
+        np.multiply(corners, 4, out=face_part)
+        face_part += 2
+        edge_part = out[n_vertex_part + n_face_part :]
+        edge_part[at] = 4 * corners + 1
+        edge_part[at + 1] = 4 * p.corner_next + 3
+        return self._derived("_corners_by_vertex", _readonly(out))
+
+
+def _rank_within_faces(mesh) -> np.ndarray:
+    """`(C,)` int64: the rank of each corner's outgoing edge id among its face's edge ids."""
+    rank = np.empty(mesh.n_corners, dtype=np.int64)
+    for size in np.unique(mesh.face_sizes):
+        faces = np.flatnonzero(mesh.face_sizes == size)
+        corners = mesh.face_offsets[faces][:, None] + np.arange(size)
+        order = np.argsort(mesh.corner_edge[corners], axis=1)
+        ranks = np.empty_like(order)
+        np.put_along_axis(ranks, order, np.arange(size)[None, :], axis=1)
+        rank[corners] = ranks
+    return rank

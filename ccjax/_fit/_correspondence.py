@@ -1,0 +1,74 @@
+"""Closest points on the limit surface: a KD-tree over the refined level-`k` surface, then Newton in `(u, v)`.
+
+Stage 1 samples the limit surface on a regular grid of every level-`k` quad (`per_side^2` cell centres per
+quad, evaluated exactly) and finds each target's nearest sample with `scipy.spatial.cKDTree`: a start
+`(chart, u, v)` within about half a level-`k` quad of the closest point.
+
+Stage 2 refines every start by damped Gauss-Newton steps on `|S(chart, u, v) - x|^2` with the exact
+evaluator (steps accepted only where they bring the point closer; points leaving their chart are walked into
+the neighbouring chart), so the result is the foot point on the limit surface itself, not on a tessellation.
+"""
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from ._charts import ChartAtlas
+
+__all__ = ["SurfaceSamples", "project_points", "closest_points"]
+
+
+class SurfaceSamples:
+    """Fixed sample sites `(chart, uv)` on the level-`levels` quads: `per_side^2` cell centres per quad."""
+
+    def __init__(self, atlas: ChartAtlas, levels: int, per_side: int = 2):
+        frames = atlas.frames(levels)
+        g = (np.arange(per_side) + 0.5) / per_side
+        s, t = np.meshgrid(g, g, indexing="ij")
+        local = np.stack([s.ravel(), t.ravel()], axis=1)  # (per_side^2, 2)
+        n_quads = len(frames.chart)
+        quad = np.repeat(np.arange(n_quads), len(local))
+        st = np.tile(local, (n_quads, 1))
+        self.chart = frames.chart[quad]
+        self.uv = frames.to_chart(quad, st)
+
+    def __len__(self) -> int:
+        return len(self.chart)
+
+
+def closest_points(evaluate, targets: np.ndarray, samples: SurfaceSamples, atlas: ChartAtlas, *, newton_steps: int = 5):
+    """Foot points on the limit surface of `targets (n, 3)` (see the module docs).
+
+    `evaluate(chart, uv) -> (position, du, dv)` (numpy, `(m, 3)` each) evaluates the current surface.
+
+    **Returns:** `(chart (n,), uv (n, 2), position (n, 3), du (n, 3), dv (n, 3))`.
+    """
+    site_position = evaluate(samples.chart, samples.uv)[0]
+    _, nearest = cKDTree(site_position).query(targets, workers=-1)
+    chart, uv = samples.chart[nearest].copy(), samples.uv[nearest].copy()
+    return project_points(evaluate, targets, chart, uv, atlas, steps=newton_steps)
+
+
+def project_points(evaluate, targets, chart, uv, atlas: ChartAtlas, *, steps: int = 5, max_step: float = 0.5):
+    """Damped Gauss-Newton refinement of foot points `(chart, uv)` of `targets` (see the module docs)."""
+    position, du, dv = evaluate(chart, uv)
+    error = np.linalg.norm(position - targets, axis=1)
+    damping = np.full(len(targets), 1e-3)
+    for _ in range(steps):
+        J = np.stack([du, dv], axis=2)  # (n, 3, 2)
+        gradient = np.einsum("nki,nk->ni", J, position - targets)
+        normal = np.einsum("nki,nkj->nij", J, J)
+        scale = np.trace(normal, axis1=1, axis2=2)[:, None, None] + 1e-30
+        step = -np.linalg.solve(normal + damping[:, None, None] * scale * np.eye(2), gradient[..., None])[..., 0]
+        step *= np.minimum(1.0, max_step / np.maximum(np.abs(step).max(axis=1), 1e-30))[:, None]
+        cand_chart, cand_uv = atlas.walk(chart, uv + step)
+        cand_position, cand_du, cand_dv = evaluate(cand_chart, cand_uv)
+        cand_error = np.linalg.norm(cand_position - targets, axis=1)
+        better = cand_error < error
+        chart = np.where(better, cand_chart, chart)
+        uv = np.where(better[:, None], cand_uv, uv)
+        position = np.where(better[:, None], cand_position, position)
+        du = np.where(better[:, None], cand_du, du)
+        dv = np.where(better[:, None], cand_dv, dv)
+        error = np.where(better, cand_error, error)
+        damping = np.where(better, np.maximum(damping * 0.1, 1e-9), damping * 10.0)
+    return chart, uv, position, du, dv

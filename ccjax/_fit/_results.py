@@ -1,0 +1,151 @@
+"""What a fit returns: `FitResult`, its per-iteration `FitHistory`, termination reasons and `FitError`."""
+
+import dataclasses
+
+import numpy as np
+import optimistix as optx
+
+__all__ = ["RESULTS", "FitResult", "FitHistory", "FitError", "Correspondences"]
+
+
+class RESULTS(optx.RESULTS):  # pyright: ignore
+    """Why a fit stopped. Extends `optimistix.RESULTS` (so solver failures keep their own messages).
+
+    `RESULTS[result]` is the message of a member (empty for `successful`).
+    """
+
+    converged = "The fit converged: the cage and the loss stopped changing (relative to `tol`)."
+    max_iterations = "The fit stopped at `max_steps` iterations before meeting the convergence test."
+    fit_diverged = (
+        "The fit diverged: the loss grew by orders of magnitude; try a stronger `regularization`, a better "
+        "initial cage, or `method='closest_point'`."
+    )
+    fit_nonfinite = (
+        "NaN or Inf appeared during the fit; the last finite cage is returned. Check the target for extreme "
+        "coordinates and try a stronger `regularization`."
+    )
+    stalled = "The fit stopped making progress (no accepted solver step in an iteration)."
+
+
+class FitError(RuntimeError):
+    """A fit that failed (diverged or produced NaN); `.result` is the `FitResult` with the last good cage."""
+
+    def __init__(self, message: str, result: "FitResult | None" = None):
+        super().__init__(message)
+        self.result = result
+
+
+@dataclasses.dataclass(frozen=True)
+class Correspondences:
+    """The surface point assigned to each target point: Ptex chart `face (n,)` and `u, v (n,)` in `[0, 1]`.
+
+    `face` indexes `mesh.ptex_faces()` (the chart index of `ccjax.LimitEvaluator`).
+    """
+
+    face: np.ndarray
+    u: np.ndarray
+    v: np.ndarray
+
+    @property
+    def uv(self) -> np.ndarray:
+        return np.stack([self.u, self.v], axis=1)
+
+    def __len__(self) -> int:
+        return len(self.face)
+
+    def __iter__(self):
+        return iter((self.face, self.u, self.v))
+
+
+@dataclasses.dataclass
+class FitHistory:
+    """Per-iteration record (index 0 is the initial state).
+
+    **Attributes** (all `(n_iterations + 1,)` numpy arrays): `loss` (the objective minimised: robust data term
+    plus regularisation, both as `0.5 * sum of squared residuals`), `rms` and `max` (root-mean-square and
+    largest distance from the target points to their surface points, in the units of the data), `step_time`
+    (seconds spent in that iteration), `time` (seconds since the start, including setup), `solver_steps`
+    (optimistix steps taken in that iteration).
+    """
+
+    loss: list = dataclasses.field(default_factory=list)
+    rms: list = dataclasses.field(default_factory=list)
+    max: list = dataclasses.field(default_factory=list)
+    step_time: list = dataclasses.field(default_factory=list)
+    time: list = dataclasses.field(default_factory=list)
+    solver_steps: list = dataclasses.field(default_factory=list)
+
+    def append(self, *, loss, rms, max, step_time, time, solver_steps) -> None:
+        self.loss.append(float(loss))
+        self.rms.append(float(rms))
+        self.max.append(float(max))
+        self.step_time.append(float(step_time))
+        self.time.append(float(time))
+        self.solver_steps.append(int(solver_steps))
+
+    def finish(self) -> "FitHistory":
+        """Freezes the lists into numpy arrays."""
+        for field in dataclasses.fields(self):
+            setattr(self, field.name, np.asarray(getattr(self, field.name)))
+        return self
+
+    def __len__(self) -> int:
+        return len(self.loss)
+
+    def as_dict(self) -> dict[str, np.ndarray]:
+        return {field.name: np.asarray(getattr(self, field.name)) for field in dataclasses.fields(self)}
+
+
+@dataclasses.dataclass
+class FitResult:
+    """The outcome of `ccjax.fit_cage`.
+
+    **Attributes:**
+
+    - `positions`: `(n_vertices, 3)` float64, the fitted cage.
+    - `correspondences`: a `Correspondences` `(face, u, v)` per target point on the fitted limit surface.
+    - `history`: a `FitHistory`.
+    - `result`: a `RESULTS` member (`RESULTS.converged`, `RESULTS.max_iterations`, or a failure).
+    - `message`: the human-readable termination reason.
+    - `method`: `"lifted"` or `"closest_point"`.
+    - `n_iterations`: outer iterations run (LM rounds for `lifted`, alternations for `closest_point`).
+    - `diagonal`: the bounding-box diagonal of the target (all relative figures use it).
+    - `weights`: `(n,)` final robust weights of the target points (1 without a robust loss).
+    - `distances`: `(n,)` distance from each target point to its surface point.
+    """
+
+    positions: np.ndarray
+    correspondences: Correspondences
+    history: FitHistory
+    result: RESULTS
+    message: str
+    method: str
+    n_iterations: int
+    diagonal: float
+    weights: np.ndarray
+    distances: np.ndarray
+
+    @property
+    def successful(self) -> bool:
+        """Whether the fit ended normally (converged or ran its `max_steps`)."""
+        return self.result in (RESULTS.converged, RESULTS.max_iterations, RESULTS.successful)
+
+    @property
+    def rms(self) -> float:
+        """Final RMS target-to-surface distance."""
+        return float(np.sqrt(np.mean(self.distances**2)))
+
+    @property
+    def max_distance(self) -> float:
+        return float(self.distances.max())
+
+    def summary(self) -> str:
+        h = self.history
+        return (
+            f"{self.method}: {self.n_iterations} iterations, {h.time[-1]:.2f} s, RMS {self.rms:.4g} "
+            f"({100 * self.rms / self.diagonal:.3f}% of diagonal), max {self.max_distance:.4g} "
+            f"({100 * self.max_distance / self.diagonal:.3f}%): {self.message}"
+        )
+
+    def __repr__(self) -> str:
+        return f"FitResult({self.summary()})"

@@ -1,0 +1,126 @@
+"""Target scans: loading point clouds and meshes (PLY, OBJ, OFF, STL, XYZ, NPY/NPZ) and sampling them."""
+
+import os
+
+import numpy as np
+
+from .._errors import InputError, list_some
+
+__all__ = ["load_scan", "sample_surface", "check_targets", "SCAN_FORMATS"]
+
+SCAN_FORMATS = (".ply", ".obj", ".off", ".stl", ".glb", ".xyz", ".txt", ".pts", ".npy", ".npz")
+_POINT_FORMATS = (".xyz", ".txt", ".pts")
+
+
+def load_scan(path: str | os.PathLike, *, n_points: int | None = None, seed: int = 0):
+    """Reads a scan: the target points and, when the file has faces, the scan's triangle mesh.
+
+    **Arguments:**
+
+    - `path`: a `.ply`, `.obj`, `.off`, `.stl` or `.glb` file (a mesh or a point cloud, read with trimesh), an
+      `.xyz`/`.txt`/`.pts` text file (one `x y z [...]` per line; extra columns such as normals are ignored),
+      or a `.npy`/`.npz` array of shape `(n, 3)` (key `points` in an `.npz`).
+    - `n_points`: if given and the scan is a mesh, sample this many points uniformly on its surface
+      (seeded by `seed`); a point cloud is subsampled to at most `n_points`. Without it the points are the
+      vertices of the file.
+
+    **Returns:** `(points (n, 3) float64, trimesh.Trimesh or None)`.
+
+    Raises `FileNotFoundError`, `InputError` for unreadable or empty files and NaN coordinates.
+    """
+    path = os.fspath(path)
+    if not os.path.exists(path):
+        raise FileNotFoundError(f"no such file: {path}")
+    if os.path.isdir(path):
+        raise IsADirectoryError(f"{path} is a directory, not a scan file")
+    ext = os.path.splitext(path)[1].lower()
+    if ext not in SCAN_FORMATS:
+        raise InputError(f"{path}: unsupported scan format {ext or '(none)'!r}; use one of {', '.join(SCAN_FORMATS)}")
+    surface = None
+    if ext in _POINT_FORMATS:
+        points = _read_xyz(path)
+    elif ext in (".npy", ".npz"):
+        points = _read_numpy(path)
+    else:
+        points, surface = _read_trimesh(path, ext)
+    points = check_targets(points, name=path)
+    rng = np.random.default_rng(seed)
+    if n_points is not None:
+        if surface is not None:
+            points = sample_surface(surface, n_points, seed=seed)
+        elif n_points < len(points):
+            points = points[np.sort(rng.choice(len(points), n_points, replace=False))]
+    return points, surface
+
+
+def sample_surface(surface, n_points: int, *, seed: int = 0) -> np.ndarray:
+    """`(n_points, 3)` points uniformly distributed (by area) on a `trimesh.Trimesh`, reproducibly."""
+    import trimesh
+
+    points, _ = trimesh.sample.sample_surface(surface, int(n_points), seed=seed)
+    return np.asarray(points, dtype=np.float64)
+
+
+def check_targets(points, name: str = "target_points") -> np.ndarray:
+    """Validates target points: shape `(n, 3)`, `n >= 1`, all finite. Returns them as float64."""
+    array = np.asarray(points)
+    if array.dtype == object or not (np.issubdtype(array.dtype, np.number) or array.dtype == bool):
+        raise InputError(f"{name}: target points must be a numeric array of shape (n, 3), got dtype {array.dtype}")
+    array = array.astype(np.float64)
+    if array.ndim != 2 or array.shape[1] != 3:
+        raise InputError(f"{name}: target points must have shape (n, 3), got {array.shape}")
+    if len(array) == 0:
+        raise InputError(f"{name}: the scan has no points")
+    bad = np.flatnonzero(~np.isfinite(array).all(axis=1))
+    if bad.size:
+        raise InputError(f"{name}: {bad.size} target point(s) with NaN or Inf coordinates: rows " + list_some(bad))
+    return array
+
+
+def _read_xyz(path: str) -> np.ndarray:
+    try:
+        with open(path, encoding="utf-8", errors="replace") as handle:
+            rows = [line.split() for line in handle if line.strip() and not line.lstrip().startswith(("#", "//"))]
+    except UnicodeDecodeError as error:  # pragma: no cover - errors="replace" avoids it
+        raise InputError(f"{path}: not a text point file ({error})") from None
+    if not rows:
+        return np.zeros((0, 3))
+    short = [i for i, row in enumerate(rows) if len(row) < 3]
+    if short:
+        raise InputError(f"{path}: lines with fewer than 3 numbers (data rows {list_some(short)})")
+    try:
+        return np.array([[float(x) for x in row[:3]] for row in rows], dtype=np.float64)
+    except ValueError as error:
+        raise InputError(f"{path}: unreadable number in point file ({error})") from None
+
+
+def _read_numpy(path: str) -> np.ndarray:
+    try:
+        data = np.load(path, allow_pickle=False)
+    except (ValueError, OSError) as error:
+        raise InputError(f"{path}: not a readable numpy file ({error})") from None
+    if isinstance(data, np.lib.npyio.NpzFile):
+        if "points" not in data.files:
+            raise InputError(f"{path}: an .npz scan needs a 'points' array; it has {data.files}")
+        return data["points"]
+    return data
+
+
+def _read_trimesh(path: str, ext: str):
+    import trimesh
+
+    try:
+        loaded = trimesh.load(path, process=False, force=None)
+    except Exception as error:  # trimesh raises many types for bad files
+        raise InputError(f"{path}: cannot read {ext} file ({type(error).__name__}: {error})") from None
+    if isinstance(loaded, trimesh.Scene):
+        geometries = list(loaded.geometry.values())
+        if not geometries:
+            return np.zeros((0, 3)), None
+        loaded = trimesh.util.concatenate(geometries) if len(geometries) > 1 else geometries[0]
+    vertices = np.asarray(getattr(loaded, "vertices", np.zeros((0, 3))), dtype=np.float64).reshape(-1, 3)
+    faces = getattr(loaded, "faces", None)
+    if isinstance(loaded, trimesh.Trimesh) and faces is not None and len(faces):
+        surface = trimesh.Trimesh(vertices=vertices, faces=np.asarray(faces), process=True)
+        return np.asarray(surface.vertices, dtype=np.float64), surface
+    return vertices, None

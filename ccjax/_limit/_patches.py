@@ -1,0 +1,307 @@
+"""Host-side patch topology: Ptex chart frames, half-edge walks, and the classification of quads into
+patches that can be evaluated exactly (regular B-spline patches, with phantom points at smooth boundaries,
+and patches with a single extraordinary corner).
+
+Conventions used throughout:
+
+- A *frame* is a corner `c` of a quad: the origin of the quad's local `(s, t)` is `c`'s vertex, `s` runs
+  toward the next corner's vertex, `t` toward the previous corner's vertex.
+- The B-spline control grid of a regular patch is indexed `(a, b)` with `a, b` in `-1..2` (grid position of
+  the vertex in units of the quad, `(0, 0)` the frame origin), flattened as `4 (a + 1) + (b + 1)`.
+- Ptex charts (`Mesh.ptex_faces`): a quad face is one chart with its own frame at corner 0; the child quad
+  `j` of the first refinement of an `n`-gon (`n != 4`) is chart `ptex_offsets[f] + j` with its frame at
+  its corner 0 (the face's corner `j`; `u` toward the midpoint of edge `j`, `v` toward the midpoint of edge
+  `j - 1`, as OpenSubdiv's `Bfr::Parameterization` for quad sub-faces).
+- The child quad of parent corner `c` (of local index `k` in a quad whose frame is at corner 0) has its own
+  frame rotated by `k` quarter turns: its origin is the parent's corner `k`.
+"""
+
+import dataclasses
+
+import numpy as np
+
+from .._mesh import Mesh
+
+__all__ = [
+    "Walker",
+    "ChartFrames",
+    "chart_frames",
+    "child_frames",
+    "vertex_kinds",
+    "regular_grid",
+    "phantom_matrix",
+    "ev_slots",
+    "REGULAR",
+    "EXTRAORDINARY",
+    "INVALID",
+    "ROTATIONS",
+]
+
+# Vertex kinds.
+REGULAR, EXTRAORDINARY, INVALID = 0, 1, 2
+
+# Corner positions of the unit square, corner k of a frame.
+CORNER_POS = np.array([[0, 0], [1, 0], [1, 1], [0, 1]], dtype=np.int64)
+
+# (s, t) of a quad frame rotated by r quarter turns, from the coordinates (a, b) in its cell:
+# s = c_s + A_sa a + A_sb b, t = c_t + A_ta a + A_tb b.
+ROTATIONS = np.array(
+    [
+        [0, 1, 0, 0, 0, 1],
+        [0, 0, 1, 1, -1, 0],
+        [1, -1, 0, 1, 0, -1],
+        [1, 0, -1, 0, 1, 0],
+    ],
+    dtype=np.float64,
+)
+
+
+def rotate(vec: np.ndarray, r: np.ndarray) -> np.ndarray:
+    """Rotates integer or float 2-vectors `(..., 2)` by `r` quarter turns counter-clockwise."""
+    x, y = vec[..., 0], vec[..., 1]
+    r = np.asarray(r) % 4
+    out_x = np.select([r == 0, r == 1, r == 2, r == 3], [x, -y, -x, y])
+    out_y = np.select([r == 0, r == 1, r == 2, r == 3], [y, x, -y, -x])
+    return np.stack([out_x, out_y], axis=-1)
+
+
+class Walker:
+    """Half-edge steps on a mesh with -1 propagation (a step off the boundary gives -1)."""
+
+    def __init__(self, mesh: Mesh):
+        self.mesh = mesh
+        self._next = np.append(mesh.corner_next, -1)
+        self._prev = np.append(mesh.corner_prev, -1)
+        self._twin = np.append(mesh.corner_twin, -1)
+        self._vert = np.append(mesh.face_verts, -1)
+        self._size = np.append(mesh.face_sizes[mesh.corner_face], 0)
+
+    def next(self, c):
+        return self._next[c]
+
+    def prev(self, c):
+        return self._prev[c]
+
+    def twin(self, c):
+        return self._twin[c]
+
+    def vert(self, c):
+        return self._vert[c]
+
+    def face_size(self, c):
+        return self._size[c]
+
+    # Translations of a quad frame to the neighbouring quads (valid across regular vertices).
+    def right(self, c):
+        return self.next(self.twin(self.next(c)))
+
+    def left(self, c):
+        return self.prev(self.twin(self.prev(c)))
+
+    def up(self, c):
+        return self.twin(self.next(self.next(c)))
+
+    def down(self, c):
+        return self.next(self.next(self.twin(c)))
+
+    def quad_verts(self, c) -> np.ndarray:
+        """`(..., 4)` vertices of the frame's quad at grid offsets (0,0), (1,0), (1,1), (0,1)."""
+        n = self.next(c)
+        return np.stack([self.vert(c), self.vert(n), self.vert(self.next(n)), self.vert(self.prev(c))], -1)
+
+    def neighbour_frames(self, c, offsets) -> dict:
+        """Frames of the quads at the given grid offsets from frame `c` (-1 where absent)."""
+        paths = {
+            (0, 0): lambda x: x,
+            (1, 0): self.right,
+            (-1, 0): self.left,
+            (0, 1): self.up,
+            (0, -1): self.down,
+            (1, 1): lambda x: self.up(self.right(x)),
+            (1, -1): lambda x: self.down(self.right(x)),
+            (-1, 1): lambda x: self.left(self.up(x)),
+            (-1, -1): lambda x: self.left(self.down(x)),
+        }
+        return {o: paths[o](c) for o in offsets}
+
+
+# ----------------------------------------------------------------------------------------------- charts
+
+
+@dataclasses.dataclass
+class ChartFrames:
+    """Where each face of one refinement level sits in its Ptex chart.
+
+    Face `f`'s frame at its corner 0 maps to chart coordinates `origin + 2^-depth R_rot (s, t)`.
+    `chart` is -1 for level-0 faces that are not quads (their charts start at level 1).
+    """
+
+    chart: np.ndarray  # (n_faces,) int64
+    origin: np.ndarray  # (n_faces, 2) float64
+    rot: np.ndarray  # (n_faces,) int64 in 0..3
+    depth: np.ndarray  # (n_faces,) int64
+
+    def cell(self) -> np.ndarray:
+        """`(n_faces, 2)` int64: the face's cell `(i, j)` in its chart's `2^depth x 2^depth` grid."""
+        h = 0.5 ** self.depth
+        centre = self.origin + h[:, None] * rotate(np.full((len(h), 2), 0.5), self.rot)
+        return np.floor(centre / h[:, None]).astype(np.int64)
+
+    def corner_coords(self) -> np.ndarray:
+        """`(n_faces, 4, 2)`: chart coordinates of each face's four corners."""
+        h = 0.5 ** self.depth
+        corners = rotate(CORNER_POS[None, :, :].astype(np.float64), self.rot[:, None])
+        return self.origin[:, None, :] + h[:, None, None] * corners
+
+
+def chart_frames(mesh: Mesh) -> ChartFrames:
+    """Frames of the base faces: quads are their own charts; other faces get chart -1."""
+    quad = mesh.face_sizes == 4
+    chart = np.where(quad, mesh.ptex_offsets[:-1], -1)
+    n = mesh.n_faces
+    return ChartFrames(chart, np.zeros((n, 2)), np.zeros(n, np.int64), np.zeros(n, np.int64))
+
+
+def child_frames(mesh: Mesh, frames: ChartFrames) -> ChartFrames:
+    """Frames of the child quads of `mesh` (child quad `c` belongs to parent corner `c`)."""
+    f = mesh.corner_face
+    k = mesh.corner_local
+    quad_parent = mesh.face_sizes[f] == 4
+    parent_h = 0.5 ** frames.depth[f]
+    offset = rotate(CORNER_POS[np.minimum(k, 3)].astype(np.float64), frames.rot[f])
+    origin = frames.origin[f] + parent_h[:, None] * offset
+    chart = np.where(quad_parent, frames.chart[f], mesh.ptex_offsets[f] + k)
+    origin = np.where(quad_parent[:, None], origin, 0.0)
+    rot = np.where(quad_parent, (frames.rot[f] + k) % 4, 0)
+    depth = np.where(quad_parent, frames.depth[f] + 1, 0)
+    return ChartFrames(chart, origin, rot, depth)
+
+
+# ----------------------------------------------------------------------------------------- vertex kinds
+
+
+def vertex_kinds(mesh: Mesh) -> tuple[np.ndarray, np.ndarray]:
+    """Classifies vertices for patch building.
+
+    **Returns:** `(kind, ring_quads)`: `kind (n_vertices,)` is `REGULAR` (interior with 4 faces, smooth
+    boundary with 2 faces, or a corner with 1 face under `boundary="edge_and_corner"`), `EXTRAORDINARY`
+    (interior with 3 or more faces other than 4, or a smooth boundary vertex with another number of faces)
+    or `INVALID` (isolated, or interior with 2 faces); `ring_quads (n_vertices,)` whether every face around
+    the vertex is a quad.
+    """
+    n = mesh.vertex_n_faces
+    boundary = mesh.is_boundary_vertex
+    corner_mode = mesh.boundary == "edge_and_corner"
+    regular = np.where(boundary, (n == 2) | (corner_mode & (n == 1)), n == 4)
+    invalid = (n == 0) | (~boundary & (n <= 2))
+    kind = np.where(invalid, INVALID, np.where(regular, REGULAR, EXTRAORDINARY))
+    non_quad = mesh.face_sizes[mesh.corner_face] != 4
+    ring_quads = np.bincount(mesh.face_verts[non_quad], minlength=mesh.n_vertices) == 0
+    return kind, ring_quads
+
+
+# ------------------------------------------------------------------------------------- regular patches
+
+_GRID_FACES = [(0, 0), (1, 0), (-1, 0), (0, 1), (0, -1), (1, 1), (1, -1), (-1, 1), (-1, -1)]
+
+
+def regular_grid(walker: Walker, frames: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The 4x4 B-spline control grid of quads at `frames (p,)`.
+
+    **Returns:** `(grid, sides, ok)`: `grid (p, 16)` vertex ids (-1 where a boundary leaves a slot empty),
+    `sides (p, 4)` bool whether the quad on the left, right, bottom, top exists, and `ok (p,)` whether the
+    grid is consistent (every slot seen from two quads agrees, empty slots are exactly the rows and columns
+    beyond missing sides, and the vertices are distinct).
+    """
+    p = len(frames)
+    neighbour = walker.neighbour_frames(frames, _GRID_FACES)
+    grid = np.full((p, 16), -1, dtype=np.int64)
+    ok = np.ones(p, dtype=bool)
+    for (da, db), fr in neighbour.items():
+        verts = walker.quad_verts(fr)
+        present = (fr >= 0) & (walker.face_size(fr) == 4)
+        ok &= (fr < 0) | present
+        for q, (ca, cb) in enumerate(CORNER_POS):
+            slot = 4 * (da + ca + 1) + (db + cb + 1)
+            v = np.where(present, verts[:, q], -1)
+            seen = grid[:, slot]
+            ok &= (seen < 0) | (v < 0) | (seen == v)
+            grid[:, slot] = np.where(seen >= 0, seen, v)
+    sides = np.stack([neighbour[o] >= 0 for o in [(-1, 0), (1, 0), (0, -1), (0, 1)]], axis=1)
+    a = np.repeat(np.arange(-1, 3), 4)
+    b = np.tile(np.arange(-1, 3), 4)
+    expected_missing = (
+        ((a == -1)[None] & ~sides[:, [0]])
+        | ((a == 2)[None] & ~sides[:, [1]])
+        | ((b == -1)[None] & ~sides[:, [2]])
+        | ((b == 2)[None] & ~sides[:, [3]])
+    )
+    ok &= ((grid < 0) == expected_missing).all(axis=1)
+    ok &= _distinct(grid)
+    return grid, sides, ok
+
+
+def _distinct(ids: np.ndarray) -> np.ndarray:
+    """`(p,)`: whether the non-negative entries of each row of `ids (p, k)` are distinct."""
+    if ids.shape[1] < 2:
+        return np.ones(len(ids), dtype=bool)
+    s = np.sort(ids, axis=1)
+    return ~((np.diff(s, axis=1) == 0) & (s[:, 1:] >= 0)).any(axis=1)
+
+
+def _extrapolation_1d(low_missing: bool, high_missing: bool) -> np.ndarray:
+    """`(4, 4)`: B-spline control points `-1..2` from themselves, phantoms `2 P0 - P1` / `2 P1 - P0`."""
+    e = np.eye(4)
+    if low_missing:
+        e[0] = [0, 2, -1, 0]
+    if high_missing:
+        e[3] = [0, -1, 2, 0]
+    return e
+
+
+def phantom_matrix(sides: tuple[bool, bool, bool, bool]) -> np.ndarray:
+    """`(16, 16)`: the control grid from its present slots, phantom points where sides are missing.
+
+    Linear extrapolation `2 P0 - P1` across a smooth boundary reproduces Catmull-Clark's boundary rules
+    exactly (the boundary curve is the cubic B-spline of the boundary points, and corners with one face
+    under `"edge_and_corner"` interpolate), as in OpenSubdiv's regular boundary patches.
+    """
+    left, right, bottom, top = sides
+    return np.kron(_extrapolation_1d(not left, not right), _extrapolation_1d(not bottom, not top))
+
+
+# ------------------------------------------------------------------------------ extraordinary patches
+
+_EV_EXTRA_FACES = [(1, -1), (1, 0), (1, 1), (0, 1), (-1, 1)]
+
+
+def ev_slots(walker: Walker, frames: np.ndarray, ring_start: np.ndarray, n_faces: int) -> np.ndarray:
+    """Vertex slots of the neighbourhood of quads whose frame corner is an extraordinary vertex.
+
+    The slots list, for each of the `n_faces` faces around the frame's vertex (in `vertex_corners` order
+    from `ring_start`), the face's four vertices from that corner, then the four vertices of each of the
+    quads at offsets (1,-1), (1,0), (1,1), (0,1), (-1,1) (-1 where a boundary removes them). The union is
+    the patch's one-ring neighbourhood (Stam's 2N + 8 points in the interior case); which slots are the
+    same vertex is fixed by the local topology and read off a canonical mesh (see `_stam`).
+
+    **Returns:** `(p, 4 n_faces + 20)` int64.
+    """
+    mesh = walker.mesh
+    v = mesh.face_verts[frames]
+    off = mesh.vertex_corner_offsets[v]
+    ring = mesh.vertex_corners[off[:, None] + (ring_start[:, None] + np.arange(n_faces)[None]) % n_faces]
+    fan = walker.quad_verts(ring).reshape(len(frames), 4 * n_faces)
+    extra = walker.neighbour_frames(frames, _EV_EXTRA_FACES)
+    parts = [fan]
+    for o in _EV_EXTRA_FACES:
+        fr = extra[o]
+        ok = (fr >= 0) & (walker.face_size(fr) == 4)
+        parts.append(np.where(ok[:, None], walker.quad_verts(fr), -1))
+    return np.concatenate(parts, axis=1)
+
+
+def corner_rank(mesh: Mesh, corners: np.ndarray) -> np.ndarray:
+    """Position of each corner in its vertex's `vertex_corners` ring."""
+    pos = np.empty(mesh.n_corners, dtype=np.int64)
+    pos[mesh.vertex_corners] = np.arange(mesh.n_corners)
+    return pos[corners] - mesh.vertex_corner_offsets[mesh.face_verts[corners]]
