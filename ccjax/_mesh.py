@@ -391,15 +391,19 @@ class Mesh:
         return bool(self.edge_sharpness.any() or self.vertex_sharpness.any() or self.holes.any())
 
     def without_holes(self) -> "Mesh":
-        """The faces that are not holes, as a mesh over the same vertices (for export and display).
+        """The faces that produce surface, as a mesh over the same vertices (for export and display).
 
-        Vertex indices are unchanged (vertices only hole faces used become unused) and the result has no
-        holes; creases on the surviving edges and corner sharpness are kept. Removing faces can leave
+        Drops the hole faces and, with `boundary="none"`, the faces OpenSubdiv drops at the boundary (refined
+        meshes carry both in `holes`). Vertex indices are unchanged (vertices only dropped faces used become
+        unused); creases on the surviving edges and corner sharpness are kept. Removing faces can leave
         vertices where two fans meet, so the result is not validated: refine the mesh with its holes.
         """
-        if not self.holes.any():
+        from ._refine import effective_holes
+
+        holes = effective_holes(self)
+        if not holes.any():
             return self
-        keep = ~self.holes
+        keep = ~holes
         corners = np.repeat(keep, self.face_sizes)
         mesh = Mesh._trusted(
             self.face_verts[corners],

@@ -30,6 +30,10 @@ The child carries the refined tags: edge sharpness in the child's `edges` order 
 the decayed sharpness, edges inside parent faces 0), vertex sharpness decayed (0 on face and edge points),
 and the hole mask, so refining repeatedly follows semi-sharp creases across levels. Meshes without creases,
 corners or smooth triangles take a fast path that derives every rule from the topology alone.
+
+Speed: the stencil matrix is written straight into its CSR arrays (no sparse products or COO sorting), and
+the child is a `RefinedMesh` whose edge, twin and vertex tables derive from the parent's on first use,
+without sorting; so the last level of a hierarchy never pays for tables nobody reads.
 """
 
 import functools
@@ -37,7 +41,7 @@ import functools
 import numpy as np
 import scipy.sparse as sp
 
-from ._mesh import Mesh, expand_ranges
+from ._mesh import Mesh, _readonly
 from ._rules import (
     INFINITE_SHARPNESS,
     Rule,
@@ -48,7 +52,7 @@ from ._rules import (
     vertex_rules,
 )
 
-__all__ = ["refine", "child_faces", "effective_holes", "RefinedMesh"]
+__all__ = ["RefinedMesh", "child_faces", "effective_holes", "refine", "vertex_rules_of"]
 
 SMOOTH_TRIANGLE_FACE_WEIGHT = 0.47  # OpenSubdiv's CATMARK_SMOOTH_TRI_EDGE_WEIGHT (from Hbr)
 
@@ -67,6 +71,17 @@ def refine(mesh: Mesh) -> tuple[Mesh, sp.csr_array]:
         edge_masks, vertex_masks = _topological_edge_masks(mesh), _topological_vertex_masks(mesh)
     stencils = _assemble(mesh, edge_masks, vertex_masks)
     return child_mesh(mesh, creases), stencils
+
+
+def vertex_rules_of(mesh: Mesh) -> np.ndarray:
+    """`(V,)` uint8: the `Rule` OpenSubdiv applies to each vertex of `mesh` (its sharpness and sharp incident
+    edges, with boundary edges infinitely sharp and `"edge_and_corner"` corners sharpened). Isolated
+    vertices are `CORNER` (they are copied)."""
+    creases = _Creases(mesh)
+    vertex, _, edge = incidences(mesh.edges)
+    count = np.bincount(vertex, weights=creases.edge[edge] > 0, minlength=mesh.n_vertices)
+    rules = vertex_rules(creases.vertex, count)
+    return np.where(mesh.vertex_n_faces == 0, np.uint8(Rule.CORNER), rules)
 
 
 def _has_crease_rules(mesh: Mesh) -> bool:
@@ -164,9 +179,10 @@ class _Creases:
         crease_child = np.where(child_rule == Rule.CREASE, child_weight, 0.0)
         corner = np.where(parent_rule == Rule.CORNER, parent_weight, 0.0)
         corner += np.where(child_rule == Rule.CORNER, child_weight, 0.0)
-        self_weight = 0.75 * (crease_parent + crease_child) + corner + isolated
+        self_weight = np.where(isolated, 1.0, 0.75 * (crease_parent + crease_child) + corner)  # copied
         incidence_weight = 0.125 * (
-            np.where(parent_sharp > 0, crease_parent[vertex], 0.0) + np.where(child_sharp > 0, crease_child[vertex], 0.0)
+            np.where(parent_sharp > 0, crease_parent[vertex], 0.0)
+            + np.where(child_sharp > 0, crease_child[vertex], 0.0)
         )
         keep = np.flatnonzero(incidence_weight)
         return smooth, self_weight, (vertex[keep], other[keep], incidence_weight[keep])
@@ -182,8 +198,9 @@ class _Creases:
 
 
 def _face_corner_slots(mesh: Mesh, first: int, skip_last: int):
-    """Yields `(slot, source, target)`: for corners `source` (`None`: all corners), the corner `target`
-    lying `first + slot` steps further in the face, for every slot up to `k - 1 - skip_last` steps."""
+    """Yields `(slot, source, target)` for `slot = 0, 1, ...`: the corners `source` (`None`: all corners)
+    whose face has a corner `first + slot` steps further that is not among its last `skip_last`, and that
+    corner `target`; so each corner gets the corners `first .. k - 1 - skip_last` steps after it."""
     if (mesh.face_sizes == 4).all():
         steps = {2: mesh.corner_next[mesh.corner_next], 3: mesh.corner_prev}
         for slot, step in enumerate(range(first, 4 - skip_last)):
@@ -202,8 +219,8 @@ def corners_by_vertex(mesh: Mesh) -> np.ndarray:
     Refined meshes derive it from their parent; otherwise a stable sort of `face_verts`.
     """
     cached = getattr(mesh, "_corners_by_vertex", None)
-    if cached is None:
-        cached = np.argsort(mesh.face_verts, kind="stable")
+    if cached is None:  # cached like the mesh's own derived tables (the topology never changes)
+        cached = _readonly(np.argsort(mesh.face_verts, kind="stable"))
         mesh.__dict__["_corners_by_vertex"] = cached
     return cached
 
@@ -391,8 +408,18 @@ class _ParentTables:
     """The parent arrays a refined mesh derives its own tables from (references, not copies)."""
 
     NAMES = (
-        "edges", "corner_edge", "corner_prev", "corner_next", "corner_twin", "corner_face", "face_offsets",
-        "face_sizes", "edge_n_faces", "vertex_valence", "vertex_n_faces", "is_boundary_vertex",
+        "edges",
+        "corner_edge",
+        "corner_prev",
+        "corner_next",
+        "corner_twin",
+        "corner_face",
+        "face_offsets",
+        "face_sizes",
+        "edge_n_faces",
+        "vertex_valence",
+        "vertex_n_faces",
+        "is_boundary_vertex",
     )
 
     def __init__(self, mesh: Mesh):
@@ -400,19 +427,22 @@ class _ParentTables:
             setattr(self, name, getattr(mesh, name))
         self.corners_by_vertex = corners_by_vertex(mesh)
         self.n_vertices, self.n_faces, self.n_edges, self.n_corners = (
-            mesh.n_vertices, mesh.n_faces, mesh.n_edges, mesh.n_corners
+            mesh.n_vertices,
+            mesh.n_faces,
+            mesh.n_edges,
+            mesh.n_corners,
         )
 
 
-def _readonly(array: np.ndarray) -> np.ndarray:
-    array = np.ascontiguousarray(array)
-    array.setflags(write=False)
-    return array
-
-
 _LAZY_TABLES = (
-    "_child_edge_ids", "_edge_keys_and_corner_edge", "edge_n_faces", "corner_twin", "vertex_valence",
-    "vertex_n_faces", "is_boundary_vertex", "_corners_by_vertex",
+    "_child_edge_ids",
+    "_edge_keys_and_corner_edge",
+    "edge_n_faces",
+    "corner_twin",
+    "vertex_valence",
+    "vertex_n_faces",
+    "is_boundary_vertex",
+    "_corners_by_vertex",
 )
 
 

@@ -23,11 +23,11 @@ import numpy as np
 __all__ = [
     "INFINITE_SHARPNESS",
     "Rule",
-    "decrement_sharpness",
-    "vertex_rules",
     "child_edge_sharpness",
+    "decrement_sharpness",
     "fractional_weights",
     "incidences",
+    "vertex_rules",
 ]
 
 INFINITE_SHARPNESS = 10.0

@@ -20,11 +20,12 @@ def triangulate(mesh: Mesh) -> np.ndarray:
 def to_trimesh(mesh: Mesh, positions):
     """A `trimesh.Trimesh` of `mesh` with `positions (n_vertices, 3)`; polygons become triangle fans.
 
-    Vertices keep their indices (no merging or reordering).
+    Vertices keep their indices (no merging or reordering); faces tagged as holes are left out.
     """
     import trimesh
 
-    return trimesh.Trimesh(vertices=np.asarray(positions, dtype=np.float64), faces=triangulate(mesh), process=False)
+    visible = mesh.without_holes()
+    return trimesh.Trimesh(vertices=np.asarray(positions, dtype=np.float64), faces=triangulate(visible), process=False)
 
 
 def from_trimesh(tm, **tags) -> tuple[Mesh, np.ndarray]:

@@ -12,10 +12,11 @@ import warnings
 
 import numpy as np
 import pytest
+from helpers import DATA, FIXTURES, diagonal, grid, point_set_distance, shape, subset_distance, torus
 
 import ccjax
 from ccjax import Mesh, TopologyError, TopologyErrorCode
-from ccjax._refine import RefinedMesh, corners_by_vertex, effective_holes
+from ccjax._refine import RefinedMesh, corners_by_vertex, effective_holes, vertex_rules_of
 from ccjax._rules import (
     Rule,
     child_edge_sharpness,
@@ -24,7 +25,6 @@ from ccjax._rules import (
     incidences,
     vertex_rules,
 )
-from helpers import DATA, FIXTURES, diagonal, grid, point_set_distance, shape, subset_distance, torus
 
 TOLERANCE = 1e-5  # of the bounding-box diagonal
 INDEX = json.loads((FIXTURES / "index.json").read_text())["fixtures"]
@@ -53,9 +53,7 @@ def _has_tags(name: str) -> bool:
 
 LOADABLE = [name for name in ALL_SHAPES if _loads(name)]
 CREASED = [
-    f
-    for f in INDEX
-    if not f["limit"] and f["creases_applied"] and f["shape"] in LOADABLE and _has_tags(f["shape"])
+    f for f in INDEX if not f["limit"] and f["creases_applied"] and f["shape"] in LOADABLE and _has_tags(f["shape"])
 ]
 
 
@@ -102,7 +100,7 @@ def test_creased_shapes_match_opensubdiv(fixture):
 
 
 def _documented_shapes() -> dict[str, str]:
-    rows = re.findall(r"^\|\s*`?catmark_([a-z0-9_]+)`?\s*\|(.*)$", SHAPES_DOC.read_text(), flags=re.M)
+    rows = re.findall(r"^\|\s*`?catmark_([a-z0-9_]+)`?\s*\|(.*)$", SHAPES_DOC.read_text(), flags=re.MULTILINE)
     return {name: rest for name, rest in rows}
 
 
@@ -161,12 +159,23 @@ def test_refined_mesh_tables_equal_a_freshly_derived_mesh(name):
         mesh, _ = ccjax.refine(mesh)
         assert isinstance(mesh, RefinedMesh)
         fresh = Mesh(mesh.face_verts.reshape(-1, 4), mesh.n_vertices)  # validated from scratch
-        for table in ["edges", "corner_edge", "edge_n_faces", "corner_twin", "vertex_valence", "vertex_n_faces",
-                      "is_boundary_vertex", "is_boundary_edge", "vertex_corner_offsets"]:
+        for table in [
+            "edges",
+            "corner_edge",
+            "edge_n_faces",
+            "corner_twin",
+            "vertex_valence",
+            "vertex_n_faces",
+            "is_boundary_vertex",
+            "is_boundary_edge",
+            "vertex_corner_offsets",
+        ]:
             np.testing.assert_array_equal(getattr(mesh, table), getattr(fresh, table), err_msg=table)
         grouped = corners_by_vertex(mesh)
         np.testing.assert_array_equal(np.sort(grouped), np.arange(mesh.n_corners))
-        np.testing.assert_array_equal(mesh.face_verts[grouped], np.repeat(np.arange(mesh.n_vertices), mesh.vertex_n_faces))
+        np.testing.assert_array_equal(
+            mesh.face_verts[grouped], np.repeat(np.arange(mesh.n_vertices), mesh.vertex_n_faces)
+        )
 
 
 def test_child_sharpness_is_in_child_edge_order_and_decays_uniformly():
@@ -317,6 +326,36 @@ def test_valence_two_vertex_with_two_creased_edges_uses_the_crease_rule():
     np.testing.assert_allclose((stencils @ positions)[8], (positions[2] + 6 * positions[8] + positions[3]) / 8)
 
 
+def test_vertex_rules_of_a_grid_by_hand():
+    faces, _ = grid(3, 3)  # vertex (i, j) = 4 i + j
+    line = [(4, 5), (5, 6), (6, 7)]  # row i = 1 from the left boundary to the right one
+    mesh = Mesh(faces, edge_sharpness=(line, 2.0), vertex_sharpness={10: 0.5})
+    rules = vertex_rules_of(mesh)
+    assert rules[0] == Rule.CREASE and rules[1] == Rule.CREASE  # edge_only: boundary corners and sides
+    assert rules[5] == Rule.CREASE and rules[6] == Rule.CREASE  # on the crease line
+    assert rules[4] == Rule.CORNER  # two boundary edges and the crease
+    assert rules[9] == Rule.SMOOTH and rules[10] == Rule.CORNER
+    assert vertex_rules_of(mesh.with_tags(boundary="edge_and_corner"))[0] == Rule.CORNER
+
+
+def test_isolated_vertices_are_copied_on_the_creased_path():
+    cube, positions = _load("cube_creases1")
+    mesh = Mesh(
+        cube.faces_list(),
+        cube.n_vertices + 1,
+        edge_sharpness=cube.edge_sharpness,
+        vertex_sharpness={cube.n_vertices: 3.0},
+    )
+    points = np.vstack([positions, [[5.0, 6.0, 7.0]]])
+    _, stencils = ccjax.refine(mesh)
+    np.testing.assert_array_equal((stencils @ points)[cube.n_vertices], [5.0, 6.0, 7.0])
+    assert vertex_rules_of(mesh)[cube.n_vertices] == Rule.CORNER
+    np.testing.assert_allclose(
+        (stencils @ points)[: cube.n_vertices], (ccjax.refine(cube)[1] @ positions)[: cube.n_vertices]
+    )
+    np.testing.assert_allclose(stencils.sum(axis=1), 1.0, atol=1e-12)
+
+
 # --------------------------------------------------------------------------------------------- Chaikin
 
 
@@ -358,7 +397,7 @@ def test_chaikin_vertex_transition_by_hand():
 
 
 def test_chaikin_equals_uniform_when_sharpness_is_constant_along_each_crease():
-    mesh, positions, _ = _ring_torus(sharpness=2.5)
+    mesh, _, _ = _ring_torus(sharpness=2.5)
     a, b = mesh, mesh.with_tags(crease_method="chaikin")
     for _ in range(3):
         (a, sa), (b, sb) = ccjax.refine(a), ccjax.refine(b)
@@ -373,13 +412,153 @@ def test_chaikin_dart_child_keeps_openSubdiv_unclamped_blend():
     positions[:, 2] = np.random.default_rng(5).normal(size=len(positions))
     mesh = Mesh(faces, edge_sharpness={(11, 12): 1.2, (12, 13): 0.1}, crease_method="chaikin")
     child, stencils = ccjax.refine(mesh)
-    halves = child.edge_sharpness[child.edge_index([(11, _edge_point_index(mesh, 11, 12)),
-                                                     (12, _edge_point_index(mesh, 11, 12))])]
+    halves = child.edge_sharpness[
+        child.edge_index([(11, _edge_point_index(mesh, 11, 12)), (12, _edge_point_index(mesh, 11, 12))])
+    ]
     np.testing.assert_allclose(halves, [0.2, 0.0])  # at 11: 1.2 - 1; at 12: 0.9 + 0.025 - 1 < 0
     s = 1.2
     expected = s * (positions[11] + positions[12]) / 2 + (1 - s) * _smooth_edge_point(mesh, positions, 11, 12)
     np.testing.assert_allclose((stencils @ positions)[_edge_point_index(mesh, 11, 12)], expected, atol=1e-12)
     np.testing.assert_allclose(stencils.sum(axis=1), 1.0, atol=1e-12)
+
+
+# --------------------------------------------------- against a loop-by-loop reading of OpenSubdiv's Sdc
+
+
+def _reference_refinement(mesh: Mesh):
+    """Dense stencils and child half-edge sharpness, one element at a time as `Sdc`/`Vtr` describe them.
+
+    **Returns:** `(stencils (V + F + E, V), child_sharpness {(v, e): s})`.
+    """
+    n_v, n_f, n_e = mesh.n_vertices, mesh.n_faces, mesh.n_edges
+    faces = mesh.faces_list()
+    edges = [tuple(e) for e in mesh.edges.tolist()]
+    edge_faces = {
+        e: [f for f, verts in enumerate(faces) if set(e) <= set(verts) and _adjacent(verts, e)] for e in edges
+    }
+    vertex_edges = {v: [i for i, e in enumerate(edges) if v in e] for v in range(n_v)}
+    vertex_faces = {v: [f for f, verts in enumerate(faces) if v in verts] for v in range(n_v)}
+    sharp = [10.0 if len(edge_faces[e]) == 1 else float(mesh.edge_sharpness[i]) for i, e in enumerate(edges)]
+    corner = [float(mesh.vertex_sharpness[v]) for v in range(n_v)]
+    if mesh.boundary == "edge_and_corner":
+        for v in range(n_v):
+            if len(vertex_faces[v]) == 1 and len(vertex_edges[v]) == 2:
+                corner[v] = 10.0
+
+    def decrement(x):
+        return 10.0 if x >= 10 else (x - 1.0 if x > 1 else 0.0)
+
+    def child_sharpness(i, v):  # Sdc::Crease::SubdivideEdgeSharpnessAtVertex
+        x = sharp[i]
+        if mesh.crease_method == "uniform" or x <= 0 or x >= 10:
+            return decrement(x)
+        semi = [sharp[j] for j in vertex_edges[v] if 0 < sharp[j] < 10]
+        if len(semi) > 1:
+            x = 0.75 * x + 0.25 * (sum(semi) - x) / (len(semi) - 1)
+        return max(x - 1.0, 0.0)
+
+    def rule(vertex_sharpness, n_sharp):
+        if vertex_sharpness > 0 or n_sharp > 2:
+            return "corner"
+        return ["smooth", "dart", "crease"][n_sharp]
+
+    centroid = [np.bincount(verts, minlength=n_v) / len(verts) for verts in faces]
+    stencils = np.zeros((n_v + n_f + n_e, n_v))
+    for f in range(n_f):
+        stencils[n_v + f] = centroid[f]
+    for i, (a, b) in enumerate(edges):
+        midpoint = np.zeros(n_v)
+        midpoint[[a, b]] = 0.5
+        fs = edge_faces[(a, b)]
+        if mesh.triangle_rule == "smooth" and len(fs) == 2 and any(len(faces[f]) == 3 for f in fs):
+            fw = sum(0.47 if len(faces[f]) == 3 else 0.25 for f in fs) / 2
+            vw = (1 - 2 * fw) / 2
+        else:
+            fw, vw = 0.25, 0.25
+        smooth = 2 * vw * midpoint + fw * sum(centroid[f] for f in fs) if len(fs) == 2 else midpoint
+        if sharp[i] <= 0:
+            row = smooth
+        elif child_sharpness(i, a) > 0 and child_sharpness(i, b) > 0:
+            row = midpoint
+        else:
+            row = sharp[i] * midpoint + (1 - sharp[i]) * smooth
+        stencils[n_v + n_f + i] = row
+    for v in range(n_v):
+        own = np.zeros(n_v)
+        own[v] = 1.0
+        if not vertex_faces[v]:
+            stencils[v] = own
+            continue
+        ring = vertex_edges[v]
+        others = [edges[j][0] if edges[j][1] == v else edges[j][1] for j in ring]
+        face_sum = sum(centroid[f] for f in vertex_faces[v])
+
+        def mask(kind, sharpness, v=v, ring=ring, others=others, face_sum=face_sum):
+            return _reference_vertex_mask(kind, v, ring, others, sharpness, face_sum, n_v)
+
+        parent = {j: sharp[j] for j in ring}
+        child = {j: child_sharpness(j, v) for j in ring}
+        p_rule = rule(corner[v], sum(parent[j] > 0 for j in ring))
+        c_rule = rule(decrement(corner[v]), sum(child[j] > 0 for j in ring))
+        if p_rule in ("smooth", "dart") or p_rule == c_rule:
+            stencils[v] = mask(p_rule, parent)
+            continue
+        decayed = [corner[v]] if corner[v] > 0 and decrement(corner[v]) <= 0 else []
+        decayed += [parent[j] for j in ring if parent[j] > 0 and child[j] <= 0]
+        weight = min(sum(decayed) / len(decayed), 1.0)
+        stencils[v] = weight * mask(p_rule, parent) + (1 - weight) * mask(c_rule, child)
+    halves = {(v, i): child_sharpness(i, v) for i, e in enumerate(edges) for v in e}
+    return stencils, halves
+
+
+def _reference_vertex_mask(kind, v, ring, others, sharpness, face_sum, n_v):
+    """A vertex-vertex mask as a dense row: smooth/dart, crease along the sharp edges, or corner."""
+    own = np.zeros(n_v)
+    own[v] = 1.0
+    n = len(ring)
+    if kind in ("smooth", "dart"):
+        out = (n - 2) / n * own + face_sum / n**2
+        for u in others:
+            out[u] += 1 / n**2
+        return out
+    if kind == "crease":
+        out = 0.75 * own
+        for j, u in zip(ring, others):
+            if sharpness[j] > 0:
+                out[u] += 0.125
+        return out
+    return own
+
+
+def _adjacent(verts, edge):
+    k = len(verts)
+    return any({verts[j], verts[(j + 1) % k]} == set(edge) for j in range(k))
+
+
+@pytest.mark.parametrize("seed", range(6))
+@pytest.mark.parametrize("name", ["nonquads", "gregory_test2", "pyramid", "tent", "torus", "xord_boundary"])
+def test_random_tags_match_a_loop_by_loop_reference(name, seed):
+    rng = np.random.default_rng(seed)
+    mesh, _ = _load(name)
+    levels = [0.3, 0.5, 1.0, 1.2, 1.5, 2.0, 2.7, 4.0, 10.0]
+    edge_sharpness = np.where(rng.random(mesh.n_edges) < 0.35, rng.choice(levels, mesh.n_edges), 0.0)
+    vertex_sharpness = np.where(rng.random(mesh.n_vertices) < 0.15, rng.choice(levels, mesh.n_vertices), 0.0)
+    mesh = mesh.with_tags(
+        edge_sharpness=edge_sharpness,
+        vertex_sharpness=vertex_sharpness,
+        boundary=["edge_only", "edge_and_corner", "none"][seed % 3],
+        crease_method=["uniform", "chaikin"][seed % 2],
+        triangle_rule=["catmark", "smooth"][(seed // 2) % 2],
+    )
+    for _ in range(2):
+        expected, halves = _reference_refinement(mesh)
+        child, stencils = ccjax.refine(mesh)
+        np.testing.assert_allclose(stencils.toarray(), expected, atol=1e-12)
+        base = mesh.n_vertices + mesh.n_faces
+        for (v, e), s in halves.items():
+            if not mesh.is_boundary_edge[e]:
+                assert child.edge_sharpness[child.edge_index([(v, base + e)])[0]] == pytest.approx(s)
+        mesh = child
 
 
 # ----------------------------------------------------------------------------------------------- rules
@@ -432,8 +611,9 @@ def test_smooth_triangle_edge_weights_by_hand():
         expected = expected + face_weight * sum(positions[f].mean(axis=0) for f in adjacent)
         np.testing.assert_allclose(points[mesh.n_vertices + mesh.n_faces + e], expected, atol=1e-12)
     # vertex and face points are unchanged, and so is everything after the first level (all quads)
-    np.testing.assert_allclose(stencils[: mesh.n_vertices + mesh.n_faces].toarray(),
-                               catmark[: mesh.n_vertices + mesh.n_faces].toarray())
+    np.testing.assert_allclose(
+        stencils[: mesh.n_vertices + mesh.n_faces].toarray(), catmark[: mesh.n_vertices + mesh.n_faces].toarray()
+    )
     assert child.triangle_rule == "smooth"
     catmark_child, _ = ccjax.refine(mesh)
     assert (ccjax.refine(child)[1] != ccjax.refine(catmark_child)[1]).nnz == 0
@@ -458,7 +638,7 @@ def test_smoothtris1_differs_from_smoothtris0_only_in_edge_points():
 
 @pytest.mark.parametrize("name", ["hole_test1", "hole_test2", "hole_test3", "hole_test4"])
 def test_holes_keep_every_stencil_and_tag_their_children(name):
-    mesh, positions = _load(name)
+    mesh, _ = _load(name)
     assert mesh.holes.any()
     solid = mesh.with_tags(holes=None)
     op = ccjax.subdivision_operator(mesh, levels=2)
@@ -499,7 +679,7 @@ def test_without_holes_keeps_creases_on_surviving_edges():
 
 def test_boundary_none_drops_faces_at_soft_boundary_vertices_by_hand():
     """catmark_edgenone: four 3x3 patches whose boundary has 0, 1, 2 and 3 sides tagged infinitely sharp."""
-    mesh, positions = _load("edgenone")
+    mesh, _ = _load("edgenone")
     assert mesh.boundary == "none"
     kept = {4, 10, 13, 19, 20, 22, 23, 27, 28, 29, 30, 31, 32}
     np.testing.assert_array_equal(np.flatnonzero(~effective_holes(mesh)), sorted(kept))
@@ -516,6 +696,7 @@ def test_boundary_none_on_an_untagged_grid_keeps_only_interior_faces():
     faces, _ = grid(3, 3)
     mesh = Mesh(faces, boundary="none")
     np.testing.assert_array_equal(np.flatnonzero(~effective_holes(mesh)), [4])
+    assert mesh.without_holes().n_faces == 1 and not mesh.holes.any()
     op = ccjax.subdivision_operator(mesh, levels=2)
     assert op.mesh.without_holes().n_faces == 16
     closed = Mesh(torus(4, 4)[0], boundary="none")

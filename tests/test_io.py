@@ -119,3 +119,11 @@ def test_bundled_spot_cage():
     assert np.isfinite(positions).all()
     with pytest.raises(ValueError, match="unknown bundled cage"):
         ccjax.bundled_cage("cow")
+
+
+def test_to_trimesh_leaves_out_holes():
+    mesh, positions = ccjax.load_obj(DATA / "catmark_hole_test1.obj")
+    n_holes = int(mesh.holes.sum())
+    assert n_holes > 0
+    tm = ccjax.to_trimesh(mesh, positions)
+    assert len(tm.faces) == 2 * (mesh.n_faces - n_holes)

@@ -519,28 +519,29 @@ class LimitEvaluator(eqx.Module):
         t_local = t * sub_scale - t_shift
 
         grid = self.patch_base[patch] + sub
+        f = sub_scale * scale
+        # Materialise the per-point scalars: the fused contraction below would otherwise redo the lookups
+        # for every output element.
+        s_local, t_local, grid, f, rot = jax.lax.optimization_barrier((s_local, t_local, grid, f, rot))
         # 16 gathers from 16 tables (one per control point): fastest on CPU, and their transposes are
         # plain scatter-adds (slicing one gathered (n, 16, d) block transposes into 16 full-size pads).
         control = [table[:, k, :][grid] for k in range(16)]
         ws = bspline_weights(s_local, order)
         wt = bspline_weights(t_local, order)
-
-        def combine(x, y):
-            rows = [sum(y[b][:, None] * control[4 * a + b] for b in range(4)) for a in range(4)]
-            return sum(x[a][:, None] * rows[a] for a in range(4))
-
-        position = combine(ws[0], wt[0])
+        channels = [(0, 0), (1, 0), (0, 1), (2, 0), (1, 1), (0, 2)][: (1, 3, 6)[order]]
+        out = [sum((ws[i][k // 4] * wt[j][k % 4])[:, None] * control[k] for k in range(16)) for i, j in channels]
+        position = out[0]
         if order == 0:
             return (position,)
         # d(s_local, t_local)/d(u, v) = sub_scale * scale * R.
-        f = (sub_scale * scale)[:, None]
+        f = f[:, None]
         dsu, dsv, dtu, dtv = rot[:, 1:2] * f, rot[:, 2:3] * f, rot[:, 4:5] * f, rot[:, 5:6] * f
-        ps, pt = combine(ws[1], wt[0]), combine(ws[0], wt[1])
+        ps, pt = out[1], out[2]
         du = ps * dsu + pt * dtu
         dv = ps * dsv + pt * dtv
         if order == 1:
             return position, du, dv
-        pss, pst, ptt = combine(ws[2], wt[0]), combine(ws[1], wt[1]), combine(ws[0], wt[2])
+        pss, pst, ptt = out[3], out[4], out[5]
         duu = pss * dsu * dsu + 2.0 * pst * dsu * dtu + ptt * dtu * dtu
         duv = pss * dsu * dsv + pst * (dsu * dtv + dsv * dtu) + ptt * dtu * dtv
         dvv = pss * dsv * dsv + 2.0 * pst * dsv * dtv + ptt * dtv * dtv
