@@ -21,7 +21,7 @@ import scipy.sparse as sp
 from jax.extend.core import Primitive
 from jax.interpreters import ad, batching, mlir
 
-__all__ = ["TableLayout", "bucket_rows", "stencil_apply", "stencil_apply_p"]
+__all__ = ["TableLayout", "ChainLayout", "bucket_rows", "stencil_apply", "stencil_apply_p"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -55,19 +55,26 @@ def bucket_rows(
     bucket_of_row = np.searchsorted(widths, row_width)
     order = np.argsort(bucket_of_row, kind="stable")
     bounds = np.searchsorted(bucket_of_row[order], np.arange(len(widths) + 1))
-    indices = np.append(matrix.indices, 0).astype(np.int32)  # a trailing zero entry serves the padding
-    data = np.append(matrix.data, 0).astype(dtype)
+    indices, data = (matrix.indices, matrix.data) if matrix.nnz else (np.zeros(1, np.int32), np.zeros(1))
     cols, weights = [], []
     for b, width in enumerate(widths):
         rows = order[bounds[b] : bounds[b + 1]]
         start, row_nnz = matrix.indptr[rows], row_width[rows]
         bucket_cols = np.empty((int(width), len(rows)), dtype=np.int32)
         bucket_weights = np.empty((int(width), len(rows)), dtype=dtype)
-        exact = bool(np.all(row_nnz == width))
-        for k in range(int(width)):  # a loop over the few entries of a row, vectorised over rows
-            at = start + k if exact else np.where(k < row_nnz, start + k, matrix.nnz)
-            bucket_cols[k] = indices[at]
-            bucket_weights[k] = data[at]
+        k = np.arange(int(width))
+        for lo in range(0, len(rows), _CHUNK_ROWS):  # row chunks keep each gather inside the cache
+            hi = min(lo + _CHUNK_ROWS, len(rows))
+            at = start[lo:hi, None] + k
+            padding = k >= row_nnz[lo:hi, None]
+            if padding.any():
+                at[padding] = 0
+            chunk_cols, chunk_weights = indices[at], data[at]
+            if padding.any():
+                chunk_cols[padding] = 0
+                chunk_weights[padding] = 0
+            bucket_cols[:, lo:hi] = chunk_cols.T
+            bucket_weights[:, lo:hi] = chunk_weights.T
         cols.append(bucket_cols)
         weights.append(bucket_weights)
     has_perm = not np.array_equal(order, np.arange(n_out))
@@ -77,6 +84,9 @@ def bucket_rows(
         perm[order] = np.arange(n_out, dtype=np.int32)
         arrays = [perm] + arrays
     return TableLayout(n_out, tuple(int(w) for w in widths), has_perm), arrays
+
+
+_CHUNK_ROWS = 16384
 
 
 def _merged_widths(row_width: np.ndarray, min_bucket_rows: int) -> np.ndarray:
@@ -91,13 +101,36 @@ def _merged_widths(row_width: np.ndarray, min_bucket_rows: int) -> np.ndarray:
     return np.asarray(sorted(keep), dtype=np.int64)
 
 
+@dataclasses.dataclass(frozen=True)
+class ChainLayout:
+    """Static description of a product of tables applied in order (`tables[0]` first): `x -> T_k ... T_1 x`."""
+
+    tables: tuple[TableLayout, ...]
+
+    @property
+    def n_out(self) -> int:
+        return self.tables[-1].n_out
+
+    @property
+    def n_arrays(self) -> int:
+        return sum(table.n_arrays for table in self.tables)
+
+    def split(self, arrays) -> list[tuple]:
+        """The flat array list cut into one group per table."""
+        groups, start = [], 0
+        for table in self.tables:
+            groups.append(tuple(arrays[start : start + table.n_arrays]))
+            start += table.n_arrays
+        return groups
+
+
 # ------------------------------------------------------------------------------------------- the primitive
 
 stencil_apply_p = Primitive("ccjax_stencil_apply")
 
 
-def stencil_apply(x: jax.Array, arrays: tuple, layout: TableLayout, t_arrays: tuple, t_layout: TableLayout):
-    """`(layout.n_out, *rest)` = table @ `x (n_in, *rest)`; the transposed table serves reverse mode."""
+def stencil_apply(x: jax.Array, arrays: tuple, layout: ChainLayout, t_arrays: tuple, t_layout: ChainLayout):
+    """`(layout.n_out, *rest)` = tables @ `x (n_in, *rest)`; the transposed chain serves reverse mode."""
     return stencil_apply_p.bind(x, *arrays, *t_arrays, layout=layout, t_layout=t_layout)
 
 
@@ -125,8 +158,14 @@ def _apply_table(x, arrays, layout: TableLayout):
     return out.reshape((layout.n_out,) + x.shape[1:])
 
 
+def _apply_chain(x, arrays, chain: ChainLayout):
+    for group, table in zip(chain.split(arrays), chain.tables):
+        x = _apply_table(x, group, table)
+    return x
+
+
 def _impl(x, *arrays, layout, t_layout):
-    return _apply_table(x, arrays[: layout.n_arrays], layout)
+    return _apply_chain(x, arrays[: layout.n_arrays], layout)
 
 
 def _abstract_eval(x, *arrays, layout, t_layout):

@@ -13,7 +13,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from ._errors import InputError, list_some
-from ._kernels import TableLayout, _split, bucket_rows, stencil_apply
+from ._kernels import ChainLayout, _split, bucket_rows, stencil_apply
 from ._mesh import Mesh
 from ._refine import refine
 
@@ -34,25 +34,30 @@ class StencilOperator(eqx.Module):
 
     arrays: tuple[jax.Array, ...]
     t_arrays: tuple[jax.Array, ...]
-    layout: TableLayout = eqx.field(static=True)
-    t_layout: TableLayout = eqx.field(static=True)
+    layout: ChainLayout = eqx.field(static=True)
+    t_layout: ChainLayout = eqx.field(static=True)
     nnz: int = eqx.field(static=True)
+    t_nnz: int = eqx.field(static=True)
 
     @classmethod
     def from_scipy(cls, matrix, *, dtype=None, min_bucket_rows: int = 2048) -> "StencilOperator":
         """Builds the operator of a scipy sparse `(n_out, n_in)` matrix (duplicates summed)."""
+        matrix = _as_csr(matrix)
+        return cls.from_factors([matrix], [matrix.T], dtype=dtype, min_bucket_rows=min_bucket_rows)
+
+    @classmethod
+    def from_factors(
+        cls, forward: list, transpose: list, *, dtype=None, min_bucket_rows: int = 2048
+    ) -> "StencilOperator":
+        """An operator applying `forward[-1] @ ... @ forward[0]`, whose reverse mode applies the matrices
+        `transpose` in order (their product must be the transpose; e.g. per-level transposes of a composite).
+        """
         dtype = np.dtype(dtype or _default_dtype())
-        matrix = sp.csr_array(matrix, dtype=np.float64)
-        matrix.sum_duplicates()
-        layout, arrays = bucket_rows(matrix, min_bucket_rows=min_bucket_rows, dtype=dtype)
-        t_layout, t_arrays = bucket_rows(matrix.T.tocsr(), min_bucket_rows=min_bucket_rows, dtype=dtype)
-        return cls(
-            tuple(jnp.asarray(a) for a in arrays),
-            tuple(jnp.asarray(a) for a in t_arrays),
-            layout,
-            t_layout,
-            int(matrix.nnz),
-        )
+        forward, transpose = [_as_csr(m) for m in forward], [_as_csr(m) for m in transpose]
+        layouts, arrays = _bucket_chain(forward, dtype, min_bucket_rows)
+        t_layouts, t_arrays = _bucket_chain(transpose, dtype, min_bucket_rows)
+        nnz, t_nnz = sum(m.nnz for m in forward), sum(m.nnz for m in transpose)
+        return cls(arrays, t_arrays, layouts, t_layouts, nnz, t_nnz)
 
     @property
     def shape(self) -> tuple[int, int]:
@@ -61,7 +66,7 @@ class StencilOperator(eqx.Module):
     @property
     def T(self) -> "StencilOperator":
         """The transposed operator (the tables swap roles; nothing is recomputed)."""
-        return StencilOperator(self.t_arrays, self.arrays, self.t_layout, self.layout, self.nnz)
+        return StencilOperator(self.t_arrays, self.arrays, self.t_layout, self.layout, self.t_nnz, self.nnz)
 
     @property
     def dtype(self):
@@ -86,19 +91,46 @@ class StencilOperator(eqx.Module):
 
     def to_scipy(self) -> sp.csr_array:
         """The matrix as a scipy CSR array (float64), rebuilt from the device tables."""
-        perm, cols, weights = _split([np.asarray(a) for a in self.arrays], self.layout)
-        rows = np.arange(self.layout.n_out)
-        order = np.argsort(perm, kind="stable") if perm is not None else rows
-        row_parts = np.split(order, np.cumsum([c.shape[1] for c in cols])[:-1])
-        r = np.concatenate([np.broadcast_to(part, c.shape).ravel() for part, c in zip(row_parts, cols)])
-        c = np.concatenate([c.ravel() for c in cols])
-        w = np.concatenate([w.ravel() for w in weights]).astype(np.float64)
-        keep = w != 0
-        return sp.csr_array((w[keep], (r[keep], c[keep])), shape=self.shape)
+        groups = self.layout.split([np.asarray(a) for a in self.arrays])
+        product = None
+        for group, table in zip(groups, self.layout.tables):
+            factor = _table_to_scipy(group, table, product.shape[0] if product is not None else self.shape[1])
+            product = factor if product is None else factor @ product
+        return sp.csr_array(product)
 
     def as_dense(self) -> np.ndarray:
         """The matrix as a dense numpy array (for tests and small meshes only)."""
         return self.to_scipy().toarray()
+
+
+def _as_csr(matrix) -> sp.csr_array:
+    """A canonical float64 CSR array (duplicates summed), without copying one that already is."""
+    if not (isinstance(matrix, sp.csr_array) and matrix.dtype == np.float64):
+        matrix = sp.csr_array(matrix, dtype=np.float64)
+    if not matrix.has_canonical_format:
+        matrix.sum_duplicates()
+    return matrix
+
+
+def _bucket_chain(matrices: list[sp.csr_array], dtype, min_bucket_rows: int) -> tuple[ChainLayout, tuple]:
+    layouts, arrays = [], []
+    for matrix in matrices:
+        layout, table = bucket_rows(matrix, min_bucket_rows=min_bucket_rows, dtype=dtype)
+        layouts.append(layout)
+        arrays += [jnp.asarray(a) for a in table]
+    return ChainLayout(tuple(layouts)), tuple(arrays)
+
+
+def _table_to_scipy(arrays, table, n_in: int) -> sp.csr_array:
+    perm, cols, weights = _split(list(arrays), table)
+    rows = np.arange(table.n_out)
+    order = np.argsort(perm, kind="stable") if perm is not None else rows
+    row_parts = np.split(order, np.cumsum([c.shape[1] for c in cols])[:-1])
+    r = np.concatenate([np.broadcast_to(part, c.shape).ravel() for part, c in zip(row_parts, cols)])
+    c = np.concatenate([c.ravel() for c in cols])
+    w = np.concatenate([w.ravel() for w in weights]).astype(np.float64)
+    keep = w != 0
+    return sp.csr_array((w[keep], (r[keep], c[keep])), shape=(table.n_out, n_in))
 
 
 class _Hierarchy:
@@ -211,7 +243,11 @@ def subdivision_operator(mesh: Mesh, levels: int = 1, *, dtype=None) -> Subdivis
     """
     meshes, matrices = refinement_matrices(mesh, levels)
     composite = compose(matrices, mesh.n_vertices)
-    return SubdivisionOperator(StencilOperator.from_scipy(composite, dtype=dtype), _Hierarchy(meshes, matrices, dtype))
+    # Forward: the composite table (one gather pass, as OpenSubdiv's factorized stencils). Reverse: the
+    # per-level transposes, fewer weights in all than the composite's transpose and cheaper to build.
+    transposes = [m.T for m in reversed(matrices)] if matrices else [composite.T]
+    operator = StencilOperator.from_factors([composite], transposes, dtype=dtype)
+    return SubdivisionOperator(operator, _Hierarchy(meshes, matrices, dtype))
 
 
 def check_positions(mesh: Mesh, positions) -> np.ndarray:

@@ -51,6 +51,8 @@ def test_transpose_is_the_dense_transpose(spot):
     np.testing.assert_allclose(op.T.as_dense(), op.as_dense().T, atol=1e-7)
     assert op.T.shape == (188, 2930)
     assert op.T.T.shape == op.shape
+    # reverse mode chains the per-level transposes: fewer weights than the composite's transpose
+    assert len(op.T.layout.tables) == 2 and op.T.nnz < op.nnz
 
 
 def test_vjp_uses_the_transposed_table_and_no_scatter(spot):
@@ -163,7 +165,7 @@ def test_from_scipy_with_mixed_widths_and_empty_rows(x64):
     matrix = sp.random_array((300, 40), density=0.08, random_state=rng, format="csr")
     matrix = sp.vstack([matrix, sp.csr_array((5, 40))]).tocsr()  # 5 empty rows
     op = ccjax.StencilOperator.from_scipy(matrix, min_bucket_rows=16)
-    assert len(op.layout.widths) > 1
+    assert len(op.layout.tables[0].widths) > 1
     x = rng.normal(size=(40, 2))
     np.testing.assert_allclose(np.asarray(op(x)), matrix @ x, atol=1e-12)
     np.testing.assert_allclose(np.asarray(op.T(np.ones((305, 2)))), matrix.T @ np.ones((305, 2)), atol=1e-12)
