@@ -1,4 +1,4 @@
-"""The `ccjax` command line: `subdivide`, `info` (and more subcommands as they land)."""
+"""The `ccjax` command line: `subdivide`, `info`, `fit` (and more subcommands as they land)."""
 
 import argparse
 import os
@@ -79,6 +79,90 @@ def describe(mesh, positions, name: str = "mesh") -> str:
     return "\n".join(lines)
 
 
+def _load_fit_cage(spec: str, boundary: str | None, scan_points):
+    """The cage of `ccjax fit`: an OBJ file, a bundled cage name, or `sphere[:N]` (a quad sphere around the scan)."""
+    import ccjax
+
+    if not os.path.exists(spec) and (spec == "sphere" or spec.startswith("sphere:")):
+        n = spec.partition(":")[2] or "9"
+        if not n.isdigit() or int(n) < 1:
+            raise ValueError(f"cage {spec!r}: use sphere or sphere:N with N >= 1 (6 N^2 quads)")
+        return ccjax.enclosing_sphere_cage(scan_points, int(n))
+    return _load_cage(spec, boundary)
+
+
+def _load_fit_scan(spec: str, n_points: int | None):
+    import ccjax
+    from ccjax._fit._scan import SCANS
+
+    if not os.path.exists(spec) and spec in SCANS:
+        points, surface = ccjax.bundled_scan(spec)
+        if n_points is not None:
+            points = ccjax.sample_surface(surface, n_points) if surface is not None else points[:n_points]
+        return points, surface
+    if not os.path.exists(spec):
+        raise FileNotFoundError(f"no such file: {spec} (bundled scans: {', '.join(sorted(SCANS))})")
+    return ccjax.load_scan(spec, n_points=n_points)
+
+
+def cmd_fit(args) -> int:
+    """`ccjax fit CAGE SCAN -o FITTED.obj`: fits the cage's limit surface to the scan."""
+    import ccjax
+    from ccjax._fit._plot import require_matplotlib
+
+    if args.plot:
+        try:
+            require_matplotlib()
+        except ImportError as error:
+            return _fail(str(error))
+    try:
+        points, surface = _load_fit_scan(args.scan, args.points)
+    except (FileNotFoundError, IsADirectoryError, PermissionError) as error:
+        return _fail(str(error))
+    except (ccjax.InputError, ValueError) as error:
+        return _fail(f"scan: {error}")
+    try:
+        mesh, positions = _load_fit_cage(args.cage, args.boundary, points)
+    except (FileNotFoundError, IsADirectoryError, PermissionError) as error:
+        return _fail(str(error))
+    except (ccjax.TopologyError, ccjax.ObjParseError, ccjax.InputError, ValueError) as error:
+        return _fail(f"cage {args.cage}: {error}")
+    regularization = ccjax.Regularization() if args.smoothness is None else ccjax.Regularization(args.smoothness)
+    robust = None if args.robust == "none" else args.robust
+    print(
+        f"fitting {args.cage} ({mesh.n_vertices} vertices, {mesh.n_faces} faces) to {args.scan} "
+        f"({len(points):,} points) with method={args.method}, levels={args.levels}",
+        flush=True,
+    )
+    try:
+        result = ccjax.fit_cage(
+            mesh, positions, points, method=args.method, levels=args.levels, regularization=regularization,
+            robust=robust, coverage=args.coverage, max_steps=args.max_steps, tol=args.tol,
+            progress=not args.no_progress,
+        )
+    except ccjax.FitError as error:
+        return _fail(str(error))
+    except (ccjax.InputError, ValueError, TypeError) as error:
+        return _fail(f"fit: {error}")
+    except NotImplementedError as error:
+        return _fail(f"not supported: cage {args.cage}: {error}")
+    ccjax.save_obj(args.output, mesh, result.positions)
+    print(result.summary())
+    distance = ccjax.surface_distance(mesh, result.positions, points, surface)
+    print(f"limit surface vs scan: {distance}")
+    print(f"fitted cage written to {args.output}")
+    if args.refined:
+        refined = ccjax.limit_surface_mesh(mesh, result.positions, args.refined_levels)
+        refined.export(args.refined)
+        print(f"limit surface (level {args.refined_levels}, {len(refined.faces):,} triangles) written to {args.refined}")
+    if args.plot:
+        from ccjax._fit._plot import plot_fit
+
+        plot_fit(args.plot, mesh, positions, result, points, surface, title=f"ccjax fit {args.cage} {args.scan}")
+        print(f"picture written to {args.plot}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="ccjax", description="Differentiable Catmull-Clark subdivision surfaces.")
     sub = parser.add_subparsers(dest="command", required=True)
@@ -97,6 +181,34 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("input")
     p.add_argument("--boundary", **boundary)
     p.set_defaults(func=cmd_info)
+
+    p = sub.add_parser(
+        "fit",
+        help="fit a control cage's limit surface to a scan (PLY, OBJ, OFF, STL, XYZ, NPZ) and write the cage",
+        description="Fit a control cage's Catmull-Clark limit surface to a scan. Try it with the bundled data: "
+        "ccjax fit spot spot-points -o fitted.obj --plot fit.png",
+    )
+    p.add_argument("cage", help="the starting cage: an OBJ file, a bundled cage (spot), or sphere[:N] "
+                   "(a 6 N^2-quad sphere around the scan, N = 9 by default)")
+    p.add_argument("scan", help="the target: a .ply/.obj/.off/.stl/.xyz/.npz file or a bundled scan (spot-points)")
+    p.add_argument("-o", "--output", required=True, help="where to write the fitted cage (OBJ)")
+    p.add_argument("--method", choices=["lifted", "closest_point"], default="lifted")
+    p.add_argument("--levels", type=int, default=2, help="refinement level of the KD-tree / smoothness surface")
+    p.add_argument("--max-steps", type=int, default=None, help="most outer iterations (default 40)")
+    p.add_argument("--tol", type=float, default=1e-4, help="convergence tolerance relative to the scan's diagonal")
+    p.add_argument("--robust", choices=["none", "huber", "cauchy"], default="none", help="robust loss for outliers")
+    p.add_argument("--smoothness", type=float, default=None,
+                   help="constant smoothness weight (default: 0.1 decaying to 0.001)")
+    p.add_argument("--coverage", type=float, default=0.0,
+                   help="weight of a surface -> scan term (helps starts whose surface spans gaps); default 0")
+    p.add_argument("--points", type=int, default=None,
+                   help="sample this many points on a mesh scan (or subsample a point cloud)")
+    p.add_argument("--refined", default=None, help="also write the fitted limit surface, triangulated (OBJ/PLY)")
+    p.add_argument("--refined-levels", type=int, default=3, help="refinement level of --refined (default 3)")
+    p.add_argument("--plot", default=None, help="save a PNG of target, initial and fitted surfaces (needs matplotlib)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar (it is off anyway when not a terminal)")
+    p.add_argument("--boundary", **boundary)
+    p.set_defaults(func=cmd_fit)
     return parser
 
 

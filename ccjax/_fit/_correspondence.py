@@ -14,7 +14,7 @@ from scipy.spatial import cKDTree
 
 from ._charts import ChartAtlas
 
-__all__ = ["SurfaceSamples", "project_points", "closest_points"]
+__all__ = ["SurfaceSamples", "closest_points", "project_points"]
 
 
 class SurfaceSamples:

@@ -1,5 +1,6 @@
 """A one-line text progress bar (iterations, loss, RMS, ETA) that is silent when stderr is not a terminal."""
 
+import math
 import sys
 import time
 
@@ -59,7 +60,7 @@ def _safe_isatty(isatty) -> bool:
 
 
 def _clock(seconds: float) -> str:
-    if seconds != seconds:  # NaN: no estimate yet
+    if math.isnan(seconds):  # no estimate yet
         return "?"
     seconds = int(round(seconds))
     minutes, seconds = divmod(seconds, 60)

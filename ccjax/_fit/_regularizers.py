@@ -21,7 +21,7 @@ import scipy.sparse as sp
 
 from .._mesh import Mesh
 
-__all__ = ["Regularization", "umbrella_laplacian", "thin_plate_matrix", "resolve_regularization"]
+__all__ = ["Regularization", "resolve_regularization", "thin_plate_factors", "umbrella_laplacian"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -66,7 +66,7 @@ class Regularization:
 def resolve_regularization(value) -> Regularization:
     """`Regularization` from `None`/`0` (none), a float (the smoothness weight, no continuation), a dict of
     `Regularization` fields, or a `Regularization`."""
-    if value is None:
+    if value is None or (isinstance(value, (int, float)) and not isinstance(value, bool) and value == 0):
         return Regularization(0.0, 0.0, None)
     if isinstance(value, Regularization):
         return value
@@ -92,6 +92,12 @@ def umbrella_laplacian(mesh: Mesh) -> sp.csr_array:
     return sp.csr_array(sp.diags_array(used.astype(np.float64)) - sp.diags_array(inverse) @ adjacency)
 
 
-def thin_plate_matrix(refined_mesh: Mesh, subdivision: sp.csr_array, levels: int) -> sp.csr_array:
-    """`(n_k, V)`: `4^(k - 2) L_k S_k`, the smoothness residual map of the cage (see the module docs)."""
-    return sp.csr_array((4.0 ** (levels - 2)) * (umbrella_laplacian(refined_mesh) @ subdivision))
+def thin_plate_factors(refined_mesh: Mesh, level_matrices: list[sp.csr_array]) -> list[sp.csr_array]:
+    """The factors `[S_1, ..., S_k, 4^(k - 2) L_k]` of the smoothness residual map of the cage (module docs).
+
+    Kept as a chain (not multiplied out) so that `StencilOperator.from_factors` applies narrow per-level
+    stencils; the composite's transpose would be hundreds of entries wide.
+    """
+    levels = len(level_matrices)
+    laplacian = sp.csr_array((4.0 ** (levels - 2)) * umbrella_laplacian(refined_mesh))
+    return [sp.csr_array(m) for m in level_matrices] + [laplacian]

@@ -2,39 +2,36 @@
 
 Surface points are evaluated with the exact limit evaluator at `uv` clamped to the chart, extended to the
 first order outside it: `S(uv) ~ S(uv0) + S_u(uv0) (u - u0) + S_v(uv0) (v - v0)`, `uv0 = clamp(uv)` held
-constant. Inside the chart that is the exact value with exact first derivatives in the cage and in `(u, v)`;
-outside it is the tangent-plane extension, defined everywhere (the solver may step past a chart edge
-before the points are walked into the neighbouring chart). Holding `uv0` constant (a stop-gradient) keeps
-forward mode first order: no second derivatives of the evaluator are traced.
+constant. Inside the chart that is the exact value with exact first derivatives in `(u, v)`; outside it is
+the tangent-plane extension, defined everywhere (the solver may step past a chart edge before the points
+are walked into the neighbouring chart). Holding `uv0` constant (a stop-gradient) keeps forward mode first
+order: no second derivatives of the evaluator are traced.
 """
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-__all__ = ["surface_points", "surface_points_and_frames", "robust_weights", "ROBUST_LOSSES"]
+__all__ = ["ROBUST_LOSSES", "robust_objective", "robust_scale", "robust_weights", "surface_points"]
 
 ROBUST_LOSSES = (None, "huber", "cauchy")
 
 
-def surface_points_and_frames(evaluator, points, chart, uv):
-    """Limit positions and first partials at `(chart, uv)` (chart-clamped, first-order extended).
+def surface_points(evaluator, points, chart, uv):
+    """`(n, 3)` limit positions at `(chart, uv)`, differentiable in `points` and `uv` (see the module docs).
 
     **Arguments:** `evaluator` (a `ccjax.LimitEvaluator`), control `points (V, 3)`, `chart (n,)` int,
-    `uv (n, 2)`.
+    `uv (n, 2)` (may leave `[0, 1]^2`).
 
-    **Returns:** `(position, du, dv)`, each `(n, 3)`.
+    The derivative in `points` is exact inside the chart (outside it omits the change of the tangents, a
+    Gauss-Newton-sized approximation); the derivative in `uv` is the exact tangent frame at the clamped point.
+    Only the position is differentiated through the evaluator, which keeps compiled solves small.
     """
     anchor = jax.lax.stop_gradient(jnp.clip(uv, 0.0, 1.0))
-    position, du, dv = evaluator.evaluate(points, chart, anchor[:, 0], anchor[:, 1], derivatives=1)
+    position = evaluator(points, chart, anchor[:, 0], anchor[:, 1])
+    _, du, dv = evaluator.evaluate(jax.lax.stop_gradient(points), chart, anchor[:, 0], anchor[:, 1], derivatives=1)
     offset = uv - anchor
-    position = position + du * offset[:, :1] + dv * offset[:, 1:]
-    return position, du, dv
-
-
-def surface_points(evaluator, points, chart, uv):
-    """`(n, 3)` limit positions at `(chart, uv)`, differentiable in `points` and `uv` (see the module docs)."""
-    return surface_points_and_frames(evaluator, points, chart, uv)[0]
+    return position + du * offset[:, :1] + dv * offset[:, 1:]
 
 
 def robust_weights(distances: np.ndarray, loss: str | None, scale: float) -> np.ndarray:

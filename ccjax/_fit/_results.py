@@ -5,7 +5,7 @@ import dataclasses
 import numpy as np
 import optimistix as optx
 
-__all__ = ["RESULTS", "FitResult", "FitHistory", "FitError", "Correspondences"]
+__all__ = ["RESULTS", "Correspondences", "FitError", "FitHistory", "FitResult"]
 
 
 class RESULTS(optx.RESULTS):  # pyright: ignore
@@ -14,7 +14,7 @@ class RESULTS(optx.RESULTS):  # pyright: ignore
     `RESULTS[result]` is the message of a member (empty for `successful`).
     """
 
-    converged = "The fit converged: the cage and the loss stopped changing (relative to `tol`)."
+    converged = "The fit converged: the RMS distance (or the cage) stopped changing, relative to `tol`."
     max_iterations = "The fit stopped at `max_steps` iterations before meeting the convergence test."
     fit_diverged = (
         "The fit diverged: the loss grew by orders of magnitude; try a stronger `regularization`, a better "
@@ -65,7 +65,8 @@ class FitHistory:
     plus regularisation, both as `0.5 * sum of squared residuals`), `rms` and `max` (root-mean-square and
     largest distance from the target points to their surface points, in the units of the data), `step_time`
     (seconds spent in that iteration), `time` (seconds since the start, including setup), `solver_steps`
-    (optimistix steps taken in that iteration).
+    (accepted optimistix steps in that iteration), `moved` (largest cage vertex displacement in that
+    iteration, in the units of the data).
     """
 
     loss: list = dataclasses.field(default_factory=list)
@@ -74,14 +75,16 @@ class FitHistory:
     step_time: list = dataclasses.field(default_factory=list)
     time: list = dataclasses.field(default_factory=list)
     solver_steps: list = dataclasses.field(default_factory=list)
+    moved: list = dataclasses.field(default_factory=list)
 
-    def append(self, *, loss, rms, max, step_time, time, solver_steps) -> None:
+    def append(self, *, loss, rms, max, step_time, time, solver_steps, moved=0.0) -> None:
         self.loss.append(float(loss))
         self.rms.append(float(rms))
         self.max.append(float(max))
         self.step_time.append(float(step_time))
         self.time.append(float(time))
         self.solver_steps.append(int(solver_steps))
+        self.moved.append(float(moved))
 
     def finish(self) -> "FitHistory":
         """Freezes the lists into numpy arrays."""

@@ -6,7 +6,9 @@ import numpy as np
 
 from .._errors import InputError, list_some
 
-__all__ = ["load_scan", "sample_surface", "check_targets", "SCAN_FORMATS"]
+__all__ = ["SCANS", "SCAN_FORMATS", "bundled_scan", "check_targets", "load_scan", "sample_surface"]
+
+SCANS = {"spot-points": "spot_points.npz", "spot": "spot_points.npz"}
 
 SCAN_FORMATS = (".ply", ".obj", ".off", ".stl", ".glb", ".xyz", ".txt", ".pts", ".npy", ".npz")
 _POINT_FORMATS = (".xyz", ".txt", ".pts")
@@ -19,7 +21,8 @@ def load_scan(path: str | os.PathLike, *, n_points: int | None = None, seed: int
 
     - `path`: a `.ply`, `.obj`, `.off`, `.stl` or `.glb` file (a mesh or a point cloud, read with trimesh), an
       `.xyz`/`.txt`/`.pts` text file (one `x y z [...]` per line; extra columns such as normals are ignored),
-      or a `.npy`/`.npz` array of shape `(n, 3)` (key `points` in an `.npz`).
+      or a `.npy`/`.npz` array of shape `(n, 3)` (key `points` in an `.npz`, optionally with the scan's
+      triangle mesh as `vertices` and `faces`).
     - `n_points`: if given and the scan is a mesh, sample this many points uniformly on its surface
       (seeded by `seed`); a point cloud is subsampled to at most `n_points`. Without it the points are the
       vertices of the file.
@@ -40,7 +43,7 @@ def load_scan(path: str | os.PathLike, *, n_points: int | None = None, seed: int
     if ext in _POINT_FORMATS:
         points = _read_xyz(path)
     elif ext in (".npy", ".npz"):
-        points = _read_numpy(path)
+        points, surface = _read_numpy(path)
     else:
         points, surface = _read_trimesh(path, ext)
     points = check_targets(points, name=path)
@@ -102,8 +105,22 @@ def _read_numpy(path: str) -> np.ndarray:
     if isinstance(data, np.lib.npyio.NpzFile):
         if "points" not in data.files:
             raise InputError(f"{path}: an .npz scan needs a 'points' array; it has {data.files}")
-        return data["points"]
-    return data
+        surface = None
+        if "vertices" in data.files and "faces" in data.files:
+            import trimesh
+
+            surface = trimesh.Trimesh(np.asarray(data["vertices"], np.float64), np.asarray(data["faces"]), process=False)
+        return data["points"], surface
+    return data, None
+
+
+def bundled_scan(name: str = "spot") -> tuple[np.ndarray, object]:
+    """`(points (n, 3), trimesh.Trimesh)` of a bundled scan: `"spot"` (20,000 points on Crane's Spot)."""
+    from .._data import bundled_path
+
+    if name not in SCANS:
+        raise ValueError(f"unknown bundled scan {name!r}; available: {sorted(SCANS)}")
+    return load_scan(bundled_path(SCANS[name]))
 
 
 def _read_trimesh(path: str, ext: str):
@@ -111,7 +128,7 @@ def _read_trimesh(path: str, ext: str):
 
     try:
         loaded = trimesh.load(path, process=False, force=None)
-    except Exception as error:  # trimesh raises many types for bad files
+    except Exception as error:  # noqa: BLE001 - trimesh raises many types for bad files
         raise InputError(f"{path}: cannot read {ext} file ({type(error).__name__}: {error})") from None
     if isinstance(loaded, trimesh.Scene):
         geometries = list(loaded.geometry.values())

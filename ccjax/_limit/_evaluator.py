@@ -7,14 +7,17 @@ Design (all topology on the host, once; evaluation is batched gathers on device)
    charts start at level 1. A quad is an exact patch when its one-ring is all quads and either every
    corner is regular (bicubic B-spline patch, with phantom points `2 P0 - P1` beyond smooth boundaries) or
    exactly one corner is extraordinary (Stam's case, see `_stam`). Level 1 suffices for all-quad meshes,
-   level 2 for meshes with other faces.
+   level 2 for meshes with other faces; the 40k-quad torus stays at level 0.
 2. One `StencilOperator` maps the base control points to the table `T0`: the level-`l` vertices that
    patches use, followed by the 16 control points of every boundary B-spline patch.
-3. Each extraordinary patch gets `3 n_max + 1` sub-patches of 16 control points, `table @ C` (one dense
-   product per configuration).
-4. A point `(chart, u, v)` finds its cell (and quad) in the chart, rotates `(u, v)` into the quad's frame
-   (extraordinary corner at the origin), picks the sub-patch from `n = floor(-log2 max(s, t)) + 1`, gathers
-   16 control points and evaluates the uniform bicubic B-spline and its derivatives.
+3. Every patch becomes one or more 17-row grids (16 B-spline control points and a base point, see
+   `_patch_kernel.patch_sum`), stored in the orientation of the patch's cell: one per regular patch (a
+   gather from `T0`), `3 n_max + 1` per extraordinary patch (one dense product per configuration). This
+   `control_table` is the per-call precomputation, independent of the number of points.
+4. A point `(chart, u, v)` finds its cell in the chart (one lookup), rotates `(u, v)` into the patch frame
+   (extraordinary corner at the origin) to pick the sub-patch from `n = floor(-log2 max(s, t)) + 1`, and
+   evaluates the bicubic B-spline of that grid and its derivatives in `(u, v)` directly (`patch_sum`: 17
+   fused gathers per output channel, a single wide scatter-add in reverse mode).
 """
 
 import dataclasses
@@ -29,7 +32,7 @@ import scipy.sparse as sp
 from .._errors import InputError, list_some
 from .._mesh import Mesh
 from .._operator import StencilOperator, compose
-from .._refine import refine
+from .._refine import effective_holes, refine
 from ._masks import safe_normalize
 from ._patches import (
     EXTRAORDINARY,
@@ -39,15 +42,18 @@ from ._patches import (
     Walker,
     chart_frames,
     child_frames,
+    INVERSE_ROTATIONS,
     corner_rank,
     ev_slots,
+    grid_permutations,
     phantom_matrix,
     regular_grid,
     vertex_kinds,
 )
+from ._patch_kernel import bspline_weights, patch_sum
 from ._stam import ev_table
 
-__all__ = ["LimitEvaluator", "LimitFirstDerivatives", "LimitSecondDerivatives", "bspline_weights"]
+__all__ = ["LimitEvaluator", "LimitFirstDerivatives", "LimitSecondDerivatives", "bspline_weights", "patch_sum"]
 
 MAX_LEVEL = 4
 
@@ -144,16 +150,14 @@ def _classify(mesh: Mesh, frames: ChartFrames, faces: np.ndarray) -> tuple[np.nd
 
 
 def _check_supported(mesh: Mesh) -> None:
-    problems = []
-    if mesh.edge_sharpness.any() or mesh.vertex_sharpness.any():
-        problems.append(
-            f"creases and sharp corners ({np.count_nonzero(mesh.edge_sharpness)} sharp edges, "
-            f"{np.count_nonzero(mesh.vertex_sharpness)} sharp vertices)"
+    sharp = np.flatnonzero(mesh.edge_sharpness > 0)
+    corners = np.flatnonzero(mesh.vertex_sharpness > 0)
+    if sharp.size or corners.size:
+        raise NotImplementedError(
+            "LimitEvaluator does not evaluate creases and sharp corners yet: "
+            f"{sharp.size} sharp edge(s) (e.g. {mesh.edges[sharp[:5]].tolist()}), "
+            f"{corners.size} sharp vertex/vertices (e.g. {corners[:5].tolist()})"
         )
-    if mesh.boundary == "none" and mesh.is_boundary_edge.any():
-        problems.append('boundary="none" on a mesh with boundary edges')
-    if problems:
-        raise NotImplementedError("LimitEvaluator does not evaluate exactly yet: " + "; ".join(problems))
 
 
 def _build_patches(mesh: Mesh, max_level: int = MAX_LEVEL):
@@ -225,22 +229,18 @@ def _build_patches(mesh: Mesh, max_level: int = MAX_LEVEL):
 # ------------------------------------------------------------------------------------- device: B-spline
 
 
-def bspline_weights(t: jax.Array, order: int) -> list[list[jax.Array]]:
-    """Uniform cubic B-spline basis `[1, t, t^2, t^3] B` and its derivatives up to `order`.
+@eqx.filter_jit
+def _evaluate_jit(evaluator: "LimitEvaluator", points, face, u, v, order: int):
+    """Compiled once per input shape, so eager calls do not dispatch hundreds of small ops."""
+    return evaluator._evaluate(evaluator.control_table(points), face, u, v, order)
 
-    **Returns:** `w[r][i]`, the `r`-th derivative of basis function `i`, each shaped like `t`.
-    """
-    t2 = t * t
-    t3 = t2 * t
-    s = 1.0 - t
-    sixth = 1.0 / 6.0
-    w = [[s * s * s * sixth, (3.0 * t3 - 6.0 * t2 + 4.0) * sixth, (-3.0 * t3 + 3.0 * t2 + 3.0 * t + 1.0) * sixth,
-          t3 * sixth]]
-    if order >= 1:
-        w.append([-0.5 * s * s, 1.5 * t2 - 2.0 * t, -1.5 * t2 + t + 0.5, 0.5 * t2])
-    if order >= 2:
-        w.append([s, 3.0 * t - 2.0, -3.0 * t + 1.0, t])
-    return w
+
+_PERMS = grid_permutations()
+
+
+def _clamp01(x: jax.Array) -> jax.Array:
+    """Clamps to [0, 1] with derivative 1 at the ends (`jnp.clip` halves it there)."""
+    return jnp.where(x < 0.0, 0.0, jnp.where(x > 1.0, 1.0, x))
 
 
 # ----------------------------------------------------------------------------------------- evaluator
@@ -271,29 +271,40 @@ class LimitEvaluator(eqx.Module):
 
     Accuracy: regular patches are the bicubic B-spline (exact); extraordinary patches use tabulated
     powers of the local subdivision matrix (`_stam`), exact except inside a square of relative size
-    `<= 1e-10` at the extraordinary vertex, where values interpolate the exact limit point.
+    `<= 1e-10` at the extraordinary vertex, where values interpolate the exact limit point (the value at
+    the vertex is the limit point, the normal there the exact limit normal). Measured in float64: dyadic
+    points agree with the limit stencils of the refined vertices to ~1e-15 of the bounding box on all of
+    OpenSubdiv's test shapes tried (valences 3 to 64, boundaries, non-quads). Float32 keeps the same
+    relative precision near extraordinary vertices (sub-patches are stored as scaled offsets).
+
+    Cost: `jacfwd` with respect to the control points pushes one tangent control table per direction
+    (memory `n_directions x n_grids x 17 x d`); prefer `jvp`/`vjp`/`grad`, or `jacrev` for few outputs.
 
     Bad input (concrete, outside `jit`): chart indices out of range, `u`/`v` outside `[0, 1]` or not finite,
-    unequal lengths raise `InputError`. Inside `jit` (traced input) `u, v` are clamped to `[0, 1]` and chart
-    indices to `[0, n_charts - 1]`.
+    unequal lengths, points on a hole face (`mesh.holes`, or faces that `boundary="none"` drops) raise
+    `InputError`. Inside `jit` (traced input) `u, v` are clamped to `[0, 1]` and chart indices to
+    `[0, n_charts - 1]` (documented clamping, derivative 1 at the ends); a point on a hole face raises
+    through `equinox.error_if` at run time.
 
-    Not supported (raise `NotImplementedError` at construction): creases / sharp corners, holes,
-    `boundary="none"` with boundary edges, interior vertices with two faces.
+    Not supported (raise `NotImplementedError` at construction, naming the elements): creases and sharp
+    corners (semi-sharp or infinite), and charts that no refinement level tiles with exact patches (interior
+    vertices with two faces).
     """
 
     t0_op: StencilOperator
     ev_configs: tuple[jax.Array, ...]
     ev_tables: tuple[jax.Array, ...]
+    ev_perms: tuple[jax.Array, ...]
     regular_rows: jax.Array  # (n_regular, 16) int32 rows of T0 holding regular patches' control points
     patch_base: jax.Array  # (n_patches,) int32 first control grid of each patch
     patch_levels: jax.Array  # (n_patches,) int32: n_max of extraordinary patches, 0 for regular ones
-    cell_patch: jax.Array  # (n_cells,) int32
-    cell_rot: jax.Array  # (n_cells,) int32
-    chart_cells: jax.Array  # (n_charts,) int32 first cell of each chart
-    chart_depth: jax.Array  # (n_charts,) int32 log2 of the chart's grid size
+    cell_info: jax.Array  # (n_cells,) int32: 4 * patch + rotation of the patch frame in the cell
+    chart_info: jax.Array  # (n_charts,) int32: 8 * first cell + log2 of the chart's grid size
+    chart_hole: jax.Array  # (n_charts,) bool: charts of hole faces (no surface)
     mesh: Mesh = eqx.field(static=True)
     n_charts: int = eqx.field(static=True)
     chart_level: tuple = eqx.field(static=True)
+    has_holes: bool = eqx.field(static=True)
 
     def __init__(self, mesh: Mesh, *, dtype=None):
         _check_supported(mesh)
@@ -323,7 +334,7 @@ class LimitEvaluator(eqx.Module):
         # Boundary B-spline patches: 16 control points each (phantom points), as sparse rows over T0.
         b_rows, b_cols, b_vals = [], [], []
         regular_rows, patch_base, patch_levels = [], [], []
-        ev_configs, ev_tables, ev_members = [], [], []
+        ev_configs, ev_tables, ev_perms, ev_members = [], [], [], []
         n_boundary, n_regular, first_patch = 0, 0, 0
         for pa in accepted:
             lookup = level_rows[pa.level]
@@ -332,6 +343,7 @@ class LimitEvaluator(eqx.Module):
             rows16 = np.zeros((len(pa.face), 16), dtype=np.int64)
             interior = pa.kind == 0
             rows16[interior] = lookup[pa.grid[interior]]
+            perm = _PERMS[pa.rot]  # control grids are stored in their cell's orientation
             bnd = np.flatnonzero(pa.kind == 1)
             if bnd.size:
                 side_keys = pa.sides[bnd]
@@ -348,15 +360,18 @@ class LimitEvaluator(eqx.Module):
                     rows16[members] = n_vertex_rows + n_boundary + 16 * np.arange(len(members))[:, None] + np.arange(16)
                     n_boundary += 16 * len(members)
             regular = pa.kind != 2
+            rows16 = np.take_along_axis(rows16, perm, axis=1)
             regular_rows.append(rows16[regular])
             base[regular] = n_regular + np.arange(np.count_nonzero(regular))
             n_regular += np.count_nonzero(regular)
             for key, (idx, config) in pa.ev_config.items():
                 table = ev_table(*key)
+                levels[idx] = table.n_max
                 ev_configs.append(lookup[config])
                 ev_tables.append(table.table.reshape(-1, table.width))
+                # Grids are stored in their cell's orientation: a row permutation per patch.
+                ev_perms.append(np.concatenate([_PERMS[pa.rot[idx]], np.full((len(idx), 1), 16)], axis=1))
                 ev_members.append((first_patch + idx, table.table.shape[0]))
-                levels[idx] = table.n_max
             patch_base.append(base)
             patch_levels.append(levels)
             first_patch += len(pa.face)
@@ -391,16 +406,18 @@ class LimitEvaluator(eqx.Module):
             cell_rot[cells] = pa.rot
             first_patch += len(pa.face)
 
+        holes = effective_holes(mesh)[base_face]
+        self.chart_hole = jnp.asarray(holes)
+        self.has_holes = bool(holes.any())
         self.t0_op = StencilOperator.from_scipy(t0, dtype=dtype)
         self.ev_configs = tuple(jnp.asarray(c, dtype=jnp.int32) for c in ev_configs)
         self.ev_tables = tuple(jnp.asarray(t.astype(dtype)) for t in ev_tables)
+        self.ev_perms = tuple(jnp.asarray(q, dtype=jnp.int32) for q in ev_perms)
         self.regular_rows = jnp.asarray(np.concatenate(regular_rows).reshape(-1, 16), dtype=jnp.int32)
         self.patch_base = jnp.asarray(patch_base, dtype=jnp.int32)
         self.patch_levels = jnp.asarray(np.concatenate(patch_levels), dtype=jnp.int32)
-        self.cell_patch = jnp.asarray(cell_patch, dtype=jnp.int32)
-        self.cell_rot = jnp.asarray(cell_rot, dtype=jnp.int32)
-        self.chart_cells = jnp.asarray(chart_cells[:-1], dtype=jnp.int32)
-        self.chart_depth = jnp.asarray(depth, dtype=jnp.int32)
+        self.cell_info = jnp.asarray(4 * cell_patch + cell_rot, dtype=jnp.int32)
+        self.chart_info = jnp.asarray(8 * chart_cells[:-1] + depth, dtype=jnp.int32)
 
     # ------------------------------------------------------------------------------------------ public
 
@@ -413,8 +430,7 @@ class LimitEvaluator(eqx.Module):
         if derivatives not in (0, 1, 2):
             raise ValueError(f"derivatives must be 0, 1 or 2, got {derivatives!r}")
         points, face, u, v = self._check(points, face, u, v)
-        table = self.control_table(points)
-        out = self._evaluate(table, face, u, v, derivatives)
+        out = _evaluate_jit(self, points, face, u, v, derivatives)
         if derivatives == 0:
             return out[0]
         if derivatives == 1:
@@ -427,17 +443,21 @@ class LimitEvaluator(eqx.Module):
         return safe_normalize(jnp.cross(du, dv))
 
     def control_table(self, points: jax.Array) -> jax.Array:
-        """`(n_grids, 16, d)`: the B-spline control grid of every (sub-)patch, linear in `points`.
+        """`(n_grids, 17, d)`: every (sub-)patch (see `patch_sum`), linear in `points`.
 
-        Regular patches first (one grid each), then `3 n_max + 1` grids per extraordinary patch. This is
-        the per-call precomputation; its cost does not depend on the number of points evaluated.
+        Regular patches first (one each: 16 control points and a zero base point), then `3 n_max + 1`
+        per extraordinary patch. This is the per-call precomputation; its cost does not depend on the
+        number of points evaluated.
         """
         t0 = self.t0_op(points)
         d = t0.shape[-1]
-        parts = [t0[self.regular_rows]]
-        for config, table in zip(self.ev_configs, self.ev_tables):
+        regular = t0[self.regular_rows]
+        parts = [jnp.concatenate([regular, jnp.zeros_like(regular[:, :1])], axis=1)]
+        for config, table, perm in zip(self.ev_configs, self.ev_tables, self.ev_perms):
             local = t0[config]  # (p, W, d)
-            parts.append(jnp.einsum("rw,pwd->prd", table.astype(t0.dtype), local).reshape(-1, 16, d))
+            grids = jnp.einsum("rw,pwd->prd", table.astype(t0.dtype), local).reshape(len(config), -1, 17, d)
+            grids = jnp.take_along_axis(grids, perm[:, None, :, None], axis=2)
+            parts.append(grids.reshape(-1, 17, d))
         return jnp.concatenate(parts, axis=0)
 
     @property
@@ -468,6 +488,13 @@ class LimitEvaluator(eqx.Module):
                     f"chart index out of range [0, {self.n_charts}) at {bad.size} point(s): "
                     + list_some([f"point {i}: chart {f[i]}" for i in bad])
                 )
+            holes = np.flatnonzero(np.asarray(self.chart_hole)[f]) if self.has_holes else []
+            if len(holes):
+                face_of = self.mesh.ptex_faces()[0]
+                raise InputError(
+                    f"{len(holes)} point(s) on charts of hole faces (no surface there): "
+                    + list_some([f"point {i}: chart {f[i]} (face {face_of[f[i]]})" for i in holes])
+                )
             for name, t in (("u", uu), ("v", vv)):
                 bad = np.flatnonzero(~np.isfinite(t) | (t < 0) | (t > 1))
                 if bad.size:
@@ -477,14 +504,15 @@ class LimitEvaluator(eqx.Module):
                     )
         dtype = points.dtype
         face = jnp.clip(jnp.asarray(face).astype(jnp.int32), 0, self.n_charts - 1)
-        u = jnp.clip(jnp.asarray(u, dtype=dtype), 0.0, 1.0)
-        v = jnp.clip(jnp.asarray(v, dtype=dtype), 0.0, 1.0)
-        return points, face, u, v
+        if traced and self.has_holes:
+            points = eqx.error_if(points, self.chart_hole[face].any(), "LimitEvaluator: a point lies on a hole face")
+        return points, face, _clamp01(jnp.asarray(u, dtype=dtype)), _clamp01(jnp.asarray(v, dtype=dtype))
 
     def _evaluate(self, table, face, u, v, order):
         dtype = table.dtype
         # Cell of the chart's grid and the patch frame.
-        depth = self.chart_depth[face]
+        info = self.chart_info[face]
+        depth = info & 7
         size = jnp.left_shift(1, depth)
         scale = size.astype(dtype)
         su, sv = u * scale, v * scale
@@ -492,13 +520,14 @@ class LimitEvaluator(eqx.Module):
         j = jnp.clip(jnp.floor(jax.lax.stop_gradient(sv)).astype(jnp.int32), 0, size - 1)
         a = su - i.astype(dtype)
         b = sv - j.astype(dtype)
-        cell = self.chart_cells[face] + i * size + j
-        patch = self.cell_patch[cell]
-        rot = jnp.asarray(ROTATIONS, dtype=dtype)[self.cell_rot[cell]]  # (n, 6)
+        cell_info = self.cell_info[jnp.right_shift(info, 3) + i * size + j]
+        patch, r = jnp.right_shift(cell_info, 2), cell_info & 3
+        rot = jnp.asarray(ROTATIONS, dtype=dtype)[r]  # (n, 6): frame (s, t) from cell (a, b)
+        inv = jnp.asarray(INVERSE_ROTATIONS, dtype=dtype)[r]
         s = rot[:, 0] + rot[:, 1] * a + rot[:, 2] * b
         t = rot[:, 3] + rot[:, 4] * a + rot[:, 5] * b
 
-        # Sub-patch of extraordinary patches.
+        # Sub-patch of extraordinary patches, chosen in the frame (extraordinary corner at the origin).
         n_max = self.patch_levels[patch]
         m = jax.lax.stop_gradient(jnp.maximum(s, t))
         _, exponent = jnp.frexp(jnp.where(m > 0, m, 1.0))
@@ -512,37 +541,18 @@ class LimitEvaluator(eqx.Module):
         extraordinary = n_max > 0
         sub = jnp.where(deep, 3 * n_max, 3 * (level - 1) + k - 1)
         sub = jnp.where(extraordinary, sub, 0)
-        sub_scale = jnp.where(extraordinary, jnp.ldexp(jnp.ones_like(s), level), 1.0)
+        h = jnp.where(extraordinary, h, 1.0)
         s_shift = jnp.where(extraordinary & ~deep & s_high, 1.0, 0.0)
         t_shift = jnp.where(extraordinary & ~deep & t_high & (k != 1), 1.0, 0.0)
-        s_local = s * sub_scale - s_shift
-        t_local = t * sub_scale - t_shift
-
+        s_local = s / h - s_shift
+        t_local = t / h - t_shift
+        # Back to the cell's orientation, in which the control grids are stored: the patch channels are
+        # then derivatives in (u, v) directly.
+        a_local = inv[:, 0] + inv[:, 1] * s_local + inv[:, 2] * t_local
+        b_local = inv[:, 3] + inv[:, 4] * s_local + inv[:, 5] * t_local
         grid = self.patch_base[patch] + sub
-        f = sub_scale * scale
-        # Materialise the per-point scalars: the fused contraction below would otherwise redo the lookups
-        # for every output element.
-        s_local, t_local, grid, f, rot = jax.lax.optimization_barrier((s_local, t_local, grid, f, rot))
-        # 16 gathers from 16 tables (one per control point): fastest on CPU, and their transposes are
-        # plain scatter-adds (slicing one gathered (n, 16, d) block transposes into 16 full-size pads).
-        control = [table[:, k, :][grid] for k in range(16)]
-        ws = bspline_weights(s_local, order)
-        wt = bspline_weights(t_local, order)
-        channels = [(0, 0), (1, 0), (0, 1), (2, 0), (1, 1), (0, 2)][: (1, 3, 6)[order]]
-        out = [sum((ws[i][k // 4] * wt[j][k % 4])[:, None] * control[k] for k in range(16)) for i, j in channels]
-        position = out[0]
-        if order == 0:
-            return (position,)
-        # d(s_local, t_local)/d(u, v) = sub_scale * scale * R.
-        f = f[:, None]
-        dsu, dsv, dtu, dtv = rot[:, 1:2] * f, rot[:, 2:3] * f, rot[:, 4:5] * f, rot[:, 5:6] * f
-        ps, pt = out[1], out[2]
-        du = ps * dsu + pt * dtu
-        dv = ps * dsv + pt * dtv
-        if order == 1:
-            return position, du, dv
-        pss, pst, ptt = out[3], out[4], out[5]
-        duu = pss * dsu * dsu + 2.0 * pst * dsu * dtu + ptt * dtu * dtu
-        duv = pss * dsu * dsv + pst * (dsu * dtv + dsv * dtu) + ptt * dtu * dtv
-        dvv = pss * dsv * dsv + 2.0 * pst * dsv * dtv + ptt * dtv * dtv
-        return position, du, dv, duu, duv, dvv
+        # Materialise the per-point scalars: the fused contractions would otherwise redo the lookups.
+        a_local, b_local, grid, h, scale = jax.lax.optimization_barrier((a_local, b_local, grid, h, scale))
+        channels = ((0, 0), (1, 0), (0, 1), (2, 0), (1, 1), (0, 2))[: (1, 3, 6)[order]]
+        out = patch_sum(channels, table, grid, a_local, b_local, h, scale)
+        return tuple(out[:, c] for c in range(len(channels)))

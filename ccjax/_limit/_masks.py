@@ -19,10 +19,16 @@ Rules (from OpenSubdiv's `Sdc::Scheme<SCHEME_CATMARK>`, reimplemented vectorised
   `(a + 4 P + b) / 6` along the boundary; `t1 = (a - b) / 2` along the boundary (`a` the neighbour across
   the leading boundary edge), `t2` across the boundary into the surface (the B-spline cross derivative for
   `k = 2`, Biermann et al.'s mask for `k > 2`, `3a + 3b - 6P` for one face): OpenSubdiv's
-  `assignCreaseLimitTangentMasks` with its scale.
+  `assignCreaseLimitTangentMasks` with its scale. Biermann's mask is not an eigenvector of Catmull-Clark's
+  own boundary rules, so for `k >= 3` the mask normal deviates from the exact limit normal (by up to ~2
+  degrees on OpenSubdiv's test shapes; `LimitEvaluator` is exact there); for `k >= 5` two cross-boundary
+  eigenvalues exceed the boundary's 1/2 and the surface has no tangent plane containing the boundary
+  tangent, so any normal there is a convention.
 - corner (one face with `boundary="edge_and_corner"`, or an interior vertex with only two faces): the
   vertex itself; tangents along its two edges (`e_0 - P`, `e_1 - P`).
 - isolated vertices: the vertex itself, zero tangents (and a zero normal).
+- holes and `boundary="none"` do not change any rule (they only remove faces from the surface; `"none"`
+  refines as `"edge_only"`); creases and sharp corners raise `NotImplementedError` for now.
 
 Edge order: edge 0 of a vertex is the outgoing edge of its first corner in `mesh.vertex_corners` (for a
 boundary vertex: the boundary edge whose face lies counter-clockwise of it), the others follow
@@ -98,8 +104,6 @@ def _check_supported(mesh: Mesh) -> None:
             f"{sharp.size} sharp edge(s) (e.g. {mesh.edges[sharp[:5]].tolist()}), "
             f"{corners.size} sharp vertex/vertices (e.g. {corners[:5].tolist()})"
         )
-    if mesh.boundary == "none" and mesh.is_boundary_edge.any():
-        raise NotImplementedError('limit masks with boundary="none" on a mesh with boundary edges')
 
 
 def _quad_limit_masks(mesh: Mesh) -> tuple[sp.csr_array, sp.csr_array, sp.csr_array]:

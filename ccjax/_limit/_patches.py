@@ -35,6 +35,9 @@ __all__ = [
     "EXTRAORDINARY",
     "INVALID",
     "ROTATIONS",
+    "INVERSE_ROTATIONS",
+    "grid_permutations",
+    "vertex_charts",
 ]
 
 # Vertex kinds.
@@ -54,6 +57,35 @@ ROTATIONS = np.array(
     ],
     dtype=np.float64,
 )
+
+
+# The inverse maps: (a, b) in the cell from (s, t) in the frame: a = c_a + A_as s + A_at t, b = ...
+INVERSE_ROTATIONS = np.array(
+    [
+        [0, 1, 0, 0, 0, 1],
+        [1, 0, -1, 0, 1, 0],
+        [1, -1, 0, 1, 0, -1],
+        [0, 0, 1, 1, -1, 0],
+    ],
+    dtype=np.float64,
+)
+
+
+def grid_permutations() -> np.ndarray:
+    """`(4, 16)`: `grid_cell[k] = grid_frame[perm[r, k]]` for a frame rotated by `r` in its cell.
+
+    The uniform bicubic B-spline is symmetric, so the patch of a frame's control grid equals the patch of
+    the permuted grid parameterised by the cell's `(a, b)`.
+    """
+    a, b = np.meshgrid(np.arange(-1, 3), np.arange(-1, 3), indexing="ij")
+    a, b = a.ravel().astype(np.float64), b.ravel().astype(np.float64)
+    perms = []
+    for r in range(4):
+        c_s, a_sa, a_sb, c_t, a_ta, a_tb = ROTATIONS[r]
+        gs = np.rint(c_s + a_sa * a + a_sb * b).astype(np.int64)
+        gt = np.rint(c_t + a_ta * a + a_tb * b).astype(np.int64)
+        perms.append(4 * (gs + 1) + (gt + 1))
+    return np.stack(perms)
 
 
 def rotate(vec: np.ndarray, r: np.ndarray) -> np.ndarray:
@@ -305,3 +337,27 @@ def corner_rank(mesh: Mesh, corners: np.ndarray) -> np.ndarray:
     pos = np.empty(mesh.n_corners, dtype=np.int64)
     pos[mesh.vertex_corners] = np.arange(mesh.n_corners)
     return pos[corners] - mesh.vertex_corner_offsets[mesh.face_verts[corners]]
+
+
+def vertex_charts(mesh: Mesh, level: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Where the vertices of the level-`level` refinement of `mesh` lie in the Ptex charts.
+
+    Every incidence is listed (a vertex lies in every chart around it), so the same vertex appears
+    several times with different `(chart, u, v)`; all are dyadic parameters of level `level` (quad
+    charts) or `level - 1` (charts of non-quad faces).
+
+    **Returns:** `(vertex, chart, u, v)`, all `(k,)`: vertex ids of the level-`level` mesh, chart indices
+    and parameters in `[0, 1]`.
+    """
+    from .._operator import refinement_matrices
+
+    meshes, _ = refinement_matrices(mesh, level + 1)
+    frames = chart_frames(mesh)
+    for m in meshes[:-1]:
+        frames = child_frames(m, frames)
+    fine = meshes[-1]
+    coords = frames.corner_coords()  # (n_faces, 4, 2): all level-(level+1) faces are quads with charts
+    verts = fine.face_verts.reshape(-1, 4)
+    keep = verts < meshes[level].n_vertices
+    chart = np.broadcast_to(frames.chart[:, None], verts.shape)
+    return verts[keep], chart[keep], coords[..., 0][keep], coords[..., 1][keep]

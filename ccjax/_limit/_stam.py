@@ -12,14 +12,17 @@ Instead of Stam's eigen-decomposition (whose eigenvectors are ill-conditioned wh
 e.g. 1/8 at N = 4 and 8, or vanish at N = 3), ccjax tabulates `G_k A^(n-1)` for `n = 1..n_max` by repeated
 multiplication in float64 on the host: no eigenvectors, no cancellation (A's spectral radius is 1). The
 deepest level is chosen per configuration as `n_max = ceil(log(1e-10) / log(lambda))` (`lambda` the
-subdominant eigenvalue of `A`, used for this choice only), clipped to 8..64: 26 for N = 3, 35 for N = 5,
-54 for N = 64. Inside the remaining square `max(s, t) < 2^-n_max` the surface is replaced by the bilinear
-interpolation of its four exact corner values (the limit point of the extraordinary vertex and the limit
-points of the three other corners of the level-`n_max` sub-patch), written as a 17th kind of B-spline
-patch (B-splines reproduce bilinear functions). Its size is about `lambda^n_max <= 1e-10` of the patch, so
-the position error is below 1e-10 of the patch size, the value at `(0, 0)` is exactly the limit point, and
-derivatives stay finite there (the true ones are 0 or infinite at an extraordinary vertex of valence other
-than 4).
+subdominant eigenvalue of `A`, used for this choice only), clipped to 8..64 (26 for N = 3, 39 for
+N = 5, 47 for N = 8, 55 for N = 64). Sub-patches are stored as offsets from the limit point scaled by
+`2^n` (computed without cancellation), so that neither float32 nor float64 loses relative precision
+near the vertex, in positions or derivatives. Inside the remaining square `max(s, t) < 2^-n_max` the
+surface is replaced by the bilinear interpolation of four corner values: the limit point of the
+extraordinary vertex and the limit points of the three other corners of the level-`n_max` sub-patch,
+the latter moved (by a relative `(mu / lambda)^n_max`) into the exact tangent plane.
+The square's size is about `lambda^n_max <= 1e-10` of the patch, which bounds the position error there;
+the value at `(0, 0)` is exactly the limit point, the normal there is exactly the limit normal, and
+derivatives stay finite (the true ones are 0 or infinite at an extraordinary vertex of
+valence other than 4; the bilinear patch gives secant slopes, and `duu`, `dvv` zero up to rounding).
 
 The matrices `A` and `G_k` are not derived by hand: they are read off `ccjax.refine` applied to a canonical
 mesh (a disk, or a half-disk at a boundary, of three rings of quads around the extraordinary vertex), so
@@ -51,8 +54,11 @@ class EVTable:
 
     - `selection (W,)`: slots of `ev_slots` that make the configuration (first occurrence of each vertex).
     - `equal (S,)`: for every slot, the configuration index of its vertex (-1 for an empty slot).
-    - `table (3 n_max + 1, 16, W)` float64: B-spline control points of sub-patch `3 (n - 1) + k - 1`
-      (level `n`, child `k`), and last the bilinear patch of the deepest square.
+    - `table (3 n_max + 1, 17, W)` float64: sub-patch `3 (n - 1) + k - 1` (level `n`, child `k`), and
+      last the bilinear patch of the deepest square. Row 16 is the limit point `l` of the extraordinary
+      vertex, rows 0..15 the B-spline control points minus `l`, times `2^n` (`n = n_max` for the last):
+      the patch is `l + 2^-n B(s', t')`. Offsets are computed without cancellation, so positions close to
+      the vertex and derivatives at any depth keep full relative precision.
     - `n_max`, `subdominant` (the eigenvalue used to choose `n_max`).
     """
 
@@ -176,11 +182,50 @@ def ev_table(boundary: bool, n_faces: int, position: int, mode: str) -> EVTable:
     subdominant = float(below[0]) if below.size else 0.5
     n_max = int(np.clip(np.ceil(np.log(_TOLERANCE) / np.log(subdominant)), _MIN_LEVELS, _MAX_LEVELS))
 
-    table = np.empty((3 * n_max + 1, 16, len(config)))
-    power = np.eye(len(config))
-    for n in range(n_max):
+    limit_row = limits[0]
+    table = np.empty((3 * n_max + 1, 17, len(config)))
+    table[:, 16] = limit_row
+    # E_n = A^(n-1) - 1 l (the part of the configuration that is not the limit point), kept scaled by
+    # 2^n and with its eigenvalue-1 component removed at every step, so rows stay accurate at any depth.
+    scaled = np.eye(len(config)) - limit_row[None]
+    for n in range(1, n_max + 1):
+        scaled = 2.0 * scaled
         for k in range(3):
-            table[3 * n + k] = picks[k] @ power
-        power = a @ power
-    table[3 * n_max] = bilinear_control_points() @ (limits @ power)
+            table[3 * (n - 1) + k, :16] = picks[k] @ scaled
+        scaled = a @ scaled
+        scaled -= np.ones((len(config), 1)) * (limit_row @ scaled)[None]
+    corners = limits @ scaled  # 2^n_max (corner limit points - limit point); corner 0 is 0
+    corners = _onto_tangent_plane(a, corners, boundary)
+    table[3 * n_max, :16] = bilinear_control_points() @ corners
     return EVTable(selection, equal, table, n_max, subdominant)
+
+
+def _onto_tangent_plane(a: np.ndarray, corners: np.ndarray, boundary: bool) -> np.ndarray:
+    """Moves the deep square's corners into the exact tangent plane at the extraordinary vertex.
+
+    `corners (4, W)` are rows of (scaled) offsets of the corners' limit points from the limit point (row 0
+    is zero). Each row is replaced by its component along the left eigenvectors of the two largest
+    eigenvalues below 1 (the subdominant pair in the interior, the boundary and cross-boundary ones at a
+    smooth boundary), whose span applied to the control points is the limit tangent plane. The change is
+    of relative size `(mu / lambda)^n_max` (`mu` the next eigenvalue), far below the patch's accuracy, and
+    makes the normal at `u = v = 0` the exact limit normal.
+    """
+    values, right = np.linalg.eig(a)
+    order = np.argsort(-np.abs(values))
+    pair, third = order[1:3], order[3] if len(order) > 3 else None
+    if third is not None and np.abs(values[third]) > np.abs(values[pair[1]]) - 1e-6:
+        return corners  # no clear gap: leave the corners as they are
+    if boundary and not np.isclose(values[pair], 0.5).any():
+        # Boundary vertex with 5 or more faces: two cross-boundary eigenvalues exceed the boundary curve's
+        # 1/2, so the plane they span does not contain the boundary tangent (Catmull-Clark's boundary
+        # rules are not tangent-plane continuous there); keep the secants.
+        return corners
+    r = right[:, pair]
+    values_t, left_t = np.linalg.eig(a.T)
+    picks = []
+    for lam in values[pair]:
+        candidates = [i for i in np.argsort(np.abs(values_t - lam)) if i not in picks]
+        picks.append(candidates[0])
+    left = left_t[:, picks].T
+    # x -> x R (L R)^-1 L keeps the component of the row vector x along the left eigenvectors.
+    return np.real(corners @ r @ np.linalg.solve(left @ r, left))

@@ -1,0 +1,58 @@
+"""Generic starting cages for scans without a cage of their own: a quad sphere fitted to the points."""
+
+import numpy as np
+
+from .._mesh import Mesh
+from ._scan import check_targets
+
+__all__ = ["enclosing_sphere_cage", "sphere_cage"]
+
+
+def sphere_cage(n: int = 9) -> tuple[Mesh, np.ndarray]:
+    """A quad sphere: each face of a cube split into `n x n` quads, projected onto the unit sphere.
+
+    **Returns:** `(mesh, positions)` with `6 n^2` quads and `6 n^2 + 2` vertices (8 of valence 3, the rest
+    regular), consistently oriented outward. `n = 9` gives 486 faces.
+    """
+    if int(n) != n or n < 1:
+        raise ValueError(f"n must be a positive integer, got {n!r}")
+    n = int(n)
+    t = np.linspace(-1.0, 1.0, n + 1)
+    a, b = np.meshgrid(t, t, indexing="ij")
+    a, b = a.ravel(), b.ravel()
+    one = np.ones_like(a)
+    # Each cube face as (point, e1, e2) with e1 x e2 pointing outward.
+    faces_xyz = [
+        np.stack([one, a, b], 1), np.stack([-one, b, a], 1),
+        np.stack([b, one, a], 1), np.stack([a, -one, b], 1),
+        np.stack([a, b, one], 1), np.stack([b, a, -one], 1),
+    ]
+    grid = np.concatenate(faces_xyz)
+    key = np.round(grid * n).astype(np.int64)
+    _, index, inverse = np.unique(key, axis=0, return_index=True, return_inverse=True)
+    inverse = inverse.reshape(-1)
+    points = grid[index]
+    i, j = np.meshgrid(np.arange(n), np.arange(n), indexing="ij")
+    local = np.stack([i * (n + 1) + j, (i + 1) * (n + 1) + j, (i + 1) * (n + 1) + j + 1, i * (n + 1) + j + 1], -1)
+    local = local.reshape(-1, 4)
+    block = (n + 1) ** 2
+    quads = np.concatenate([inverse[f * block + local] for f in range(6)])
+    positions = points / np.linalg.norm(points, axis=1, keepdims=True)
+    mesh = Mesh(quads, len(positions))
+    return mesh, positions
+
+
+def enclosing_sphere_cage(target_points, n: int = 9, *, inflate: float = 1.15) -> tuple[Mesh, np.ndarray]:
+    """A quad sphere (`sphere_cage(n)`) stretched to the targets' principal axes: a generic poor start.
+
+    The sphere is centred on the centroid, aligned with the principal axes of the points and scaled per axis
+    to `inflate` x the points' RMS radius along that axis times `sqrt(3)` (a uniform ball's extent).
+    """
+    points = check_targets(target_points)
+    mesh, sphere = sphere_cage(n)
+    centre = points.mean(axis=0)
+    centred = points - centre
+    _, sigma, axes = np.linalg.svd(centred, full_matrices=False)
+    spread = sigma / np.sqrt(len(points))
+    radii = inflate * np.sqrt(3.0) * spread
+    return mesh, centre + (sphere * radii) @ axes

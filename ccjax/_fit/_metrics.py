@@ -1,0 +1,133 @@
+"""Accuracy of a fit: symmetric distances between a cage's limit surface and a target scan.
+
+The limit surface is tessellated finely (level-`L` vertices pushed to their exact limit positions with the
+limit masks, `L` chosen so the tessellation has a few hundred thousand triangles: its chord error is far
+below the accuracies measured). Distances are point-to-triangle (trimesh), independent of the fitting code:
+
+- target -> surface: every target point to the tessellated limit surface;
+- surface -> target: area-uniform samples of the limit surface to the target's triangles when the target is a
+  mesh, else to the nearest target point (biased upward by the point spacing).
+"""
+
+import dataclasses
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from .._mesh import Mesh
+from .._operator import check_positions, subdivide
+from ._scan import check_targets
+
+__all__ = ["SurfaceDistance", "limit_surface_mesh", "point_mesh_distance", "surface_distance"]
+
+
+@dataclasses.dataclass(frozen=True)
+class SurfaceDistance:
+    """Distances between a limit surface and a target (data units; `relative()` divides by `diagonal`).
+
+    `rms`, `max`: symmetric (RMS over both directions' samples pooled with equal weight; max of both).
+    """
+
+    to_surface_rms: float
+    to_surface_max: float
+    to_target_rms: float
+    to_target_max: float
+    diagonal: float
+
+    @property
+    def rms(self) -> float:
+        return float(np.sqrt(0.5 * (self.to_surface_rms**2 + self.to_target_rms**2)))
+
+    @property
+    def max(self) -> float:
+        return float(max(self.to_surface_max, self.to_target_max))
+
+    def relative(self) -> dict:
+        """All figures divided by the target's bounding-box diagonal."""
+        names = ("to_surface_rms", "to_surface_max", "to_target_rms", "to_target_max", "rms", "max")
+        return {name: getattr(self, name) / self.diagonal for name in names}
+
+    def __str__(self) -> str:
+        r = self.relative()
+        return (
+            f"symmetric RMS {100 * r['rms']:.4f}% / max {100 * r['max']:.3f}% of diagonal "
+            f"(scan->surface RMS {100 * r['to_surface_rms']:.4f}% max {100 * r['to_surface_max']:.3f}%, "
+            f"surface->scan RMS {100 * r['to_target_rms']:.4f}% max {100 * r['to_target_max']:.3f}%)"
+        )
+
+
+def limit_surface_mesh(mesh: Mesh, positions, levels: int | None = None):
+    """A `trimesh.Trimesh` of the level-`levels` refinement with exact limit positions (triangulated quads).
+
+    Default `levels`: the finest level with at most about 400,000 triangles (3 to 6).
+    """
+    from .._limit._masks import limit_masks
+    from .._trimesh import to_trimesh
+
+    positions = check_positions(mesh, positions)
+    if levels is None:
+        quads_per_level = mesh.n_corners
+        levels = 1
+        while levels < 6 and 2 * quads_per_level * 4 ** levels <= 400_000:
+            levels += 1
+        levels = max(levels, 3)
+    refined_mesh, refined = subdivide(mesh, positions, levels)
+    limit = limit_masks(refined_mesh)[0] @ refined
+    return to_trimesh(refined_mesh, limit)
+
+
+def point_mesh_distance(surface, points, *, k: int = 6, chunk: int = 20000) -> np.ndarray:
+    """`(n,)` distance from each point to a triangle mesh: exact point-triangle distances to the triangles
+    around the `k` nearest vertices (memory bounded, unlike a bounding-box candidate search, however far the
+    points are)."""
+    import trimesh
+
+    vertices = np.asarray(surface.vertices, dtype=np.float64)
+    faces = np.asarray(surface.faces)
+    ring = np.asarray(surface.vertex_faces)  # (V, max degree), -1 padded
+    tree = cKDTree(vertices)
+    points = np.asarray(points, dtype=np.float64)
+    k = min(k, len(vertices))
+    out = np.empty(len(points))
+    for begin in range(0, len(points), chunk):
+        block = points[begin : begin + chunk]
+        _, nearest = tree.query(block, k=k, workers=-1)
+        candidates = ring[nearest.reshape(len(block), -1)]  # (b, k * degree)
+        candidates = candidates.reshape(len(block), -1)
+        valid = candidates >= 0
+        safe = np.where(valid, candidates, 0)
+        triangles = vertices[faces[safe.ravel()]]
+        query = np.repeat(block, safe.shape[1], axis=0)
+        closest = trimesh.triangles.closest_point(triangles, query)
+        distance = np.linalg.norm(closest - query, axis=1).reshape(safe.shape)
+        out[begin : begin + chunk] = np.where(valid, distance, np.inf).min(axis=1)
+    return out
+
+
+def surface_distance(
+    mesh: Mesh, positions, target_points, target_surface=None, *, levels: int | None = None,
+    n_samples: int = 50_000, seed: int = 0,
+) -> SurfaceDistance:
+    """Symmetric distance between the limit surface of `(mesh, positions)` and a target.
+
+    **Arguments:** the cage, `target_points (n, 3)`, optionally `target_surface` (a `trimesh.Trimesh` of the
+    scan, used for the surface -> target direction), the tessellation level, the number of surface samples.
+    """
+    import trimesh
+
+    targets = check_targets(target_points)
+    surface = limit_surface_mesh(mesh, positions, levels)
+    to_surface = point_mesh_distance(surface, targets)
+    samples, _ = trimesh.sample.sample_surface(surface, int(n_samples), seed=seed)
+    if target_surface is not None and len(getattr(target_surface, "faces", [])):
+        to_target = point_mesh_distance(target_surface, samples)
+    else:
+        to_target, _ = cKDTree(targets).query(samples, workers=-1)
+    diagonal = float(np.linalg.norm(targets.max(axis=0) - targets.min(axis=0)))
+    return SurfaceDistance(
+        float(np.sqrt(np.mean(to_surface**2))),
+        float(to_surface.max()),
+        float(np.sqrt(np.mean(to_target**2))),
+        float(to_target.max()),
+        diagonal,
+    )

@@ -1,0 +1,162 @@
+"""Limit stencils at vertices (`limit_operator`): eigenvector identities, convergence of refinement,
+agreement with exact evaluation and with OpenSubdiv's limit positions (Blender fixtures)."""
+
+import json
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+import scipy.sparse as sp
+from helpers import FIXTURES, diagonal, shape, subset_distance, torus
+
+import ccjax
+from ccjax._limit import LimitEvaluator, limit_masks, vertex_charts
+from ccjax._limit._masks import subdominant_eigenvalue
+
+SHAPES = ["cube", "pole8", "tent", "edgecorner", "nonquads", "gregory_test2", "xord_interior", "xord_boundary", "spot"]
+
+
+@pytest.mark.parametrize("name", SHAPES)
+def test_position_rows_sum_to_one_and_tangent_rows_to_zero(name):
+    mesh, _ = shape(name)
+    for level in (0, 1):
+        position, t1, t2 = limit_masks(ccjax.subdivision_operator(mesh, levels=level).mesh)
+        np.testing.assert_allclose(position.sum(axis=1), 1.0, atol=1e-12)
+        np.testing.assert_allclose(t1.sum(axis=1), 0.0, atol=1e-12)
+        np.testing.assert_allclose(t2.sum(axis=1), 0.0, atol=1e-12)
+
+
+@pytest.mark.parametrize("name", SHAPES)
+def test_limit_position_is_invariant_under_refinement(name):
+    """The limit mask is a left eigenvector (eigenvalue 1): L_{k+1}[:n_k] S_{k+1} = L_k, exactly."""
+    mesh, _ = shape(name)
+    for level in (0, 1):
+        coarse = ccjax.subdivision_operator(mesh, levels=level).mesh
+        fine, stencils = ccjax.refine(coarse)
+        before = limit_masks(coarse)[0]
+        after = limit_masks(fine)[0][: coarse.n_vertices] @ stencils
+        assert abs(after - before).max() < 1e-12
+
+
+def test_smooth_tangent_masks_are_subdominant_left_eigenvectors():
+    """At interior vertices t1 S = lambda t1 (lambda the subdominant eigenvalue of the valence)."""
+    mesh, _ = shape("xord_interior")  # interior valences 3, 5..12
+    coarse = ccjax.subdivision_operator(mesh, levels=1).mesh
+    fine, stencils = ccjax.refine(coarse)
+    interior = np.flatnonzero(~coarse.is_boundary_vertex & (coarse.vertex_n_faces >= 3))
+    lam = subdominant_eigenvalue(coarse.vertex_n_faces[interior])
+    for k in (1, 2):
+        before = limit_masks(coarse)[k][interior]
+        after = limit_masks(fine)[k][interior] @ stencils
+        assert abs(after - sp.diags_array(lam) @ before).max() < 1e-12
+
+
+def test_limit_positions_match_deep_subdivision():
+    """Refining further converges to the limit positions (geometrically, at rate lambda^k)."""
+    mesh, x = shape("spot")
+    lim = np.asarray(ccjax.limit_operator(mesh, levels=1).positions(jnp.asarray(x, jnp.float64)))
+    errors = []
+    for extra in (2, 4, 6):
+        _, refined = ccjax.subdivide(mesh, x, 1 + extra)
+        errors.append(np.abs(refined[: len(lim)] - lim).max() / diagonal(x))
+    assert errors[2] < 0.25 * errors[1] < 0.25**2 * errors[0]
+    assert errors[2] < 2e-3
+
+
+def test_regular_masks_are_bspline_values_and_derivatives(x64):
+    """On a regular torus the masks equal the bicubic B-spline at the knots (value, d/ds, d/dt)."""
+    faces, x = torus(6, 8)
+    mesh = ccjax.Mesh(faces)
+    lim = ccjax.limit_operator(mesh, levels=0)
+    ev = LimitEvaluator(mesh)
+    # Each vertex's first corner is the origin of the frame the tangents refer to.
+    first = mesh.vertex_corners[mesh.vertex_corner_offsets[:-1]]
+    face, local = mesh.corner_face[first], mesh.corner_local[first]
+    corner_uv = np.array([[0, 0], [1, 0], [1, 1], [0, 1]], dtype=np.float64)[local]
+    p, du, dv = ev.evaluate(jnp.asarray(x), face, corner_uv[:, 0], corner_uv[:, 1], derivatives=1)
+    # Chart directions of the corner's outgoing (s) and incoming (t) edges.
+    s_dir = np.array([[1, 0], [0, 1], [-1, 0], [0, -1]])[local]
+    t_dir = np.array([[0, 1], [-1, 0], [0, -1], [1, 0]])[local]
+    ds = s_dir[:, :1] * du + s_dir[:, 1:] * dv
+    dt = t_dir[:, :1] * du + t_dir[:, 1:] * dv
+    t1, t2 = lim.tangents(jnp.asarray(x))
+    np.testing.assert_allclose(lim.positions(jnp.asarray(x)), p, atol=1e-12)
+    np.testing.assert_allclose(t1, ds, atol=1e-12)
+    np.testing.assert_allclose(t2, dt, atol=1e-12)
+
+
+@pytest.mark.parametrize("name", ["cube", "pole8", "tent", "xord_interior", "xord_boundary", "spot"])
+def test_normals_match_exact_evaluation(name, x64):
+    """Limit normals at every level-2 vertex (extraordinary ones included) equal the evaluator's.
+
+    Exceptions: at smooth boundary vertices with 3 or more faces the cross-boundary tangent mask (Biermann
+    et al.'s, as OpenSubdiv) is not an eigenvector of Catmull-Clark's boundary rules, so the mask normal is
+    only close to the exact one; at a boundary vertex with one face under "edge_only" the cross mode is a
+    double eigenvalue 1/4, so the normal converges slowly (and depends on the direction of approach)."""
+    mesh, x = shape(name)
+    x = jnp.asarray(x)
+    lim = ccjax.limit_operator(mesh, levels=2)
+    vertex, chart, u, v = vertex_charts(mesh, 2)
+    normals = np.asarray(LimitEvaluator(mesh).normals(x, chart, u, v))
+    expected = np.asarray(lim.normals(x))[vertex]
+    np.testing.assert_allclose(np.linalg.norm(expected, axis=1), 1.0, atol=1e-12)
+    assert (np.sum(normals * expected, axis=1) > 0).all()
+    sine = np.linalg.norm(np.cross(normals, expected), axis=1)
+    fine = lim.mesh
+    faces = fine.vertex_n_faces[vertex]
+    biermann = fine.is_boundary_vertex[vertex] & ((faces >= 3) | ((faces == 1) & (mesh.boundary == "edge_only")))
+    assert sine[~biermann].max() < 1e-6
+    if biermann.any():
+        print(f"{name}: mask normals at irregular boundary vertices differ by up to {sine[biermann].max():.3g} rad")
+        assert sine[biermann].max() < 0.1
+
+
+def test_limit_operator_is_a_jittable_pytree():
+    mesh, x = shape("cube")
+    lim = ccjax.limit_operator(mesh, levels=2)
+    eager = lim.positions(jnp.asarray(x, jnp.float32))
+    jitted = jax.jit(lambda op, p: op.positions(p))(lim, jnp.asarray(x, jnp.float32))
+    np.testing.assert_allclose(eager, jitted, atol=1e-6)
+    assert eager.shape == (lim.mesh.n_vertices, 3) == (98, 3)
+    grad = jax.grad(lambda p: jnp.sum(lim.normals(p)[:, 2]))(jnp.asarray(x, jnp.float32))
+    assert grad.shape == x.shape and bool(jnp.isfinite(grad).all())
+    # vmap over several control point sets
+    batch = jax.vmap(lim.positions)(jnp.stack([jnp.asarray(x, jnp.float32)] * 2))
+    np.testing.assert_allclose(batch[1], eager, atol=1e-6)
+
+
+def test_isolated_vertices_and_sharp_tags():
+    mesh = ccjax.Mesh([[0, 1, 2, 3]], n_vertices=5)
+    x = np.random.default_rng(0).normal(size=(5, 3))
+    lim = ccjax.limit_operator(mesh)
+    np.testing.assert_allclose(lim.positions(jnp.asarray(x, jnp.float32))[4], x[4], rtol=1e-6)
+    assert float(jnp.abs(lim.normals(jnp.asarray(x, jnp.float32))[4]).max()) == 0.0
+    tagged = shape("cube")[0].with_tags(edge_sharpness={(0, 1): 2.0})
+    with pytest.raises(NotImplementedError, match="sharp"):
+        limit_masks(tagged)
+
+
+# ------------------------------------------------------------------------------ OpenSubdiv fixtures
+
+
+def _limit_fixtures():
+    index = json.loads((FIXTURES / "index.json").read_text())
+    return [f for f in index["fixtures"] if f["limit"]]
+
+
+@pytest.mark.parametrize("fixture", _limit_fixtures(), ids=lambda f: f["file"])
+def test_limit_positions_against_opensubdiv(fixture, x64):
+    """Blender/OpenSubdiv limit positions of the level-2 vertices (a float32 point set).
+
+    They agree everywhere, near extraordinary vertices too: OpenSubdiv's patches (Gregory end caps near
+    extraordinary vertices) approximate the surface between vertices but interpolate the exact limit
+    points at their corners, which are what `use_limit_surface` writes for the vertices."""
+    data = np.load(FIXTURES / fixture["file"])
+    mesh, x = shape(fixture["shape"], boundary=fixture["boundary"])
+    ours = np.asarray(ccjax.limit_operator(mesh, levels=int(fixture["level"])).positions(jnp.asarray(x)))
+    theirs = data["points"]
+    assert int(data["n_points"]) == len(ours)
+    distance = subset_distance(theirs, ours) / diagonal(x)
+    print(f"{fixture['file']}: max distance {distance:.3g} of the bbox diagonal")
+    assert distance < 1e-6
