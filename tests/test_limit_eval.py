@@ -6,7 +6,7 @@ import jax.numpy as jnp
 import numpy as np
 import optimistix as optx
 import pytest
-from helpers import bspline_basis, diagonal, grid, shape, torus
+from helpers import bspline_basis, diagonal, shape, torus
 
 import ccjax
 from ccjax import InputError, LimitEvaluator

@@ -52,7 +52,7 @@ def test_smooth_tangent_masks_are_subdominant_left_eigenvectors():
         assert abs(after - sp.diags_array(lam) @ before).max() < 1e-12
 
 
-def test_limit_positions_match_deep_subdivision():
+def test_limit_positions_match_deep_subdivision(x64):
     """Refining further converges to the limit positions (geometrically, at rate lambda^k)."""
     mesh, x = shape("spot")
     lim = np.asarray(ccjax.limit_operator(mesh, levels=1).positions(jnp.asarray(x, jnp.float64)))
