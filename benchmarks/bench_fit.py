@@ -57,7 +57,7 @@ def run_ccjax(mesh, start, points, method, max_steps):
     return trace, compile_time, result
 
 
-def run_adam(mesh, start, points, seconds, *, levels=3, learning_rate=2e-3, smoothness=1e-2, record_every=10):
+def run_adam(mesh, start, points, seconds, *, levels=3, learning_rate=2e-3, smoothness=1e-2, records=40):
     """optax Adam on Chamfer(level-`levels` points, scan) + smoothness, in normalised coordinates."""
     import jax
     import jax.numpy as jnp
@@ -101,13 +101,15 @@ def run_adam(mesh, start, points, seconds, *, levels=3, learning_rate=2e-3, smoo
     compile_time = time.perf_counter() - t
     trace = [(0.0, start.copy())]
     t0 = time.perf_counter()
-    iteration = 0
+    iteration, last = 0, 0.0
     while time.perf_counter() - t0 < seconds:
         P, state, _ = step(P, state, *neighbours(P))
         iteration += 1
-        if iteration % record_every == 0:
+        now = time.perf_counter() - t0
+        if now - last >= seconds / records or now >= seconds:
             P.block_until_ready()
             trace.append((time.perf_counter() - t0, centre + diagonal * np.asarray(P, dtype=np.float64)))
+            last = now
     return trace, compile_time, iteration
 
 

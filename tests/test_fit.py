@@ -383,3 +383,20 @@ def test_bundled_scan_is_spot():
     assert points.shape == (20000, 3) and surface.is_watertight
     assert abs(diagonal(points) - diagonal(surface.vertices)) < 0.01 * diagonal(points)
     assert (DATA / "spot_control_mesh.obj").exists()
+
+
+def test_float64_fit_of_an_open_cage(x64):
+    """Under float64, an open cage (a bent 4x4 grid: boundaries, clamped walks) recovers a surface of its own
+    family to near float64-solver precision."""
+    from helpers import grid
+
+    faces, flat = grid(4, 4)
+    mesh = ccjax.Mesh(faces, len(flat))
+    target_cage = flat + np.stack([0 * flat[:, 0], 0 * flat[:, 0], 0.15 * (flat[:, 0] - 2) ** 2], axis=1)
+    surface = ccjax.limit_surface_mesh(mesh, target_cage, levels=4)
+    points = ccjax.sample_surface(surface, 800, seed=4)
+    result = ccjax.fit_cage(mesh, flat, points, method="closest_point", regularization=1e-6, max_steps=6,
+                            progress=False)
+    assert result.positions.dtype == np.float64
+    assert result.rms < 2e-4 * result.diagonal
+    assert result.history.rms[-1] < 0.02 * result.history.rms[0]

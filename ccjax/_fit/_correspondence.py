@@ -54,11 +54,13 @@ def project_points(evaluate, targets, chart, uv, atlas: ChartAtlas, *, steps: in
     error = np.linalg.norm(position - targets, axis=1)
     damping = np.full(len(targets), 1e-3)
     for _ in range(steps):
-        J = np.stack([du, dv], axis=2)  # (n, 3, 2)
-        gradient = np.einsum("nki,nk->ni", J, position - targets)
-        normal = np.einsum("nki,nkj->nij", J, J)
-        scale = np.trace(normal, axis1=1, axis2=2)[:, None, None] + 1e-30
-        step = -np.linalg.solve(normal + damping[:, None, None] * scale * np.eye(2), gradient[..., None])[..., 0]
+        r = position - targets
+        gu, gv = np.sum(du * r, axis=1), np.sum(dv * r, axis=1)
+        a, b, c = np.sum(du * du, axis=1), np.sum(du * dv, axis=1), np.sum(dv * dv, axis=1)
+        shift = damping * (a + c) + 1e-30
+        a, c = a + shift, c + shift
+        det = a * c - b * b
+        step = -np.stack([c * gu - b * gv, a * gv - b * gu], axis=1) / det[:, None]
         step *= np.minimum(1.0, max_step / np.maximum(np.abs(step).max(axis=1), 1e-30))[:, None]
         cand_chart, cand_uv = atlas.walk(chart, uv + step)
         cand_position, cand_du, cand_dv = evaluate(cand_chart, cand_uv)

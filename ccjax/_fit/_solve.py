@@ -188,13 +188,13 @@ class CarriedTrustRegion(optx.ClassicalTrustRegion):
 
     optimistix's default only widens the region when the model predicts the reduction to within 1%, so the
     damping of Levenberg-Marquardt stays near its start and the end game converges linearly. Here a step
-    that achieves half of its predicted reduction widens it (x3), and `initial_step_size` lets a fit that
+    that achieves 3/4 of its predicted reduction widens it (x2), and `initial_step_size` lets a fit that
     runs in rounds carry the damping from one round to the next (it is a pytree leaf: no recompilation).
     """
 
-    high_cutoff: float = 0.5
+    high_cutoff: float = 0.75
     low_cutoff: float = 0.01
-    high_constant: float = 3.0
+    high_constant: float = 2.0
     low_constant: float = 0.25
     initial_step_size: jax.Array | float = 1.0
 
@@ -256,7 +256,7 @@ class _Problem:
         self.coverage_sites = SurfaceSamples(self.atlas, self.levels, 1)
         self.target_tree = cKDTree(self.targets)
         self.quad_lookup = _QuadLookup(self.atlas, self.levels, self.refined_mesh)
-        self.evaluator = shared_evaluator(mesh) if evaluator is None else evaluator
+        self.evaluator = shared_evaluator(mesh, dtype) if evaluator is None else evaluator
         factors = thin_plate_factors(self.refined_mesh, matrices)
         self.thin_plate = compose(factors, mesh.n_vertices)
         self.thin_plate_op = StencilOperator.from_factors(factors, [f.T for f in factors[::-1]], dtype=dtype)
@@ -321,7 +321,7 @@ def topology_key(mesh: Mesh) -> tuple:
     return (digest, mesh.n_vertices, mesh.boundary, mesh.crease_method, mesh.triangle_rule)
 
 
-def shared_evaluator(mesh: Mesh):
+def shared_evaluator(mesh: Mesh, dtype=None):
     """`ccjax.LimitEvaluator(mesh)`, shared by meshes of equal topology within the process.
 
     The evaluator is a static part of the compiled solves (through its mesh), so sharing it lets every fit of
@@ -329,11 +329,12 @@ def shared_evaluator(mesh: Mesh):
     """
     from .._limit import LimitEvaluator
 
-    key = topology_key(mesh)
+    dtype = np.dtype(dtype or _default_dtype())
+    key = (*topology_key(mesh), dtype.name)
     if key not in _EVALUATORS:
         if len(_EVALUATORS) >= _MAX_EVALUATORS:
             _EVALUATORS.pop(next(iter(_EVALUATORS)))
-        _EVALUATORS[key] = LimitEvaluator(mesh)
+        _EVALUATORS[key] = LimitEvaluator(mesh, dtype=dtype)
     return _EVALUATORS[key]
 
 
@@ -389,14 +390,21 @@ def _finite(array) -> np.ndarray:
 
 
 def _uv_scales(du, dv, weights):
-    """`(n, 2, 2)` inverse square roots of the `(u, v)` blocks `w [du dv]^T [du dv]` (regularised)."""
-    J = np.stack([du, dv], axis=2) * np.sqrt(weights)[:, None, None]
-    H = np.einsum("nki,nkj->nij", J, J)
-    trace = np.trace(H, axis1=1, axis2=2)
-    typical = max(float(np.median(trace)), 1e-30)
-    H = H + (1e-6 * typical + 1e-3 * trace)[:, None, None] * np.eye(2)
-    values, vectors = np.linalg.eigh(H)
-    return np.einsum("nij,nj,nkj->nik", vectors, 1.0 / np.sqrt(values), vectors)
+    """`(n, 2, 2)` inverse square roots of the `(u, v)` blocks `w [du dv]^T [du dv]` (regularised).
+
+    Closed form for 2x2 SPD `H`: `sqrt(H) = (H + s I) / t`, `s = sqrt(det H)`, `t = sqrt(trace H + 2 s)`.
+    """
+    a = weights * np.sum(du * du, axis=1)
+    b = weights * np.sum(du * dv, axis=1)
+    c = weights * np.sum(dv * dv, axis=1)
+    trace = a + c
+    shift = 1e-6 * max(float(np.median(trace)), 1e-30) + 1e-3 * trace
+    a, c = a + shift, c + shift
+    s = np.sqrt(np.maximum(a * c - b * b, 0.0))
+    t = np.sqrt(a + c + 2.0 * s)
+    ra, rb, rc = (a + s) / t, b / t, (c + s) / t  # sqrt(H)
+    det = ra * rc - rb * rb
+    return np.stack([np.stack([rc, -rb], axis=1), np.stack([-rb, ra], axis=1)], axis=1) / det[:, None, None]
 
 
 # ------------------------------------------------------------------------------------------ the runs
