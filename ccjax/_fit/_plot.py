@@ -126,6 +126,8 @@ def plot_fit(path, mesh, initial_positions, result, target_points, target_surfac
     ax.set_xlabel(f"iteration ({history.time[-1]:.1f} s in all, {history.time[1] if len(steps) > 1 else 0:.1f} s "
                   "to the end of the first, compile included)", fontsize=8)
     ax.set_ylabel("% of bounding-box diagonal")
+    ax.yaxis.set_label_position("right")
+    ax.yaxis.tick_right()
     ax.grid(True, which="both", alpha=0.3)
     ax.legend(loc="upper right", fontsize=8)
     ax.set_title(f"convergence ({result.method})\n{result.message.split(':')[0]}", fontsize=10)
