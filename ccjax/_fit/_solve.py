@@ -52,6 +52,7 @@ _REPROJECT_STEPS = 2  # lifted: Newton steps in (u, v) between LM rounds
 _RESEED_RATIO = 0.5  # lifted: re-seed targets whose nearest surface sample is this much closer
 METHODS = ("lifted", "closest_point")
 RESIDUALS = ("plane", "point")
+_SCALE_FLOOR = 0.1  # least diagonal of a cage vertex, relative to the typical data diagonal
 _MAX_CHUNK = 65536  # points per evaluation call outside the solves
 _TANGENT_WEIGHT = 0.05  # point-to-plane keeps 5% of the tangential error, so the cage cannot slide freely
 _DEFAULT_MAX_STEPS = {"lifted": 40, "closest_point": 40}
@@ -302,7 +303,11 @@ class _Problem:
         mass = np.bincount(vertex, weights=weights, minlength=self.refined_mesh.n_vertices)
         data = self.subdivision_sq.T @ mass
         diag = data + smooth_weight * self.thin_plate_diag + pull_weight
-        floor = 1e-6 * max(float(diag.max()), 1e-30)
+        # Vertices with little data get at least a tenth of the typical data curvature: Marquardt's scaled
+        # damping would otherwise leave them undamped, and the data-free parts of the surface could fly off.
+        with_data = data[data > 0]
+        typical = float(np.median(with_data)) if with_data.size else max(float(diag.max()), 1e-30)
+        floor = _SCALE_FLOOR * typical
         return 1.0 / np.sqrt(np.maximum(diag, floor))
 
 
