@@ -574,6 +574,15 @@ class _Run:
             moved=self.p.diagonal * moved,
         )
 
+    def initialise(self):
+        """Foot points of every target on the starting surface; returns their distances `(n,)`."""
+        return self.reproject()
+
+    def reproject(self):
+        """Projects every target afresh onto the current surface; returns the distances `(n,)`."""
+        self.chart, self.uv, position, self.du, self.dv = self.project(self.positions)
+        return np.linalg.norm(position - self.p.targets, axis=1)
+
     def finish(self):
         """Final foot points (a few Newton steps from the current correspondences)."""
         chart, uv, position, _, _ = self.project(self.positions, self.chart, self.uv)
@@ -588,10 +597,6 @@ class _Run:
 
 class _ClosestPointRun(_Run):
     method = "closest_point"
-
-    def initialise(self):
-        self.chart, self.uv, position, self.du, self.dv = self.project(self.positions)
-        return np.linalg.norm(position - self.p.targets, axis=1)
 
     def iterate(self, iteration):
         p = self.p
@@ -623,16 +628,11 @@ class _ClosestPointRun(_Run):
         if step_size is not None:
             self.step_size = float(np.clip(float(step_size), 1e-4, 1e4))
         self.positions = _finite(positions)
-        self.chart, self.uv, position, self.du, self.dv = self.project(self.positions)
-        return np.linalg.norm(position - p.targets, axis=1), int(steps)
+        return self.reproject(), int(steps)
 
 
 class _LiftedRun(_Run):
     method = "lifted"
-
-    def initialise(self):
-        self.chart, self.uv, position, self.du, self.dv = self.project(self.positions)
-        return np.linalg.norm(position - self.p.targets, axis=1)
 
     def iterate(self, iteration):
         p = self.p

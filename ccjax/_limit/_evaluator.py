@@ -33,7 +33,7 @@ from .._errors import InputError, list_some
 from .._mesh import Mesh
 from .._operator import StencilOperator, compose
 from .._refine import effective_holes, refine
-from ._masks import safe_normalize
+from ._masks import reject_sharp_tags, safe_normalize
 from ._patches import (
     EXTRAORDINARY,
     INVALID,
@@ -148,16 +148,6 @@ def _classify(mesh: Mesh, frames: ChartFrames, faces: np.ndarray) -> tuple[np.nd
     info = dict(grid=grid, sides=sides, rot=rot, ev_key=ev_key, ev_config=ev_config)
     return valid, info
 
-
-def _check_supported(mesh: Mesh) -> None:
-    sharp = np.flatnonzero(mesh.edge_sharpness > 0)
-    corners = np.flatnonzero(mesh.vertex_sharpness > 0)
-    if sharp.size or corners.size:
-        raise NotImplementedError(
-            "LimitEvaluator does not evaluate creases and sharp corners yet: "
-            f"{sharp.size} sharp edge(s) (e.g. {mesh.edges[sharp[:5]].tolist()}), "
-            f"{corners.size} sharp vertex/vertices (e.g. {corners[:5].tolist()})"
-        )
 
 
 def _build_patches(mesh: Mesh, max_level: int = MAX_LEVEL):
@@ -307,7 +297,7 @@ class LimitEvaluator(eqx.Module):
     has_holes: bool = eqx.field(static=True)
 
     def __init__(self, mesh: Mesh, *, dtype=None):
-        _check_supported(mesh)
+        reject_sharp_tags(mesh, "LimitEvaluator: exact evaluation")
         dtype = np.dtype(dtype or jnp.zeros((), dtype=float).dtype)
         meshes, accepted, matrices, chart_level = _build_patches(mesh)
         self.mesh = mesh

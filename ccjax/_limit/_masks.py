@@ -87,7 +87,7 @@ def limit_masks(mesh: Mesh) -> tuple[sp.csr_array, sp.csr_array, sp.csr_array]:
     **Returns:** `(position, tangent1, tangent2)`, each an `(n_vertices, n_vertices)` CSR matrix (float64)
     applied to the vertex positions of `mesh` itself. See the module docstring for the rules.
     """
-    _check_supported(mesh)
+    reject_sharp_tags(mesh)
     if (mesh.face_sizes != 4).any():
         child, stencils = refine(mesh)
         masks = limit_masks(child)
@@ -95,12 +95,13 @@ def limit_masks(mesh: Mesh) -> tuple[sp.csr_array, sp.csr_array, sp.csr_array]:
     return _quad_limit_masks(mesh)
 
 
-def _check_supported(mesh: Mesh) -> None:
+def reject_sharp_tags(mesh: Mesh, what: str = "limit masks") -> None:
+    """Raises `NotImplementedError` naming the sharp edges and vertices, which `what` cannot handle yet."""
     sharp = np.flatnonzero(mesh.edge_sharpness > 0)
     corners = np.flatnonzero(mesh.vertex_sharpness > 0)
     if sharp.size or corners.size:
         raise NotImplementedError(
-            "limit masks at creases and sharp corners are not supported yet: "
+            f"{what} at creases and sharp corners are not supported yet: "
             f"{sharp.size} sharp edge(s) (e.g. {mesh.edges[sharp[:5]].tolist()}), "
             f"{corners.size} sharp vertex/vertices (e.g. {corners[:5].tolist()})"
         )
