@@ -20,7 +20,7 @@ import numpy as np
 
 import ccjax
 from _common import best_time, machine_line, print_table, torus
-from ccjax._limit import vertex_charts
+from ccjax._limit.patches import vertex_charts
 
 
 def nearest_vertex_table(mesh, level):

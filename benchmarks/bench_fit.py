@@ -31,7 +31,7 @@ THRESHOLDS = (0.01, 0.003, 0.001, 0.0005)
 
 
 def perturbed_start(mesh, positions, diagonal, *, noise=0.02, seed=0):
-    from ccjax._fit._regularizers import umbrella_laplacian
+    from ccjax._fit.regularizers import umbrella_laplacian
 
     laplacian = umbrella_laplacian(mesh)
     start = positions.copy()
@@ -64,7 +64,7 @@ def run_adam(mesh, start, points, seconds, *, levels=3, learning_rate=2e-3, smoo
     import optax
     from scipy.spatial import cKDTree
 
-    from ccjax._fit._regularizers import umbrella_laplacian
+    from ccjax._fit.regularizers import umbrella_laplacian
 
     lo, hi = points.min(axis=0), points.max(axis=0)
     centre, diagonal = 0.5 * (lo + hi), float(np.linalg.norm(hi - lo))

@@ -1,26 +1,90 @@
-"""ccjax: differentiable Catmull-Clark subdivision surfaces for JAX."""
+"""ccjax: differentiable Catmull-Clark subdivision surfaces for JAX.
+
+The host layers (topology, refinement, Ptex charts, limit masks, I/O; numpy and scipy only) are imported
+with the package. The device layers (JAX operators, limit evaluation, fitting) are imported on first use of
+one of their names, so `import ccjax` and host-only work never import JAX. See `docs/architecture.md`.
+"""
+
+import importlib
+from typing import TYPE_CHECKING
 
 from ._errors import InputError as InputError
 from ._errors import TopologyError as TopologyError
 from ._errors import TopologyErrorCode as TopologyErrorCode
-from ._mesh import Mesh as Mesh
-from ._obj import ObjParseError as ObjParseError
-from ._obj import load_obj as load_obj
-from ._obj import save_obj as save_obj
-from ._operator import StencilOperator as StencilOperator
-from ._operator import SubdivisionOperator as SubdivisionOperator
-from ._operator import check_positions as check_positions
-from ._operator import subdivide as subdivide
-from ._operator import subdivision_operator as subdivision_operator
-from ._refine import refine as refine
-from ._trimesh import to_trimesh as to_trimesh
-from ._data import bundled_cage as bundled_cage
-from ._limit import LimitEvaluator as LimitEvaluator, LimitOperator as LimitOperator, limit_operator as limit_operator
-from ._fit import fit_cage as fit_cage, FitResult as FitResult, FitHistory as FitHistory, FitError as FitError
-from ._fit import Correspondences as Correspondences, Regularization as Regularization, RESULTS as FIT_RESULTS
-from ._fit import load_scan as load_scan, bundled_scan as bundled_scan, sample_surface as sample_surface
-from ._fit import surface_distance as surface_distance, SurfaceDistance as SurfaceDistance
-from ._fit import limit_surface_mesh as limit_surface_mesh, sphere_cage as sphere_cage
-from ._fit import enclosing_sphere_cage as enclosing_sphere_cage, CGLS as CGLS, SchurCG as SchurCG
+from ._fit.cages import enclosing_sphere_cage as enclosing_sphere_cage
+from ._fit.cages import sphere_cage as sphere_cage
+from ._fit.metrics import SurfaceDistance as SurfaceDistance
+from ._fit.metrics import limit_surface_mesh as limit_surface_mesh
+from ._fit.metrics import surface_distance as surface_distance
+from ._fit.regularizers import Regularization as Regularization
+from ._inputs import check_positions as check_positions
+from ._refinement.hierarchy import subdivide as subdivide
+from ._refinement.refine import refine as refine
+from ._topology.mesh import Mesh as Mesh
+from .io import BUNDLED_CAGES as BUNDLED_CAGES
+from .io import BUNDLED_SCANS as BUNDLED_SCANS
+from .io import ObjParseError as ObjParseError
+from .io import bundled_cage as bundled_cage
+from .io import bundled_scan as bundled_scan
+from .io import from_trimesh as from_trimesh
+from .io import load_obj as load_obj
+from .io import load_scan as load_scan
+from .io import plot_fit as plot_fit
+from .io import sample_surface as sample_surface
+from .io import save_obj as save_obj
+from .io import to_trimesh as to_trimesh
+
+if TYPE_CHECKING:
+    from ._fit.linear import CGLS as CGLS
+    from ._fit.linear import SchurCG as SchurCG
+    from ._fit.results import RESULTS as FIT_RESULTS
+    from ._fit.results import Correspondences as Correspondences
+    from ._fit.results import FitError as FitError
+    from ._fit.results import FitHistory as FitHistory
+    from ._fit.results import FitResult as FitResult
+    from ._fit.solve import fit_cage as fit_cage
+    from ._limit.evaluator import LimitEvaluator as LimitEvaluator
+    from ._limit.limit_operator import LimitOperator as LimitOperator
+    from ._limit.limit_operator import limit_operator as limit_operator
+    from ._operators.stencil import StencilOperator as StencilOperator
+    from ._operators.subdivision import SubdivisionOperator as SubdivisionOperator
+    from ._operators.subdivision import subdivision_operator as subdivision_operator
+
+# Public names of the device layers: `name -> (module, attribute)`, imported on first access.
+_DEVICE_NAMES = {
+    "StencilOperator": ("._operators.stencil", "StencilOperator"),
+    "SubdivisionOperator": ("._operators.subdivision", "SubdivisionOperator"),
+    "subdivision_operator": ("._operators.subdivision", "subdivision_operator"),
+    "LimitEvaluator": ("._limit.evaluator", "LimitEvaluator"),
+    "LimitOperator": ("._limit.limit_operator", "LimitOperator"),
+    "limit_operator": ("._limit.limit_operator", "limit_operator"),
+    "fit_cage": ("._fit.solve", "fit_cage"),
+    "FitResult": ("._fit.results", "FitResult"),
+    "FitHistory": ("._fit.results", "FitHistory"),
+    "FitError": ("._fit.results", "FitError"),
+    "Correspondences": ("._fit.results", "Correspondences"),
+    "FIT_RESULTS": ("._fit.results", "RESULTS"),
+    "CGLS": ("._fit.linear", "CGLS"),
+    "SchurCG": ("._fit.linear", "SchurCG"),
+}
+
+
+def __getattr__(name: str):
+    if name in _DEVICE_NAMES:
+        module, attribute = _DEVICE_NAMES[name]
+        value = getattr(importlib.import_module(module, __name__), attribute)
+        globals()[name] = value
+        return value
+    raise AttributeError(f"module 'ccjax' has no attribute {name!r}")
+
+
+def __dir__() -> list[str]:
+    return sorted(__all__)
+
+
+__all__ = sorted(
+    [name for name in globals() if not name.startswith("_") and name not in ("importlib", "TYPE_CHECKING")]
+    + list(_DEVICE_NAMES)
+)
 
 __version__ = "0.1.0"

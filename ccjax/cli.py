@@ -17,10 +17,10 @@ def _fail(message: str) -> int:
 def _load_cage(path: str, boundary: str | None = None):
     import ccjax
 
-    if not os.path.exists(path) and path in ccjax._data.CAGES:
-        return ccjax.bundled_cage(path) if boundary is None else ccjax.load_obj(ccjax._data.cage_path(path), boundary)
+    if not os.path.exists(path) and path in ccjax.BUNDLED_CAGES:
+        return ccjax.bundled_cage(path, boundary=boundary)
     if not os.path.isfile(path):
-        raise FileNotFoundError(f"no such file: {path} (bundled cages: {', '.join(sorted(ccjax._data.CAGES))})")
+        raise FileNotFoundError(f"no such file: {path} (bundled cages: {', '.join(ccjax.BUNDLED_CAGES)})")
     if not path.lower().endswith(".obj"):
         raise ValueError(f"{path}: control cages must be OBJ files (polygons and OpenSubdiv tags)")
     return ccjax.load_obj(path, boundary=boundary)
@@ -93,28 +93,26 @@ def _load_fit_cage(spec: str, boundary: str | None, scan_points):
 
 def _load_fit_scan(spec: str, n_points: int | None):
     import ccjax
-    from ccjax._fit._scan import SCANS
 
-    if not os.path.exists(spec) and spec in SCANS:
+    if not os.path.exists(spec) and spec in ccjax.BUNDLED_SCANS:
         points, surface = ccjax.bundled_scan(spec)
         if n_points is not None:
             points = ccjax.sample_surface(surface, n_points) if surface is not None else points[:n_points]
         return points, surface
     if not os.path.exists(spec):
-        raise FileNotFoundError(f"no such file: {spec} (bundled scans: {', '.join(sorted(SCANS))})")
+        raise FileNotFoundError(f"no such file: {spec} (bundled scans: {', '.join(ccjax.BUNDLED_SCANS)})")
     return ccjax.load_scan(spec, n_points=n_points)
 
 
 def cmd_fit(args) -> int:
     """`ccjax fit CAGE SCAN -o FITTED.obj`: fits the cage's limit surface to the scan."""
     import ccjax
-    from ccjax._fit._plot import require_matplotlib
 
     if args.plot:
         try:
-            require_matplotlib()
-        except ImportError as error:
-            return _fail(str(error))
+            import matplotlib  # noqa: F401  (fail before a long fit, not after it)
+        except ImportError:
+            return _fail("--plot needs matplotlib, an optional dependency: pip install 'ccjax[plot]'")
     try:
         points, surface = _load_fit_scan(args.scan, args.points)
     except (FileNotFoundError, IsADirectoryError, PermissionError) as error:
@@ -156,9 +154,7 @@ def cmd_fit(args) -> int:
         refined.export(args.refined)
         print(f"limit surface (level {args.refined_levels}, {len(refined.faces):,} triangles) written to {args.refined}")
     if args.plot:
-        from ccjax._fit._plot import plot_fit
-
-        plot_fit(args.plot, mesh, positions, result, points, surface, title=f"ccjax fit {args.cage} {args.scan}")
+        ccjax.plot_fit(args.plot, mesh, positions, result, points, surface, title=f"ccjax fit {args.cage} {args.scan}")
         print(f"picture written to {args.plot}")
     return 0
 

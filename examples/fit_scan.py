@@ -27,12 +27,14 @@ import ccjax
 
 def perturbed_start(mesh, positions, diagonal, *, noise=0.02, smoothing=3, seed=0):
     """The cage smoothed (`smoothing` umbrella steps of 1/2) and shifted by Gaussian noise of RMS `noise x diag`."""
-    from ccjax._fit._regularizers import umbrella_laplacian
-
-    laplacian = umbrella_laplacian(mesh)
+    a, b = mesh.edges[:, 0], mesh.edges[:, 1]
+    degree = np.maximum(np.bincount(mesh.edges.ravel(), minlength=mesh.n_vertices), 1)[:, None]
     start = np.asarray(positions, dtype=np.float64).copy()
-    for _ in range(smoothing):
-        start = start - 0.5 * (laplacian @ start)
+    for _ in range(smoothing):  # umbrella smoothing: halfway toward the mean of the edge neighbours
+        total = np.zeros_like(start)
+        np.add.at(total, a, start[b])
+        np.add.at(total, b, start[a])
+        start = 0.5 * start + 0.5 * total / degree
     rng = np.random.default_rng(seed)
     return start + noise * diagonal * rng.standard_normal(start.shape) / np.sqrt(3.0)
 
@@ -74,9 +76,7 @@ def main(argv=None):
     ccjax.save_obj(os.path.join(args.out, "fitted_cage.obj"), mesh, result.positions)
     ccjax.limit_surface_mesh(mesh, result.positions, levels=3).export(os.path.join(args.out, "fitted_surface.obj"))
     try:
-        from ccjax._fit._plot import plot_fit
-
-        picture = plot_fit(
+        picture = ccjax.plot_fit(
             os.path.join(args.out, "fit.png"), mesh, start, result, points, surface,
             title=f"{args.method} fit: symmetric RMS {100 * distance.relative()['rms']:.3f}% of the diagonal "
             f"in {elapsed:.0f} s",

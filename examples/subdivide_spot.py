@@ -12,7 +12,6 @@ import jax.numpy as jnp
 import numpy as np
 
 import ccjax
-import ccjax._trimesh
 
 
 def main(out_dir: str = "out") -> None:
@@ -40,7 +39,7 @@ def main(out_dir: str = "out") -> None:
     for k, (title, m, p) in enumerate([("control cage", mesh, points), ("level 3", op.mesh, refined)]):
         ax = fig.add_subplot(1, 2, k + 1, projection="3d")
         up = p[:, [0, 2, 1]]  # Spot is y-up; matplotlib is z-up
-        tris = up[ccjax._trimesh.triangulate(m)]
+        tris = up[m.triangles()]
         normal = -np.cross(tris[:, 1] - tris[:, 0], tris[:, 2] - tris[:, 0])  # the axis swap flips orientation
         normal /= np.linalg.norm(normal, axis=1, keepdims=True) + 1e-12
         shade = 0.35 + 0.65 * np.clip(normal @ np.array([0.3, -0.5, 0.8]) / 1.0, 0, 1)

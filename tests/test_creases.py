@@ -16,8 +16,9 @@ from helpers import DATA, FIXTURES, diagonal, grid, point_set_distance, shape, s
 
 import ccjax
 from ccjax import Mesh, TopologyError, TopologyErrorCode
-from ccjax._refine import RefinedMesh, corners_by_vertex, effective_holes, vertex_rules_of
-from ccjax._rules import (
+from ccjax._refinement.refine import RefinedMesh, corners_by_vertex, vertex_rules_of
+from ccjax._topology.mesh import effective_holes
+from ccjax._refinement.rules import (
     Rule,
     child_edge_sharpness,
     decrement_sharpness,

@@ -15,12 +15,12 @@ import pytest
 from helpers import DATA, diagonal, shape
 
 import ccjax
-from ccjax._fit._charts import ChartAtlas
-from ccjax._fit._linear import CGLS, SchurCG, Truncated
-from ccjax._fit._progress import Progress
-from ccjax._fit._regularizers import Regularization, resolve_regularization, umbrella_laplacian
-from ccjax._fit._residuals import robust_weights
-from ccjax._limit._masks import limit_masks
+from ccjax._fit.charts import ChartAtlas
+from ccjax._fit.linear import CGLS, SchurCG, Truncated
+from ccjax._fit.progress import Progress
+from ccjax._fit.regularizers import Regularization, resolve_regularization, umbrella_laplacian
+from ccjax._fit.residuals import robust_weights
+from ccjax._limit.masks import limit_masks
 
 N_POINTS = 1500
 

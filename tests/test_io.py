@@ -106,7 +106,7 @@ def test_trimesh_round_trip_triangulates_polygons():
     assert isinstance(tm, trimesh.Trimesh)
     assert len(tm.faces) == (mesh.face_sizes - 2).sum()
     np.testing.assert_allclose(tm.vertices, positions)
-    back, back_positions = ccjax.Mesh.from_trimesh(tm)
+    back, back_positions = ccjax.from_trimesh(tm)
     assert back.n_vertices == mesh.n_vertices and np.all(back.face_sizes == 3)
     np.testing.assert_allclose(back_positions, positions)
     closed, closed_positions = shape("spot")

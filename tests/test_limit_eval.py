@@ -10,9 +10,8 @@ from helpers import bspline_basis, diagonal, shape, torus
 
 import ccjax
 from ccjax import InputError, LimitEvaluator
-from ccjax._limit import vertex_charts
-from ccjax._limit._patches import chart_frames, child_frames
-from ccjax._operator import refinement_matrices
+from ccjax._limit.patches import chart_frames, child_frames, vertex_charts
+from ccjax._refinement.hierarchy import refinement_matrices
 
 # (shape, levels): valences 3 (cube), 4 (torus), 3-7 (Spot, Blub, Bob), 8 and 64 (poles, at a boundary),
 # 3 and 5..12 (xord_interior), boundary extraordinary vertices (xord_boundary, tent corners), non-quads.

@@ -11,8 +11,9 @@ import scipy.sparse as sp
 from helpers import FIXTURES, diagonal, shape, subset_distance, torus
 
 import ccjax
-from ccjax._limit import LimitEvaluator, limit_masks, vertex_charts
-from ccjax._limit._masks import subdominant_eigenvalue
+from ccjax import LimitEvaluator
+from ccjax._limit.masks import limit_masks, subdominant_eigenvalue
+from ccjax._limit.patches import vertex_charts
 
 SHAPES = ["cube", "pole8", "tent", "edgecorner", "nonquads", "gregory_test2", "xord_interior", "xord_boundary", "spot"]
 

@@ -2,8 +2,8 @@
 
 import numpy as np
 
-from .._mesh import Mesh
-from ._scan import check_targets
+from .._inputs import check_points
+from .._topology.mesh import Mesh
 
 __all__ = ["enclosing_sphere_cage", "sphere_cage"]
 
@@ -48,7 +48,7 @@ def enclosing_sphere_cage(target_points, n: int = 9, *, inflate: float = 1.15) -
     The sphere is centred on the centroid, aligned with the principal axes of the points and scaled per axis
     to `inflate` x the points' RMS radius along that axis times `sqrt(3)` (a uniform ball's extent).
     """
-    points = check_targets(target_points)
+    points = check_points(target_points)
     mesh, sphere = sphere_cage(n)
     centre = points.mean(axis=0)
     centred = points - centre

@@ -5,10 +5,14 @@ import os
 import numpy as np
 
 from .._errors import InputError, list_some
+from .._inputs import check_points
+from ._bundled import bundled_path
 
-__all__ = ["SCANS", "SCAN_FORMATS", "bundled_scan", "check_targets", "load_scan", "sample_surface"]
+__all__ = ["BUNDLED_SCANS", "SCAN_FORMATS", "bundled_scan", "load_scan", "sample_surface"]
 
-SCANS = {"spot-points": "spot_points.npz", "spot": "spot_points.npz"}
+_SCAN_FILES = {"spot-points": "spot_points.npz", "spot": "spot_points.npz"}
+BUNDLED_SCANS = tuple(sorted(_SCAN_FILES))
+"""Names accepted by `bundled_scan` (and by the CLI in place of a scan file)."""
 
 SCAN_FORMATS = (".ply", ".obj", ".off", ".stl", ".glb", ".xyz", ".txt", ".pts", ".npy", ".npz")
 _POINT_FORMATS = (".xyz", ".txt", ".pts")
@@ -46,7 +50,7 @@ def load_scan(path: str | os.PathLike, *, n_points: int | None = None, seed: int
         points, surface = _read_numpy(path)
     else:
         points, surface = _read_trimesh(path, ext)
-    points = check_targets(points, name=path)
+    points = check_points(points, name=path)
     rng = np.random.default_rng(seed)
     if n_points is not None:
         if surface is not None:
@@ -62,22 +66,6 @@ def sample_surface(surface, n_points: int, *, seed: int = 0) -> np.ndarray:
 
     points, _ = trimesh.sample.sample_surface(surface, int(n_points), seed=seed)
     return np.asarray(points, dtype=np.float64)
-
-
-def check_targets(points, name: str = "target_points") -> np.ndarray:
-    """Validates target points: shape `(n, 3)`, `n >= 1`, all finite. Returns them as float64."""
-    array = np.asarray(points)
-    if array.dtype == object or not (np.issubdtype(array.dtype, np.number) or array.dtype == bool):
-        raise InputError(f"{name}: target points must be a numeric array of shape (n, 3), got dtype {array.dtype}")
-    array = array.astype(np.float64)
-    if array.ndim != 2 or array.shape[1] != 3:
-        raise InputError(f"{name}: target points must have shape (n, 3), got {array.shape}")
-    if len(array) == 0:
-        raise InputError(f"{name}: the scan has no points")
-    bad = np.flatnonzero(~np.isfinite(array).all(axis=1))
-    if bad.size:
-        raise InputError(f"{name}: {bad.size} target point(s) with NaN or Inf coordinates: rows " + list_some(bad))
-    return array
 
 
 def _read_xyz(path: str) -> np.ndarray:
@@ -116,11 +104,10 @@ def _read_numpy(path: str) -> np.ndarray:
 
 def bundled_scan(name: str = "spot") -> tuple[np.ndarray, object]:
     """`(points (n, 3), trimesh.Trimesh)` of a bundled scan: `"spot"` (20,000 points on Crane's Spot)."""
-    from .._data import bundled_path
 
-    if name not in SCANS:
-        raise ValueError(f"unknown bundled scan {name!r}; available: {sorted(SCANS)}")
-    return load_scan(bundled_path(SCANS[name]))
+    if name not in _SCAN_FILES:
+        raise ValueError(f"unknown bundled scan {name!r}; available: {list(BUNDLED_SCANS)}")
+    return load_scan(bundled_path(_SCAN_FILES[name]))
 
 
 def _read_trimesh(path: str, ext: str):

@@ -40,17 +40,13 @@ a vertex with a non-quad face in its ring as the masks at level 1 composed with 
 keeps index `i`), which is exact.
 """
 
-import equinox as eqx
-import jax
-import jax.numpy as jnp
 import numpy as np
 import scipy.sparse as sp
 
-from .._mesh import Mesh
-from .._operator import StencilOperator, compose, refinement_matrices
-from .._refine import refine
+from .._refinement.refine import refine
+from .._topology.mesh import Mesh
 
-__all__ = ["limit_masks", "limit_operator", "LimitOperator", "subdominant_eigenvalue", "safe_normalize"]
+__all__ = ["limit_masks", "reject_sharp_tags", "subdominant_eigenvalue"]
 
 
 def subdominant_eigenvalue(valence: np.ndarray) -> np.ndarray:
@@ -215,68 +211,3 @@ def _quad_limit_masks(mesh: Mesh) -> tuple[sp.csr_array, sp.csr_array, sp.csr_ar
         return m
 
     return build(wp), build(wt1), build(wt2)
-
-
-def safe_normalize(v: jax.Array, axis: int = -1) -> jax.Array:
-    """`v / |v|` along `axis`, with zero (and a zero gradient, never NaN) where `|v| = 0`."""
-    sq = jnp.sum(v * v, axis=axis, keepdims=True)
-    nonzero = sq > 0
-    inv = jnp.where(nonzero, jax.lax.rsqrt(jnp.where(nonzero, sq, 1.0)), 0.0)
-    return v * inv
-
-
-class LimitOperator(eqx.Module):
-    """Limit positions, tangents and normals at the vertices of the level-`k` mesh (OpenSubdiv's
-    `LimitStencilTable`), from the control points of the base mesh.
-
-    **Attributes:** `position`, `tangent1`, `tangent2`: `StencilOperator`s of shape `(n_vertices_k,
-    n_base_vertices)`; `mesh` (the level-`k` `Mesh`), `base_mesh`, `levels`.
-
-    Call `.positions(x)`, `.tangents(x) -> (du, dv)` and `.normals(x)` with base control points
-    `x (n_base_vertices, d)` (normals need `d = 3`). Works under `jit`, `grad`, `vmap`.
-    """
-
-    position: StencilOperator
-    tangent1: StencilOperator
-    tangent2: StencilOperator
-    mesh: Mesh = eqx.field(static=True)
-    base_mesh: Mesh = eqx.field(static=True)
-    levels: int = eqx.field(static=True)
-
-    def __call__(self, x: jax.Array) -> jax.Array:
-        return self.position(x)
-
-    def positions(self, x: jax.Array) -> jax.Array:
-        """`(n_vertices_k, d)` limit positions."""
-        return self.position(x)
-
-    def tangents(self, x: jax.Array) -> tuple[jax.Array, jax.Array]:
-        """`(du, dv)`, each `(n_vertices_k, d)`: the two limit tangents (see the module docstring)."""
-        return self.tangent1(x), self.tangent2(x)
-
-    def normals(self, x: jax.Array) -> jax.Array:
-        """`(n_vertices_k, 3)` unit normals `du x dv / |du x dv|` (zero at isolated vertices)."""
-        du, dv = self.tangents(x)
-        return safe_normalize(jnp.cross(du, dv))
-
-
-def limit_operator(mesh: Mesh, levels: int = 0, *, dtype=None) -> LimitOperator:
-    """Limit stencils at every vertex of the level-`levels` refinement of `mesh`.
-
-    **Arguments:** `mesh`: the control cage; `levels`: refinement level `k >= 0` whose vertices are
-    pushed to the limit; `dtype`: device weight dtype (JAX's default float by default).
-
-    **Returns:** a `LimitOperator`; `limit_operator(mesh, levels=k).positions(x)` is `(n_vertices_k, d)`.
-
-    !!! Example
-        ```python
-        lim = ccjax.limit_operator(mesh, levels=2)
-        p = lim.positions(points)           # on the limit surface
-        n = lim.normals(points)             # unit normals
-        ```
-    """
-    meshes, matrices = refinement_matrices(mesh, levels)
-    composite = compose(matrices, mesh.n_vertices)
-    masks = limit_masks(meshes[-1])
-    ops = [StencilOperator.from_scipy(m @ composite, dtype=dtype) for m in masks]
-    return LimitOperator(*ops, meshes[-1], mesh, int(levels))

@@ -30,11 +30,13 @@ import numpy as np
 import scipy.sparse as sp
 
 from .._errors import InputError, list_some
-from .._mesh import Mesh
-from .._operator import StencilOperator, compose
-from .._refine import effective_holes, refine
-from ._masks import reject_sharp_tags, safe_normalize
-from ._patches import (
+from .._operators.stencil import StencilOperator
+from .._operators.vectors import safe_normalize
+from .._refinement.hierarchy import compose
+from .._refinement.refine import effective_holes, refine
+from .._topology.mesh import Mesh
+from .masks import reject_sharp_tags
+from .patches import (
     EXTRAORDINARY,
     INVALID,
     ROTATIONS,
@@ -50,8 +52,8 @@ from ._patches import (
     regular_grid,
     vertex_kinds,
 )
-from ._patch_kernel import bspline_weights, patch_sum
-from ._stam import ev_table
+from .patch_kernel import bspline_weights, patch_sum
+from .stam import ev_table
 
 __all__ = ["LimitEvaluator", "LimitFirstDerivatives", "LimitSecondDerivatives", "bspline_weights", "patch_sum"]
 

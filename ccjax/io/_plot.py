@@ -4,6 +4,8 @@ error colour map, and the convergence curve."""
 import numpy as np
 from scipy.spatial import cKDTree
 
+from .._fit.metrics import limit_surface_mesh
+
 __all__ = ["plot_fit", "require_matplotlib"]
 
 
@@ -22,7 +24,6 @@ def require_matplotlib():
 
 
 def _surface_triangles(mesh, positions, levels: int):
-    from ._metrics import limit_surface_mesh
 
     surface = limit_surface_mesh(mesh, positions, levels)
     return np.asarray(surface.vertices), np.asarray(surface.faces)

@@ -19,8 +19,8 @@ import dataclasses
 
 import numpy as np
 
-from .._mesh import Mesh
-from .._refine import refine
+from .._refinement.refine import refine
+from .._topology.mesh import Mesh
 
 __all__ = ["ChartAtlas"]
 

@@ -35,16 +35,18 @@ import scipy.sparse as sp
 from scipy.spatial import cKDTree
 
 from .._errors import InputError
-from .._mesh import Mesh
-from .._operator import StencilOperator, _default_dtype, check_positions, compose, refinement_matrices
-from ._charts import ChartAtlas
-from ._correspondence import SurfaceSamples, closest_points, project_points
-from ._linear import CGLS, SchurCG, as_linear_solver
-from ._progress import Progress
-from ._regularizers import Regularization, resolve_regularization, thin_plate_factors
-from ._residuals import ROBUST_LOSSES, robust_objective, robust_scale, robust_weights, surface_points
-from ._results import RESULTS, Correspondences, FitError, FitHistory, FitResult
-from ._scan import check_targets
+from .._inputs import check_points, check_positions
+from .._limit.evaluator import LimitEvaluator
+from .._operators.stencil import StencilOperator, default_dtype
+from .._refinement.hierarchy import compose, refinement_matrices
+from .._topology.mesh import Mesh
+from .charts import ChartAtlas
+from .correspondence import SurfaceSamples, closest_points, project_points
+from .linear import CGLS, SchurCG, as_linear_solver
+from .progress import Progress
+from .regularizers import Regularization, resolve_regularization, thin_plate_factors
+from .residuals import ROBUST_LOSSES, robust_objective, robust_scale, robust_weights, surface_points
+from .results import RESULTS, Correspondences, FitError, FitHistory, FitResult
 
 __all__ = ["METHODS", "fit_cage"]
 
@@ -147,7 +149,7 @@ def fit_cage(
     cage = check_positions(mesh, init_positions)
     if cage.shape[1] != 3:
         raise InputError(f"init_positions must have shape (n_vertices, 3), got {cage.shape}")
-    targets = check_targets(target_points)
+    targets = check_points(target_points)
     problem = _Problem(mesh, cage, targets, levels, evaluator, samples_per_side, options["dtype"])
     max_steps = _DEFAULT_MAX_STEPS[method] if max_steps is None else int(max_steps)
     default_linear = SchurCG(rtol=1e-2, max_steps=12) if method == "lifted" else CGLS()
@@ -181,7 +183,7 @@ def _check_options(mesh, method, levels, robust, scale, residual, max_steps, tol
     for name, value in (("lm_steps", lm_steps), ("newton_steps", newton_steps), ("samples_per_side", per_side)):
         if int(value) != value or value < 1:
             raise ValueError(f"{name} must be a positive integer, got {value!r}")
-    return {"dtype": _default_dtype()}
+    return {"dtype": default_dtype()}
 
 
 class CarriedTrustRegion(optx.ClassicalTrustRegion):
@@ -332,9 +334,7 @@ def shared_evaluator(mesh: Mesh, dtype=None):
     The evaluator is a static part of the compiled solves (through its mesh), so sharing it lets every fit of
     a cage topology reuse the compiled code, whichever `Mesh` object the caller built.
     """
-    from .._limit import LimitEvaluator
-
-    dtype = np.dtype(dtype or _default_dtype())
+    dtype = np.dtype(dtype or default_dtype())
     key = (*topology_key(mesh), dtype.name)
     if key not in _EVALUATORS:
         if len(_EVALUATORS) >= _MAX_EVALUATORS:

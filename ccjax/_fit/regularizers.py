@@ -19,7 +19,7 @@ import dataclasses
 import numpy as np
 import scipy.sparse as sp
 
-from .._mesh import Mesh
+from .._topology.mesh import Mesh
 
 __all__ = ["Regularization", "resolve_regularization", "thin_plate_factors", "umbrella_laplacian"]
 

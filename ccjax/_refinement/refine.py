@@ -41,8 +41,8 @@ import functools
 import numpy as np
 import scipy.sparse as sp
 
-from ._mesh import Mesh, _readonly
-from ._rules import (
+from .._topology.mesh import Mesh, readonly, effective_holes
+from .rules import (
     INFINITE_SHARPNESS,
     Rule,
     child_edge_sharpness,
@@ -52,7 +52,7 @@ from ._rules import (
     vertex_rules,
 )
 
-__all__ = ["RefinedMesh", "child_faces", "effective_holes", "refine", "vertex_rules_of"]
+__all__ = ["RefinedMesh", "child_faces", "refine", "vertex_rules_of"]
 
 SMOOTH_TRIANGLE_FACE_WEIGHT = 0.47  # OpenSubdiv's CATMARK_SMOOTH_TRI_EDGE_WEIGHT (from Hbr)
 
@@ -220,7 +220,7 @@ def corners_by_vertex(mesh: Mesh) -> np.ndarray:
     """
     cached = getattr(mesh, "_corners_by_vertex", None)
     if cached is None:  # cached like the mesh's own derived tables (the topology never changes)
-        cached = _readonly(np.argsort(mesh.face_verts, kind="stable"))
+        cached = readonly(np.argsort(mesh.face_verts, kind="stable"))
         mesh.__dict__["_corners_by_vertex"] = cached
     return cached
 
@@ -359,22 +359,6 @@ def child_faces(mesh: Mesh) -> np.ndarray:
     return faces
 
 
-def effective_holes(mesh: Mesh) -> np.ndarray:
-    """`(F,)` bool: the faces that produce no surface, `mesh.holes` plus the faces `boundary="none"` drops.
-
-    With `"none"` (OpenSubdiv's `VTX_BOUNDARY_NONE`), a boundary vertex with an incident boundary edge whose
-    sharpness is below infinite (`< 10`) makes every face around it a hole; tagging the boundary edges
-    infinitely sharp keeps those faces.
-    """
-    holes = mesh.holes
-    if mesh.boundary != "none" or not mesh.is_boundary_edge.any():
-        return holes
-    soft = mesh.is_boundary_edge & (mesh.edge_sharpness < INFINITE_SHARPNESS)
-    excluding = np.bincount(mesh.edges[soft].reshape(-1), minlength=mesh.n_vertices) > 0
-    touches = np.bincount(mesh.corner_face, weights=excluding[mesh.face_verts], minlength=mesh.n_faces) > 0
-    return holes | touches
-
-
 def child_mesh(mesh: Mesh, creases: "_Creases | None" = None) -> "RefinedMesh":
     """The refined topology (all quads) with the tags carried over; its tables derive from `mesh`'s."""
     n_child = mesh.n_vertices + mesh.n_faces + mesh.n_edges
@@ -398,9 +382,9 @@ def child_mesh(mesh: Mesh, creases: "_Creases | None" = None) -> "RefinedMesh":
         vertex_sharpness = np.zeros(n_child)
         vertex_sharpness[: mesh.n_vertices] = decrement_sharpness(mesh.vertex_sharpness)
         if edge_sharpness.any():
-            child._edge_sharpness = _readonly(edge_sharpness)
+            child._edge_sharpness = readonly(edge_sharpness)
         if vertex_sharpness.any():
-            child._vertex_sharpness = _readonly(vertex_sharpness)
+            child._vertex_sharpness = readonly(vertex_sharpness)
     return child
 
 
@@ -484,7 +468,7 @@ class RefinedMesh(Mesh):
         rank[by_max] = edge_ids - max_start[hi[by_max]]
         half[:, 1] = start[hi] + rank
         inner = 2 * p.n_edges + p.face_offsets[p.corner_face] + _rank_within_faces(p)
-        return self._derived("_child_edge_ids", (_readonly(half), _readonly(inner)))
+        return self._derived("_child_edge_ids", (readonly(half), readonly(inner)))
 
     @functools.cached_property
     def _edge_keys_and_corner_edge(self) -> tuple[np.ndarray, np.ndarray]:
@@ -503,7 +487,7 @@ class RefinedMesh(Mesh):
         corner_edge[:, 1] = inner
         corner_edge[:, 2] = inner[p.corner_prev]
         corner_edge[:, 3] = half[in_edge, (p.edges[in_edge, 1] == v).view(np.int8)]
-        return self._derived("_edge_keys_and_corner_edge", (_readonly(keys), _readonly(corner_edge.reshape(-1))))
+        return self._derived("_edge_keys_and_corner_edge", (readonly(keys), readonly(corner_edge.reshape(-1))))
 
     @functools.cached_property
     def edge_n_faces(self) -> np.ndarray:
@@ -512,7 +496,7 @@ class RefinedMesh(Mesh):
         counts = np.empty(2 * p.n_edges + p.n_corners, dtype=np.int64)
         counts[half] = p.edge_n_faces[:, None]
         counts[inner] = 2
-        return self._derived("edge_n_faces", _readonly(counts))
+        return self._derived("edge_n_faces", readonly(counts))
 
     @functools.cached_property
     def corner_twin(self) -> np.ndarray:
@@ -526,20 +510,20 @@ class RefinedMesh(Mesh):
         out[:, 2] += 1
         twin_prev = twin[prev]
         out[:, 3] = np.where(twin_prev >= 0, 4 * twin_prev, -1)
-        return self._derived("corner_twin", _readonly(out.reshape(-1)))
+        return self._derived("corner_twin", readonly(out.reshape(-1)))
 
     @functools.cached_property
     def vertex_valence(self) -> np.ndarray:
         p = self._parent
         return self._derived(
-            "vertex_valence", _readonly(np.concatenate([p.vertex_valence, p.face_sizes, 2 + p.edge_n_faces]))
+            "vertex_valence", readonly(np.concatenate([p.vertex_valence, p.face_sizes, 2 + p.edge_n_faces]))
         )
 
     @functools.cached_property
     def vertex_n_faces(self) -> np.ndarray:
         p = self._parent
         return self._derived(
-            "vertex_n_faces", _readonly(np.concatenate([p.vertex_n_faces, p.face_sizes, 2 * p.edge_n_faces]))
+            "vertex_n_faces", readonly(np.concatenate([p.vertex_n_faces, p.face_sizes, 2 * p.edge_n_faces]))
         )
 
     @functools.cached_property
@@ -547,7 +531,7 @@ class RefinedMesh(Mesh):
         p = self._parent
         inside = np.zeros(p.n_faces, dtype=bool)
         return self._derived(
-            "is_boundary_vertex", _readonly(np.concatenate([p.is_boundary_vertex, inside, p.edge_n_faces == 1]))
+            "is_boundary_vertex", readonly(np.concatenate([p.is_boundary_vertex, inside, p.edge_n_faces == 1]))
         )
 
     @functools.cached_property
@@ -569,7 +553,7 @@ class RefinedMesh(Mesh):
         edge_part = out[n_vertex_part + n_face_part :]
         edge_part[at] = 4 * corners + 1
         edge_part[at + 1] = 4 * p.corner_next + 3
-        return self._derived("_corners_by_vertex", _readonly(out))
+        return self._derived("_corners_by_vertex", readonly(out))
 
 
 def _rank_within_faces(mesh) -> np.ndarray:

@@ -13,8 +13,8 @@ import warnings
 
 import numpy as np
 
-from ._errors import InputError
-from ._mesh import Mesh
+from .._errors import InputError
+from .._topology.mesh import Mesh
 
 __all__ = ["load_obj", "save_obj", "ObjParseError"]
 

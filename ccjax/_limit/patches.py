@@ -20,7 +20,8 @@ import dataclasses
 
 import numpy as np
 
-from .._mesh import Mesh
+from .._refinement.hierarchy import refinement_matrices
+from .._topology.mesh import Mesh
 
 __all__ = [
     "Walker",
@@ -349,8 +350,6 @@ def vertex_charts(mesh: Mesh, level: int) -> tuple[np.ndarray, np.ndarray, np.nd
     **Returns:** `(vertex, chart, u, v)`, all `(k,)`: vertex ids of the level-`level` mesh, chart indices
     and parameters in `[0, 1]`.
     """
-    from .._operator import refinement_matrices
-
     meshes, _ = refinement_matrices(mesh, level + 1)
     frames = chart_frames(mesh)
     for m in meshes[:-1]:

@@ -35,10 +35,10 @@ import functools
 import numpy as np
 import scipy.sparse as sp
 
-from .._mesh import Mesh
-from .._refine import refine
-from ._masks import limit_masks
-from ._patches import REGULAR, Walker, corner_rank, ev_slots, phantom_matrix, regular_grid, vertex_kinds
+from .._refinement.refine import refine
+from .._topology.mesh import Mesh
+from .masks import limit_masks
+from .patches import REGULAR, Walker, corner_rank, ev_slots, phantom_matrix, regular_grid, vertex_kinds
 
 __all__ = ["EVTable", "ev_table", "canonical_mesh", "bilinear_control_points"]
 

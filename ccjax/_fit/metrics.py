@@ -14,9 +14,10 @@ import dataclasses
 import numpy as np
 from scipy.spatial import cKDTree
 
-from .._mesh import Mesh
-from .._operator import check_positions, subdivide
-from ._scan import check_targets
+from .._inputs import check_points, check_positions
+from .._limit.masks import limit_masks
+from .._refinement.hierarchy import subdivide
+from .._topology.mesh import Mesh
 
 __all__ = ["SurfaceDistance", "limit_surface_mesh", "point_mesh_distance", "surface_distance"]
 
@@ -61,9 +62,6 @@ def limit_surface_mesh(mesh: Mesh, positions, levels: int | None = None):
 
     Default `levels`: the finest level with at most about 400,000 triangles (3 to 6).
     """
-    from .._limit._masks import limit_masks
-    from .._trimesh import to_trimesh
-
     positions = check_positions(mesh, positions)
     if levels is None:
         quads_per_level = mesh.n_corners
@@ -73,7 +71,9 @@ def limit_surface_mesh(mesh: Mesh, positions, levels: int | None = None):
         levels = max(levels, 3)
     refined_mesh, refined = subdivide(mesh, positions, levels)
     limit = limit_masks(refined_mesh)[0] @ refined
-    return to_trimesh(refined_mesh, limit)
+    import trimesh
+
+    return trimesh.Trimesh(vertices=limit, faces=refined_mesh.without_holes().triangles(), process=False)
 
 
 def point_mesh_distance(surface, points, *, k: int = 6, chunk: int = 20000) -> np.ndarray:
@@ -115,7 +115,7 @@ def surface_distance(
     """
     import trimesh
 
-    targets = check_targets(target_points)
+    targets = check_points(target_points)
     surface = limit_surface_mesh(mesh, positions, levels)
     to_surface = point_mesh_distance(surface, targets)
     samples, _ = trimesh.sample.sample_surface(surface, int(n_samples), seed=seed)

@@ -14,9 +14,9 @@ from collections.abc import Mapping, Sequence
 
 import numpy as np
 
-from ._errors import TopologyError, TopologyErrorCode, list_some
+from .._errors import TopologyError, TopologyErrorCode, list_some
 
-__all__ = ["Mesh", "BOUNDARY_MODES", "CREASE_METHODS", "TRIANGLE_RULES", "INFINITE_SHARPNESS"]
+__all__ = ["Mesh", "BOUNDARY_MODES", "CREASE_METHODS", "TRIANGLE_RULES", "INFINITE_SHARPNESS", "effective_holes"]
 
 BOUNDARY_MODES = ("none", "edge_only", "edge_and_corner")
 CREASE_METHODS = ("uniform", "chaikin")
@@ -24,7 +24,8 @@ TRIANGLE_RULES = ("catmark", "smooth")
 INFINITE_SHARPNESS = 10.0
 
 
-def _readonly(array: np.ndarray) -> np.ndarray:
+def readonly(array: np.ndarray) -> np.ndarray:
+    """`array` as a C-contiguous array that cannot be written to."""
     array = np.ascontiguousarray(array)
     array.setflags(write=False)
     return array
@@ -88,9 +89,9 @@ class Mesh:
             n_vertices = int(face_verts.max()) + 1 if face_verts.size else 0
         self._init_arrays(face_verts, face_sizes, n_vertices, boundary, crease_method, triangle_rule)
         self._validate_topology()
-        self._edge_sharpness = _readonly(self._normalise_edge_sharpness(edge_sharpness))
-        self._vertex_sharpness = _readonly(self._normalise_vertex_sharpness(vertex_sharpness))
-        self._holes = _readonly(self._normalise_holes(holes))
+        self._edge_sharpness = readonly(self._normalise_edge_sharpness(edge_sharpness))
+        self._vertex_sharpness = readonly(self._normalise_vertex_sharpness(vertex_sharpness))
+        self._holes = readonly(self._normalise_holes(holes))
 
     @classmethod
     def from_arrays(
@@ -105,13 +106,6 @@ class Mesh:
         offsets = _offsets_from_counts(face_sizes)
         faces = (np.asarray(face_verts, dtype=np.int64), offsets)
         return cls(_RaggedFaces(*faces), n_vertices, **tags)
-
-    @classmethod
-    def from_trimesh(cls, tm, **tags) -> tuple["Mesh", np.ndarray]:
-        """`(mesh, positions (n_vertices, 3))` of a `trimesh.Trimesh`; `tags` as for the constructor."""
-        from ._trimesh import from_trimesh
-
-        return from_trimesh(tm, **tags)
 
     @classmethod
     def _trusted(
@@ -136,18 +130,18 @@ class Mesh:
         mesh = cls.__new__(cls)
         mesh._init_arrays(face_verts, face_sizes, n_vertices, boundary, crease_method, triangle_rule)
         for name, value in (derived or {}).items():
-            mesh.__dict__[name] = tuple(map(_readonly, value)) if isinstance(value, tuple) else _readonly(value)
-        mesh._edge_sharpness = None if edge_sharpness is None else _readonly(edge_sharpness)
-        mesh._vertex_sharpness = None if vertex_sharpness is None else _readonly(vertex_sharpness)
-        mesh._holes = None if holes is None else _readonly(holes)
+            mesh.__dict__[name] = tuple(map(readonly, value)) if isinstance(value, tuple) else readonly(value)
+        mesh._edge_sharpness = None if edge_sharpness is None else readonly(edge_sharpness)
+        mesh._vertex_sharpness = None if vertex_sharpness is None else readonly(vertex_sharpness)
+        mesh._holes = None if holes is None else readonly(holes)
         return mesh
 
     def _init_arrays(self, face_verts, face_sizes, n_vertices, boundary, crease_method, triangle_rule):
         _check_option("boundary", boundary, BOUNDARY_MODES)
         _check_option("crease_method", crease_method, CREASE_METHODS)
         _check_option("triangle_rule", triangle_rule, TRIANGLE_RULES)
-        self.face_verts = _readonly(np.asarray(face_verts, dtype=np.int64))
-        self.face_sizes = _readonly(np.asarray(face_sizes, dtype=np.int64))
+        self.face_verts = readonly(np.asarray(face_verts, dtype=np.int64))
+        self.face_sizes = readonly(np.asarray(face_sizes, dtype=np.int64))
         self.n_vertices = int(n_vertices)
         self.boundary = boundary
         self.crease_method = crease_method
@@ -177,17 +171,17 @@ class Mesh:
     @functools.cached_property
     def face_offsets(self) -> np.ndarray:
         """`(n_faces + 1,)` int64: face `f` owns corners `face_offsets[f]:face_offsets[f + 1]`."""
-        return _readonly(_offsets_from_counts(self.face_sizes))
+        return readonly(_offsets_from_counts(self.face_sizes))
 
     @functools.cached_property
     def corner_face(self) -> np.ndarray:
         """`(n_corners,)` int64: the face of each corner."""
-        return _readonly(np.repeat(np.arange(self.n_faces), self.face_sizes))
+        return readonly(np.repeat(np.arange(self.n_faces), self.face_sizes))
 
     @functools.cached_property
     def corner_local(self) -> np.ndarray:
         """`(n_corners,)` int64: the position of each corner within its face."""
-        return _readonly(np.arange(self.n_corners) - self.face_offsets[self.corner_face])
+        return readonly(np.arange(self.n_corners) - self.face_offsets[self.corner_face])
 
     @functools.cached_property
     def corner_next(self) -> np.ndarray:
@@ -195,18 +189,27 @@ class Mesh:
         nxt = np.arange(1, self.n_corners + 1)
         last = self.face_offsets[1:] - 1
         nxt[last] = self.face_offsets[:-1]
-        return _readonly(nxt)
+        return readonly(nxt)
 
     @functools.cached_property
     def corner_prev(self) -> np.ndarray:
         """`(n_corners,)` int64: the previous corner of the same face."""
         prv = np.empty(self.n_corners, dtype=np.int64)
         prv[self.corner_next] = np.arange(self.n_corners)
-        return _readonly(prv)
+        return readonly(prv)
 
     def faces_list(self) -> list[list[int]]:
         """The faces as a Python list of vertex lists (for small meshes and interop)."""
         return [part.tolist() for part in np.split(self.face_verts, self.face_offsets[1:-1])]
+
+    def triangles(self) -> np.ndarray:
+        """`(n_corners - 2 n_faces, 3)` int64: each face split into a fan of triangles from its first corner."""
+        n_tris = self.face_sizes - 2
+        tri_face = np.repeat(np.arange(self.n_faces), n_tris)
+        local = np.arange(len(tri_face)) - np.repeat(np.cumsum(n_tris) - n_tris, n_tris)
+        first = self.face_offsets[tri_face]
+        corners = np.stack([first, first + local + 1, first + local + 2], axis=1)
+        return self.face_verts[corners]
 
     # ------------------------------------------------------------------------------------------- edge tables
 
@@ -223,37 +226,37 @@ class Mesh:
         """`(n_edges, 2)` int64: unique undirected edges `(min, max)`, sorted."""
         keys = self._edge_keys_and_corner_edge[0]
         n = np.int64(max(self.n_vertices, 1))
-        return _readonly(np.stack([keys // n, keys % n], axis=1))
+        return readonly(np.stack([keys // n, keys % n], axis=1))
 
     @functools.cached_property
     def corner_edge(self) -> np.ndarray:
         """`(n_corners,)` int64: the edge of each corner's half-edge (from the corner to the next one)."""
-        return _readonly(self._edge_keys_and_corner_edge[1])
+        return readonly(self._edge_keys_and_corner_edge[1])
 
     @functools.cached_property
     def edge_n_faces(self) -> np.ndarray:
         """`(n_edges,)` int64: number of faces on each edge (1 on the boundary)."""
-        return _readonly(np.bincount(self.corner_edge, minlength=self.n_edges))
+        return readonly(np.bincount(self.corner_edge, minlength=self.n_edges))
 
     @functools.cached_property
     def edge_corner_offsets(self) -> np.ndarray:
         """`(n_edges + 1,)` int64: CSR offsets into `edge_corners`."""
-        return _readonly(_offsets_from_counts(self.edge_n_faces))
+        return readonly(_offsets_from_counts(self.edge_n_faces))
 
     @functools.cached_property
     def edge_corners(self) -> np.ndarray:
         """`(n_corners,)` int64: corners whose half-edge lies on each edge, grouped by edge (CSR)."""
-        return _readonly(np.argsort(self.corner_edge, kind="stable"))
+        return readonly(np.argsort(self.corner_edge, kind="stable"))
 
     @functools.cached_property
     def edge_faces(self) -> np.ndarray:
         """`(n_corners,)` int64: faces on each edge, grouped by edge (CSR with `edge_corner_offsets`)."""
-        return _readonly(self.corner_face[self.edge_corners])
+        return readonly(self.corner_face[self.edge_corners])
 
     @functools.cached_property
     def is_boundary_edge(self) -> np.ndarray:
         """`(n_edges,)` bool: edges with exactly one face."""
-        return _readonly(self.edge_n_faces == 1)
+        return readonly(self.edge_n_faces == 1)
 
     @functools.cached_property
     def corner_twin(self) -> np.ndarray:
@@ -264,25 +267,25 @@ class Mesh:
         second = self.edge_corners[self.edge_corner_offsets[interior] + 1]
         twin[first] = second
         twin[second] = first
-        return _readonly(twin)
+        return readonly(twin)
 
     # ----------------------------------------------------------------------------------------- vertex tables
 
     @functools.cached_property
     def vertex_valence(self) -> np.ndarray:
         """`(n_vertices,)` int64: number of incident edges."""
-        return _readonly(np.bincount(self.edges.ravel(), minlength=self.n_vertices))
+        return readonly(np.bincount(self.edges.ravel(), minlength=self.n_vertices))
 
     @functools.cached_property
     def vertex_n_faces(self) -> np.ndarray:
         """`(n_vertices,)` int64: number of incident faces."""
-        return _readonly(np.bincount(self.face_verts, minlength=self.n_vertices))
+        return readonly(np.bincount(self.face_verts, minlength=self.n_vertices))
 
     @functools.cached_property
     def is_boundary_vertex(self) -> np.ndarray:
         """`(n_vertices,)` bool: vertices on a boundary edge."""
         boundary_ends = self.edges[self.is_boundary_edge].ravel()
-        return _readonly(np.bincount(boundary_ends, minlength=self.n_vertices) > 0)
+        return readonly(np.bincount(boundary_ends, minlength=self.n_vertices) > 0)
 
     @functools.cached_property
     def _vertex_rings(self) -> tuple[np.ndarray, np.ndarray]:
@@ -319,7 +322,7 @@ class Mesh:
     @functools.cached_property
     def vertex_corner_offsets(self) -> np.ndarray:
         """`(n_vertices + 1,)` int64: CSR offsets into `vertex_corners`."""
-        return _readonly(_offsets_from_counts(self.vertex_n_faces))
+        return readonly(_offsets_from_counts(self.vertex_n_faces))
 
     @functools.cached_property
     def vertex_corners(self) -> np.ndarray:
@@ -329,19 +332,19 @@ class Mesh:
         next. A boundary vertex's ring starts at the corner whose incoming edge is on the boundary.
         """
         _, rank = self._vertex_rings
-        return _readonly(np.lexsort((rank, self.face_verts)))
+        return readonly(np.lexsort((rank, self.face_verts)))
 
     @functools.cached_property
     def vertex_faces(self) -> np.ndarray:
         """`(n_corners,)` int64: each vertex's faces in rotation order (CSR with `vertex_corner_offsets`)."""
-        return _readonly(self.corner_face[self.vertex_corners])
+        return readonly(self.corner_face[self.vertex_corners])
 
     # ------------------------------------------------------------------------------------------------ charts
 
     @functools.cached_property
     def ptex_offsets(self) -> np.ndarray:
         """`(n_faces + 1,)` int64: face `f` owns Ptex charts `ptex_offsets[f]:ptex_offsets[f + 1]`."""
-        return _readonly(_offsets_from_counts(np.where(self.face_sizes == 4, 1, self.face_sizes)))
+        return readonly(_offsets_from_counts(np.where(self.face_sizes == 4, 1, self.face_sizes)))
 
     def ptex_faces(self) -> tuple[np.ndarray, np.ndarray]:
         """Maps Ptex charts to base faces (OpenSubdiv's `Far::PtexIndices`).
@@ -368,21 +371,21 @@ class Mesh:
     def edge_sharpness(self) -> np.ndarray:
         """`(n_edges,)` float64: crease sharpness of each edge in `edges` order (0 = smooth)."""
         if self._edge_sharpness is None:
-            self._edge_sharpness = _readonly(np.zeros(self.n_edges))
+            self._edge_sharpness = readonly(np.zeros(self.n_edges))
         return self._edge_sharpness
 
     @property
     def vertex_sharpness(self) -> np.ndarray:
         """`(n_vertices,)` float64: corner sharpness of each vertex (0 = smooth)."""
         if self._vertex_sharpness is None:
-            self._vertex_sharpness = _readonly(np.zeros(self.n_vertices))
+            self._vertex_sharpness = readonly(np.zeros(self.n_vertices))
         return self._vertex_sharpness
 
     @property
     def holes(self) -> np.ndarray:
         """`(n_faces,)` bool: faces tagged as holes."""
         if self._holes is None:
-            self._holes = _readonly(np.zeros(self.n_faces, dtype=bool))
+            self._holes = readonly(np.zeros(self.n_faces, dtype=bool))
         return self._holes
 
     @property
@@ -398,8 +401,6 @@ class Mesh:
         unused); creases on the surviving edges and corner sharpness are kept. Removing faces can leave
         vertices where two fans meet, so the result is not validated: refine the mesh with its holes.
         """
-        from ._refine import effective_holes
-
         holes = effective_holes(self)
         if not holes.any():
             return self
@@ -415,7 +416,7 @@ class Mesh:
             triangle_rule=self.triangle_rule,
         )
         if self.edge_sharpness.any():
-            mesh._edge_sharpness = _readonly(self.edge_sharpness[self.edge_index(mesh.edges)])
+            mesh._edge_sharpness = readonly(self.edge_sharpness[self.edge_index(mesh.edges)])
         return mesh
 
     def edge_index(self, pairs) -> np.ndarray:
@@ -449,9 +450,9 @@ class Mesh:
             triangle_rule=current["triangle_rule"],
         )
         mesh.__dict__.update({k: v for k, v in self.__dict__.items() if isinstance(v, np.ndarray | tuple)})
-        mesh._edge_sharpness = _readonly(mesh._normalise_edge_sharpness(current["edge_sharpness"]))
-        mesh._vertex_sharpness = _readonly(mesh._normalise_vertex_sharpness(current["vertex_sharpness"]))
-        mesh._holes = _readonly(mesh._normalise_holes(current["holes"]))
+        mesh._edge_sharpness = readonly(mesh._normalise_edge_sharpness(current["edge_sharpness"]))
+        mesh._vertex_sharpness = readonly(mesh._normalise_vertex_sharpness(current["vertex_sharpness"]))
+        mesh._holes = readonly(mesh._normalise_holes(current["holes"]))
         return mesh
 
     def _normalise_edge_sharpness(self, value) -> np.ndarray:
@@ -667,3 +668,18 @@ def _plain(element):
 def _size_name(size: int) -> str:
     return {3: "tris", 4: "quads"}.get(size, f"{size}-gons")
 
+
+def effective_holes(mesh: Mesh) -> np.ndarray:
+    """`(F,)` bool: the faces that produce no surface, `mesh.holes` plus the faces `boundary="none"` drops.
+
+    With `"none"` (OpenSubdiv's `VTX_BOUNDARY_NONE`), a boundary vertex with an incident boundary edge whose
+    sharpness is below infinite (`< 10`) makes every face around it a hole; tagging the boundary edges
+    infinitely sharp keeps those faces.
+    """
+    holes = mesh.holes
+    if mesh.boundary != "none" or not mesh.is_boundary_edge.any():
+        return holes
+    soft = mesh.is_boundary_edge & (mesh.edge_sharpness < INFINITE_SHARPNESS)
+    excluding = np.bincount(mesh.edges[soft].reshape(-1), minlength=mesh.n_vertices) > 0
+    touches = np.bincount(mesh.corner_face, weights=excluding[mesh.face_verts], minlength=mesh.n_faces) > 0
+    return holes | touches

@@ -20,6 +20,8 @@ import enum
 
 import numpy as np
 
+from .._topology.mesh import INFINITE_SHARPNESS
+
 __all__ = [
     "INFINITE_SHARPNESS",
     "Rule",
@@ -30,7 +32,6 @@ __all__ = [
     "vertex_rules",
 ]
 
-INFINITE_SHARPNESS = 10.0
 
 
 class Rule(enum.IntFlag):

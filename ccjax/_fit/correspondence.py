@@ -12,7 +12,7 @@ the neighbouring chart), so the result is the foot point on the limit surface it
 import numpy as np
 from scipy.spatial import cKDTree
 
-from ._charts import ChartAtlas
+from .charts import ChartAtlas
 
 __all__ = ["SurfaceSamples", "closest_points", "project_points"]
 

@@ -1,0 +1,121 @@
+"""Subdivision as sparse linear operators in JAX: `refined = op(control_points)`.
+
+`StencilOperator` holds a stencil table (and its transpose) as width-bucketed device arrays; it is an
+equinox Module, so the tables are pytree leaves (never closed-over constants) and the sizes are static.
+`subdivision_operator(mesh, levels=k)` builds the composite level-`k` table on the host with scipy (as
+OpenSubdiv's factorized `StencilTable`) and keeps the per-level operators and the level-`k` mesh beside it.
+"""
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+import scipy.sparse as sp
+
+from .._errors import InputError
+from .kernels import stencil_apply
+from .tables import ChainLayout, bucket_rows, table_to_scipy
+
+__all__ = ["StencilOperator", "default_dtype"]
+
+
+def default_dtype():
+    """JAX's default float dtype (float32, or float64 under `jax_enable_x64`)."""
+    return jnp.zeros((), dtype=float).dtype
+
+
+class StencilOperator(eqx.Module):
+    """A sparse linear map `(..., n_in, d) -> (..., n_out, d)` applied with row gathers.
+
+    Build it with `StencilOperator.from_scipy(matrix)`. Calling it works under `jit`, `grad`, `vjp`, `jvp`,
+    `vmap`, `jacfwd`/`jacrev`, in float32 and float64. Reverse mode applies the transposed table (a gather,
+    not a scatter). The stencil weights are constants of the topology: gradients never flow into them.
+    """
+
+    arrays: tuple[jax.Array, ...]
+    t_arrays: tuple[jax.Array, ...]
+    layout: ChainLayout = eqx.field(static=True)
+    t_layout: ChainLayout = eqx.field(static=True)
+    nnz: int = eqx.field(static=True)
+    t_nnz: int = eqx.field(static=True)
+
+    @classmethod
+    def from_scipy(cls, matrix, *, dtype=None, min_bucket_rows: int = 2048) -> "StencilOperator":
+        """Builds the operator of a scipy sparse `(n_out, n_in)` matrix (duplicates summed)."""
+        matrix = _as_csr(matrix)
+        return cls.from_factors([matrix], [matrix.T], dtype=dtype, min_bucket_rows=min_bucket_rows)
+
+    @classmethod
+    def from_factors(
+        cls, forward: list, transpose: list, *, dtype=None, min_bucket_rows: int = 2048
+    ) -> "StencilOperator":
+        """An operator applying `forward[-1] @ ... @ forward[0]`, whose reverse mode applies the matrices
+        `transpose` in order (their product must be the transpose; e.g. per-level transposes of a composite).
+        """
+        dtype = np.dtype(dtype or default_dtype())
+        forward, transpose = [_as_csr(m) for m in forward], [_as_csr(m) for m in transpose]
+        layouts, arrays = _bucket_chain(forward, dtype, min_bucket_rows)
+        t_layouts, t_arrays = _bucket_chain(transpose, dtype, min_bucket_rows)
+        nnz, t_nnz = sum(m.nnz for m in forward), sum(m.nnz for m in transpose)
+        return cls(arrays, t_arrays, layouts, t_layouts, nnz, t_nnz)
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        return (self.layout.n_out, self.t_layout.n_out)
+
+    @property
+    def T(self) -> "StencilOperator":
+        """The transposed operator (the tables swap roles; nothing is recomputed)."""
+        return StencilOperator(self.t_arrays, self.arrays, self.t_layout, self.layout, self.t_nnz, self.nnz)
+
+    @property
+    def dtype(self):
+        return self.arrays[-1].dtype
+
+    def __call__(self, x: jax.Array) -> jax.Array:
+        """Applies the operator along the vertex axis: `(n_in,)`, `(n_in, d)` or `(*batch, n_in, d)`."""
+        x = jnp.asarray(x)
+        if not jnp.issubdtype(x.dtype, jnp.floating):
+            raise InputError(f"operator input must be floating point, got dtype {x.dtype}")
+        axis = 0 if x.ndim == 1 else x.ndim - 2
+        if x.ndim == 0 or x.shape[axis] != self.shape[1]:
+            raise InputError(
+                f"operator of shape {self.shape} expects {self.shape[1]} vertices along axis -2 "
+                f"(or a 1-D array of that length), got an array of shape {x.shape}"
+            )
+        arrays = jax.lax.stop_gradient(self.arrays)
+        t_arrays = jax.lax.stop_gradient(self.t_arrays)
+        moved = jnp.moveaxis(x, axis, 0)
+        out = stencil_apply(moved, arrays, self.layout, t_arrays, self.t_layout)
+        return jnp.moveaxis(out, 0, axis)
+
+    def to_scipy(self) -> sp.csr_array:
+        """The matrix as a scipy CSR array (float64), rebuilt from the device tables."""
+        groups = self.layout.split([np.asarray(a) for a in self.arrays])
+        product = None
+        for group, table in zip(groups, self.layout.tables):
+            factor = table_to_scipy(group, table, product.shape[0] if product is not None else self.shape[1])
+            product = factor if product is None else factor @ product
+        return sp.csr_array(product)
+
+    def as_dense(self) -> np.ndarray:
+        """The matrix as a dense numpy array (for tests and small meshes only)."""
+        return self.to_scipy().toarray()
+
+
+def _as_csr(matrix) -> sp.csr_array:
+    """A canonical float64 CSR array (duplicates summed), without copying one that already is."""
+    if not (isinstance(matrix, sp.csr_array) and matrix.dtype == np.float64):
+        matrix = sp.csr_array(matrix, dtype=np.float64)
+    if not matrix.has_canonical_format:
+        matrix.sum_duplicates()
+    return matrix
+
+
+def _bucket_chain(matrices: list[sp.csr_array], dtype, min_bucket_rows: int) -> tuple[ChainLayout, tuple]:
+    layouts, arrays = [], []
+    for matrix in matrices:
+        layout, table = bucket_rows(matrix, min_bucket_rows=min_bucket_rows, dtype=dtype)
+        layouts.append(layout)
+        arrays += [jnp.asarray(a) for a in table]
+    return ChainLayout(tuple(layouts)), tuple(arrays)
