@@ -11,7 +11,7 @@ from helpers import bspline_basis, diagonal, shape, torus
 import ccjax
 from ccjax import InputError, LimitEvaluator
 from ccjax._limit.patches import chart_frames, child_frames, vertex_charts
-from ccjax._refinement.hierarchy import refinement_matrices
+from ccjax._refinement.hierarchy import hierarchy
 
 # (shape, levels): valences 3 (cube), 4 (torus), 3-7 (Spot, Blub, Bob), 8 and 64 (poles, at a boundary),
 # 3 and 5..12 (xord_interior), boundary extraordinary vertices (xord_boundary, tent corners), non-quads.
@@ -77,7 +77,7 @@ def test_regular_faces_reproduce_the_bspline_formula(x64):
 def _chart_seams(mesh):
     """Pairs of level-1 quads on either side of a level-1 edge that separates two charts, with the
     edge's end points in both charts' coordinates: `(chart_a, uv_a (k, 2, 2), chart_b, uv_b (k, 2, 2))`."""
-    meshes, _ = refinement_matrices(mesh, 1)
+    meshes, _ = hierarchy(mesh, 1)
     frames = child_frames(mesh, chart_frames(mesh))
     fine = meshes[1]
     coords = frames.corner_coords().reshape(-1, 2)  # per level-1 corner

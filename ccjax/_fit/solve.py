@@ -38,7 +38,7 @@ from .._errors import InputError
 from .._inputs import check_points, check_positions
 from .._limit.evaluator import LimitEvaluator
 from .._operators.stencil import StencilOperator, default_dtype
-from .._refinement.hierarchy import compose, refinement_matrices
+from .._refinement.hierarchy import compose, hierarchy
 from .._topology.mesh import Mesh
 from .charts import ChartAtlas
 from .correspondence import SurfaceSamples, closest_points, project_points
@@ -251,7 +251,7 @@ class _Problem:
         self.targets = (targets - self.centre) / self.diagonal
         self.cage0 = (cage - self.centre) / self.diagonal
         self.n_points = len(targets)
-        meshes, matrices = refinement_matrices(mesh, self.levels)
+        meshes, matrices = hierarchy(mesh, self.levels)
         self.atlas = ChartAtlas(mesh, meshes[1])
         self.refined_mesh = meshes[-1]
         self.subdivision = compose(matrices, mesh.n_vertices)

@@ -7,7 +7,7 @@ import jax.numpy as jnp
 
 from .._operators.stencil import StencilOperator
 from .._operators.vectors import safe_normalize
-from .._refinement.hierarchy import compose, refinement_matrices
+from .._refinement.hierarchy import compose, hierarchy
 from .._topology.mesh import Mesh
 from .masks import limit_masks
 
@@ -64,7 +64,7 @@ def limit_operator(mesh: Mesh, levels: int = 0, *, dtype=None) -> LimitOperator:
         n = lim.normals(points)             # unit normals
         ```
     """
-    meshes, matrices = refinement_matrices(mesh, levels)
+    meshes, matrices = hierarchy(mesh, levels)
     composite = compose(matrices, mesh.n_vertices)
     masks = limit_masks(meshes[-1])
     ops = [StencilOperator.from_scipy(m @ composite, dtype=dtype) for m in masks]

@@ -20,7 +20,7 @@ import dataclasses
 
 import numpy as np
 
-from .._refinement.hierarchy import refinement_matrices
+from .._refinement.hierarchy import hierarchy
 from .._topology.mesh import Mesh
 
 __all__ = [
@@ -350,7 +350,7 @@ def vertex_charts(mesh: Mesh, level: int) -> tuple[np.ndarray, np.ndarray, np.nd
     **Returns:** `(vertex, chart, u, v)`, all `(k,)`: vertex ids of the level-`level` mesh, chart indices
     and parameters in `[0, 1]`.
     """
-    meshes, _ = refinement_matrices(mesh, level + 1)
+    meshes, _ = hierarchy(mesh, level + 1)
     frames = chart_frames(mesh)
     for m in meshes[:-1]:
         frames = child_frames(m, frames)

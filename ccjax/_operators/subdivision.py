@@ -9,7 +9,7 @@ import jax
 import numpy as np
 import scipy.sparse as sp
 
-from .._refinement.hierarchy import compose, refinement_matrices
+from .._refinement.hierarchy import compose, hierarchy
 from .._topology.mesh import Mesh
 from .stencil import StencilOperator
 
@@ -104,7 +104,7 @@ def subdivision_operator(mesh: Mesh, levels: int = 1, *, dtype=None) -> Subdivis
         refined = op(points)            # (op.mesh.n_vertices, 3)
         ```
     """
-    meshes, matrices = refinement_matrices(mesh, levels)
+    meshes, matrices = hierarchy(mesh, levels)
     composite = compose(matrices, mesh.n_vertices)
     # Forward: the composite table (one gather pass, as OpenSubdiv's factorized stencils). Reverse: the
     # per-level transposes, fewer weights in all than the composite's transpose and cheaper to build.

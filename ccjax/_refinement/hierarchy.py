@@ -1,40 +1,73 @@
-"""Several levels of refinement on the host: the meshes of every level, per-level stencil matrices, their
-product, and refining positions with numpy/scipy alone (no JAX)."""
+"""Several levels of refinement on the host: the meshes of every level, the per-level stencil matrices and
+their product, and refining positions with numpy/scipy alone (no JAX)."""
+
+from typing import NamedTuple
 
 import numpy as np
 import scipy.sparse as sp
+from jaxtyping import Float
 
 from .._inputs import check_positions
 from .._topology.mesh import Mesh
 from .refine import refine
 
-__all__ = ["compose", "refinement_matrices", "subdivide"]
+__all__ = ["Hierarchy", "compose", "hierarchy", "subdivide"]
 
 
-def refinement_matrices(mesh: Mesh, levels: int) -> tuple[list[Mesh], list[sp.csr_array]]:
-    """The meshes of levels `0..levels` and the per-level scipy stencil matrices (host only)."""
-    if int(levels) != levels or levels < 0:
+class Hierarchy(NamedTuple):
+    """`levels` refinements of a mesh (host only). Unpacks as `(meshes, matrices)`.
+
+    **Attributes:** `meshes`, the `levels + 1` meshes of levels `0..levels`; `matrices`, the `levels` per-level
+    stencil matrices (scipy CSR, `matrices[l]` maps level-`l` points to level `l + 1`).
+    """
+
+    meshes: tuple[Mesh, ...]
+    matrices: tuple[sp.csr_array, ...]
+
+    @property
+    def levels(self) -> int:
+        return len(self.matrices)
+
+    @property
+    def mesh(self) -> Mesh:
+        """The finest (level-`levels`) mesh."""
+        return self.meshes[-1]
+
+    def composite(self, level: int | None = None) -> sp.csr_array:
+        """`(n_vertices at level, n_vertices at 0)`: the product of the matrices up to `level` (default all)."""
+        level = self.levels if level is None else level
+        return compose(self.matrices[:level], self.meshes[0].n_vertices)
+
+
+def hierarchy(mesh: Mesh, levels: int) -> Hierarchy:
+    """Refines `mesh` `levels` times on the host: the meshes of every level and the per-level matrices."""
+    if isinstance(levels, bool) or not isinstance(levels, (int, np.integer)) or levels < 0:
         raise ValueError(f"levels must be a non-negative integer, got {levels!r}")
     meshes, matrices = [mesh], []
     for _ in range(int(levels)):
         child, matrix = refine(meshes[-1])
         meshes.append(child)
         matrices.append(matrix)
-    return meshes, matrices
+    return Hierarchy(tuple(meshes), tuple(matrices))
 
 
-def compose(matrices: list[sp.csr_array], n_in: int) -> sp.csr_array:
-    """The product `matrices[-1] @ ... @ matrices[0]` (identity for an empty list)."""
+def compose(matrices, n_in: int) -> sp.csr_array:
+    """The product `matrices[-1] @ ... @ matrices[0]` (the `(n_in, n_in)` identity for an empty list)."""
     composite = sp.identity(n_in, format="csr")
     for matrix in matrices:
         composite = matrix @ composite
     return sp.csr_array(composite)
 
 
-def subdivide(mesh: Mesh, positions, levels: int = 1) -> tuple[Mesh, np.ndarray]:
-    """Refines `levels` times on the host (numpy/scipy): returns the level-`k` mesh and its points."""
+def subdivide(mesh: Mesh, positions, levels: int) -> tuple[Mesh, Float[np.ndarray, "n_fine d"]]:
+    """Refines `levels` times on the host (numpy/scipy).
+
+    **Arguments:** the cage `mesh`, its `positions (n_vertices, d)`, the number of `levels >= 0`.
+
+    **Returns:** `(fine_mesh, fine_positions (fine_mesh.n_vertices, d))` as float64.
+    """
     points = check_positions(mesh, positions)
-    meshes, matrices = refinement_matrices(mesh, levels)
+    meshes, matrices = hierarchy(mesh, levels)
     for matrix in matrices:
         points = matrix @ points
     return meshes[-1], points
