@@ -70,7 +70,7 @@ def run_adam(mesh, start, points, seconds, *, levels=3, learning_rate=2e-3, smoo
     centre, diagonal = 0.5 * (lo + hi), float(np.linalg.norm(hi - lo))
     targets = (points - centre) / diagonal
     op = ccjax.subdivision_operator(mesh, levels=levels)
-    laplacian = ccjax.StencilOperator.from_scipy(umbrella_laplacian(op.mesh))
+    laplacian = ccjax.StencilOperator.from_scipy(umbrella_laplacian(ccjax.hierarchy(mesh, levels).mesh))
     target_tree = cKDTree(targets)
     device_targets = jnp.asarray(targets, jnp.float32)
 

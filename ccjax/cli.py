@@ -30,11 +30,11 @@ def cmd_subdivide(args) -> int:
     import ccjax
 
     mesh, positions = _load_cage(args.input, args.boundary)
-    refined_mesh, refined = ccjax.subdivide(mesh, positions, args.levels)
     if args.limit:
-        from ccjax import limit_operator
-
-        refined = np.asarray(limit_operator(mesh, levels=args.levels).positions(positions))
+        refined_mesh = ccjax.hierarchy(mesh, args.levels).mesh
+        refined = np.asarray(ccjax.limit_operator(mesh, levels=args.levels).positions(positions), dtype=np.float64)
+    else:
+        refined_mesh, refined = ccjax.subdivide(mesh, positions, args.levels)
     ccjax.save_obj(args.output, refined_mesh, refined)
     kind = "limit positions" if args.limit else "positions"
     print(

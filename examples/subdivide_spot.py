@@ -19,13 +19,14 @@ def main(out_dir: str = "out") -> None:
     out.mkdir(parents=True, exist_ok=True)
     mesh, points = ccjax.bundled_cage("spot")
     start = time.perf_counter()
-    op = ccjax.subdivision_operator(mesh, levels=3)
+    h = ccjax.hierarchy(mesh, levels=3)  # host: meshes and matrices of levels 0..3
+    op = ccjax.subdivision_operator(h)
     print(f"built the level-3 operator {op.shape} with {op.nnz} weights in {time.perf_counter() - start:.2f} s")
     apply = jax.jit(lambda o, x: o(x))
     refined = np.asarray(apply(op, jnp.asarray(points, jnp.float32)))
     _, host = ccjax.subdivide(mesh, points, 3)
     print(f"max |JAX - host| = {np.abs(refined - host).max():.2e}")
-    ccjax.save_obj(out / "spot_level3.obj", op.mesh, refined)
+    ccjax.save_obj(out / "spot_level3.obj", h.mesh, refined)
     try:
         import matplotlib
 
@@ -36,7 +37,7 @@ def main(out_dir: str = "out") -> None:
         print("matplotlib is not installed (pip install ccjax[plot]); skipping the picture")
         return
     fig = plt.figure(figsize=(10, 5))
-    for k, (title, m, p) in enumerate([("control cage", mesh, points), ("level 3", op.mesh, refined)]):
+    for k, (title, m, p) in enumerate([("control cage", mesh, points), ("level 3", h.mesh, refined)]):
         ax = fig.add_subplot(1, 2, k + 1, projection="3d")
         up = p[:, [0, 2, 1]]  # Spot is y-up; matplotlib is z-up
         tris = up[m.triangles()]

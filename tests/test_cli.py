@@ -20,6 +20,17 @@ def test_subdivide_writes_the_refined_obj(tmp_path, capsys):
     assert "98 vertices" in capsys.readouterr().out
 
 
+def test_subdivide_limit_writes_limit_positions(tmp_path):
+    out = tmp_path / "cube_limit.obj"
+    assert main(["subdivide", str(DATA / "catmark_cube.obj"), str(out), "--levels", "1", "--limit"]) == 0
+    mesh, positions = ccjax.load_obj(out)
+    cube, cube_positions = ccjax.load_obj(DATA / "catmark_cube.obj")
+    # the limit positions of a refined vertex are the positions its own refinements converge to
+    deep_mesh, deep = ccjax.subdivide(cube, cube_positions, 7)
+    np.testing.assert_allclose(positions, deep[: mesh.n_vertices], atol=2e-4)
+    assert mesh == ccjax.hierarchy(cube, 1).mesh
+
+
 def test_subdivide_bundled_cage_by_name(tmp_path):
     out = tmp_path / "spot.obj"
     assert main(["subdivide", "spot", str(out), "--levels", "1"]) == 0

@@ -16,7 +16,7 @@ from helpers import DATA, FIXTURES, diagonal, grid, point_set_distance, shape, s
 
 import ccjax
 from ccjax import Mesh, TopologyError, TopologyErrorCode
-from ccjax._refinement.refine import RefinedMesh, corners_by_vertex, vertex_rules_of
+from ccjax._refinement.refine import vertex_rules_of
 from ccjax._topology.mesh import effective_holes
 from ccjax._refinement.rules import (
     Rule,
@@ -158,10 +158,10 @@ def test_refined_mesh_tables_equal_a_freshly_derived_mesh(name):
     mesh, _ = _load(name)
     for _ in range(2):
         mesh, _ = ccjax.refine(mesh)
-        assert isinstance(mesh, RefinedMesh)
         fresh = Mesh(mesh.face_verts.reshape(-1, 4), mesh.n_vertices)  # validated from scratch
         for table in [
             "edges",
+            "edge_keys",
             "corner_edge",
             "edge_n_faces",
             "corner_twin",
@@ -172,7 +172,7 @@ def test_refined_mesh_tables_equal_a_freshly_derived_mesh(name):
             "vertex_corner_offsets",
         ]:
             np.testing.assert_array_equal(getattr(mesh, table), getattr(fresh, table), err_msg=table)
-        grouped = corners_by_vertex(mesh)
+        grouped = mesh.corners_by_vertex
         np.testing.assert_array_equal(np.sort(grouped), np.arange(mesh.n_corners))
         np.testing.assert_array_equal(
             mesh.face_verts[grouped], np.repeat(np.arange(mesh.n_vertices), mesh.vertex_n_faces)
@@ -274,7 +274,7 @@ def test_integer_sharpness_is_a_crease_for_s_levels_then_smooth(sharpness):
         assert child.has_tags == (level < sharpness)
     # from level s on: exactly the smooth stencils of the same topology
     tagged = meshes[-1]
-    smooth = Mesh._trusted(tagged.face_verts, tagged.face_sizes, tagged.n_vertices)
+    smooth = Mesh.unchecked(tagged.face_verts, tagged.face_sizes, tagged.n_vertices)
     assert not tagged.edge_sharpness.any() and not tagged.vertex_sharpness.any()
     assert (ccjax.refine(tagged)[1] != ccjax.refine(smooth)[1]).nnz == 0
 
@@ -649,11 +649,12 @@ def test_holes_keep_every_stencil_and_tag_their_children(name):
     child, _ = ccjax.refine(mesh)
     np.testing.assert_array_equal(child.holes, mesh.holes[mesh.corner_face])
     children = mesh.face_sizes  # a face of k corners has k children, then 4 each level
-    assert op.mesh.holes.sum() == 4 * children[mesh.holes].sum()
-    visible = op.mesh.without_holes()
+    fine = ccjax.hierarchy(mesh, 2).mesh
+    assert fine.holes.sum() == 4 * children[mesh.holes].sum()
+    visible = fine.without_holes()
     assert visible.n_faces == 4 * children[~mesh.holes].sum()
-    assert visible.n_vertices == op.mesh.n_vertices and not visible.holes.any()
-    kept = op.mesh.face_verts.reshape(-1, 4)[~op.mesh.holes]
+    assert visible.n_vertices == fine.n_vertices and not visible.holes.any()
+    kept = fine.face_verts.reshape(-1, 4)[~fine.holes]
     np.testing.assert_array_equal(visible.face_verts.reshape(-1, 4), kept)
 
 
@@ -698,8 +699,7 @@ def test_boundary_none_on_an_untagged_grid_keeps_only_interior_faces():
     mesh = Mesh(faces, boundary="none")
     np.testing.assert_array_equal(np.flatnonzero(~effective_holes(mesh)), [4])
     assert mesh.without_holes().n_faces == 1 and not mesh.holes.any()
-    op = ccjax.subdivision_operator(mesh, levels=2)
-    assert op.mesh.without_holes().n_faces == 16
+    assert ccjax.hierarchy(mesh, 2).mesh.without_holes().n_faces == 16
     closed = Mesh(torus(4, 4)[0], boundary="none")
     assert not ccjax.refine(closed)[0].holes.any()
 
@@ -714,8 +714,9 @@ def test_operator_on_a_creased_cage(x64):
     op = ccjax.subdivision_operator(mesh, levels=2)
     _, expected = ccjax.subdivide(mesh, positions, 2)
     np.testing.assert_allclose(np.asarray(jax.jit(lambda o, x: o(x))(op, positions)), expected, atol=1e-12)
-    assert op.mesh.edge_sharpness.max() == mesh.edge_sharpness.max() - 2
-    assert op.mesh.has_tags
+    fine = ccjax.hierarchy(mesh, 2).mesh
+    assert fine.edge_sharpness.max() == mesh.edge_sharpness.max() - 2
+    assert fine.has_tags
 
 
 # --------------------------------------------------------------------------------------------- bad input

@@ -152,7 +152,7 @@ def test_normals_converge_at_extraordinary_vertices(name, x64):
     x = jnp.asarray(x)
     ev = LimitEvaluator(mesh)
     vertex, chart, u, v = vertex_charts(mesh, 0)
-    fine = ccjax.subdivision_operator(mesh, levels=1).mesh
+    fine = ccjax.hierarchy(mesh, 1).mesh
     # Corners of charts at base vertices (u, v in {0, 1}) that are extraordinary.
     kind_ev = fine.vertex_n_faces[vertex] != np.where(fine.is_boundary_vertex[vertex], 2, 4)
     kind_ev &= ~(fine.is_boundary_vertex[vertex] & (fine.vertex_n_faces[vertex] == 1) & (mesh.boundary == "edge_and_corner"))

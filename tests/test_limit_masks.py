@@ -22,7 +22,7 @@ SHAPES = ["cube", "pole8", "tent", "edgecorner", "nonquads", "gregory_test2", "x
 def test_position_rows_sum_to_one_and_tangent_rows_to_zero(name):
     mesh, _ = shape(name)
     for level in (0, 1):
-        position, t1, t2 = limit_masks(ccjax.subdivision_operator(mesh, levels=level).mesh)
+        position, t1, t2 = limit_masks(ccjax.hierarchy(mesh, level).mesh)
         np.testing.assert_allclose(position.sum(axis=1), 1.0, atol=1e-12)
         np.testing.assert_allclose(t1.sum(axis=1), 0.0, atol=1e-12)
         np.testing.assert_allclose(t2.sum(axis=1), 0.0, atol=1e-12)
@@ -33,7 +33,7 @@ def test_limit_position_is_invariant_under_refinement(name):
     """The limit mask is a left eigenvector (eigenvalue 1): L_{k+1}[:n_k] S_{k+1} = L_k, exactly."""
     mesh, _ = shape(name)
     for level in (0, 1):
-        coarse = ccjax.subdivision_operator(mesh, levels=level).mesh
+        coarse = ccjax.hierarchy(mesh, level).mesh
         fine, stencils = ccjax.refine(coarse)
         before = limit_masks(coarse)[0]
         after = limit_masks(fine)[0][: coarse.n_vertices] @ stencils
@@ -43,7 +43,7 @@ def test_limit_position_is_invariant_under_refinement(name):
 def test_smooth_tangent_masks_are_subdominant_left_eigenvectors():
     """At interior vertices t1 S = lambda t1 (lambda the subdominant eigenvalue of the valence)."""
     mesh, _ = shape("xord_interior")  # interior valences 3, 5..12
-    coarse = ccjax.subdivision_operator(mesh, levels=1).mesh
+    coarse = ccjax.hierarchy(mesh, 1).mesh
     fine, stencils = ccjax.refine(coarse)
     interior = np.flatnonzero(~coarse.is_boundary_vertex & (coarse.vertex_n_faces >= 3))
     lam = subdominant_eigenvalue(coarse.vertex_n_faces[interior])

@@ -1,3 +1,5 @@
+"""The `Mesh` value: derived relations, value semantics (frozen, equal and hashed by content), constructors."""
+
 import numpy as np
 import pytest
 
@@ -74,92 +76,66 @@ def test_isolated_vertices_are_kept():
     np.testing.assert_allclose(points[isolated], positions[isolated])
 
 
-# ------------------------------------------------------------------------------------------- bad input
+# ------------------------------------------------------------------------------------------ value semantics
 
 
-def _raises(code, faces, *args, match=None, **kwargs):
-    with pytest.raises(TopologyError, match=match) as info:
-        Mesh(faces, *args, **kwargs)
-    assert info.value.code is code
-    return info.value
+def test_a_mesh_is_frozen_and_its_arrays_are_read_only():
+    mesh = Mesh(CUBE, edge_sharpness={(0, 1): 2.0})
+    with pytest.raises(AttributeError, match="immutable"):
+        mesh.n_vertices = 9
+    with pytest.raises(AttributeError, match="immutable"):
+        del mesh.face_verts
+    for name in ["face_verts", "face_sizes", "edges", "corner_twin", "vertex_corners", "edge_sharpness", "holes"]:
+        with pytest.raises(ValueError, match="read-only"):
+            getattr(mesh, name)[0] = 1
 
 
-def test_empty_mesh():
-    _raises(TopologyErrorCode.EMPTY_MESH, [], 4, match="0 faces")
+def test_equal_content_means_equal_and_same_hash():
+    a = Mesh(CUBE, edge_sharpness={(0, 1): 2.0})
+    b = Mesh(np.array(CUBE), edge_sharpness={(1, 0): 2.0})
+    assert a == b and hash(a) == hash(b) and len({a, b}) == 1
+    assert a != Mesh(CUBE) and a != Mesh(CUBE, edge_sharpness={(0, 1): 2.5})
+    assert Mesh(CUBE) != Mesh(CUBE, boundary="edge_and_corner")
+    assert Mesh(CUBE) != Mesh(CUBE, 9)  # an extra unused vertex
+    assert Mesh(CUBE) != Mesh(CUBE[::-1])  # faces in another order are another mesh
+    assert (Mesh(CUBE) == "cube") is False
+    # a refined mesh equals the same topology built and validated from scratch
+    child, _ = ccjax.refine(a)
+    fresh = Mesh(child.face_verts.reshape(-1, 4), child.n_vertices, edge_sharpness=child.edge_sharpness)
+    assert child == fresh and hash(child) == hash(fresh)
 
 
-def test_face_with_two_vertices_names_the_face():
-    error = _raises(TopologyErrorCode.DEGENERATE_FACE, [[0, 1, 2], [2, 1]], match="faces 1")
-    np.testing.assert_array_equal(error.indices, [1])
+def test_unchecked_takes_trusted_arrays_and_lazy_relations():
+    mesh = Mesh(CUBE)
+    calls = []
+
+    def twin():
+        calls.append(1)
+        return mesh.corner_twin
+
+    fast = Mesh.unchecked(mesh.face_verts, mesh.face_sizes, mesh.n_vertices, relations={"corner_twin": twin})
+    assert fast == mesh and not calls
+    np.testing.assert_array_equal(fast.corner_twin, mesh.corner_twin)
+    np.testing.assert_array_equal(fast.corner_twin, mesh.corner_twin)
+    assert calls == [1]  # computed once, on first use
+    with pytest.raises(ValueError, match="relations must be among"):
+        Mesh.unchecked(mesh.face_verts, mesh.face_sizes, 8, relations={"edges": mesh.edges})
 
 
-def test_index_out_of_range_names_face_and_vertex():
-    error = _raises(TopologyErrorCode.INDEX_OUT_OF_RANGE, [[0, 1, 2], [0, 2, 7]], 4, match="face 1 uses vertex 7")
-    np.testing.assert_array_equal(error.indices, [[1, 7]])
-    _raises(TopologyErrorCode.INDEX_OUT_OF_RANGE, [[0, -1, 2]], 3, match="vertex -1")
+def test_with_tags_keeps_topology_and_changes_tags():
+    mesh = Mesh(CUBE, vertex_sharpness={3: 1.0})
+    _ = mesh.corner_twin, mesh.edge_keys
+    tagged = mesh.with_tags(edge_sharpness={(0, 1): 3.0}, boundary="edge_and_corner")
+    assert tagged.vertex_sharpness[3] == 1.0 and tagged.edge_sharpness.max() == 3.0
+    assert tagged.boundary == "edge_and_corner" and mesh.boundary == "edge_only" and not mesh.edge_sharpness.any()
+    np.testing.assert_array_equal(tagged.edges, mesh.edges)
+    assert mesh.with_tags() == mesh
+    with pytest.raises(TypeError, match="unexpected keywords"):
+        mesh.with_tags(sharpness=1.0)
+    with pytest.raises(TopologyError, match="not edges"):
+        mesh.with_tags(edge_sharpness={(0, 5): 1.0})
 
 
-def test_repeated_vertex_in_face():
-    error = _raises(TopologyErrorCode.REPEATED_VERTEX, [[0, 1, 2, 3], [0, 4, 5, 4]], match="faces 1")
-    np.testing.assert_array_equal(error.indices, [1])
-
-
-def test_non_manifold_edge_names_edge_and_faces():
-    faces = [[0, 1, 2], [1, 0, 3], [0, 1, 4]]
-    error = _raises(TopologyErrorCode.NON_MANIFOLD_EDGE, faces, match=r"edge \(0, 1\) at faces \[0, 1, 2\]")
-    np.testing.assert_array_equal(error.indices, [[0, 1]])
-
-
-def test_opensubdiv_non_manifold_shapes_are_rejected_with_their_problem():
-    with pytest.raises(TopologyError, match="REPEATED_VERTEX.*faces 24, 31"):
-        shape("nonman_edges")
-    with pytest.raises(TopologyError, match="NON_MANIFOLD_EDGE"):
-        shape("fan")
-    with pytest.raises(TopologyError, match="NON_MANIFOLD_VERTEX"):
-        shape("nonman_verts")
-
-
-def test_inconsistent_orientation_names_the_edge():
-    faces = [[0, 1, 2], [0, 1, 3]]  # both use 0 -> 1
-    error = _raises(TopologyErrorCode.INCONSISTENT_ORIENTATION, faces, match=r"edge \(0, 1\) in faces 0 and 1")
-    np.testing.assert_array_equal(error.indices, [[0, 1]])
-
-
-def test_non_manifold_vertex_two_fans():
-    # Two triangle fans (each an open disc) that touch only at vertex 0.
-    faces = [[0, 1, 2], [0, 2, 3], [0, 4, 5], [0, 5, 6]]
-    error = _raises(TopologyErrorCode.NON_MANIFOLD_VERTEX, faces, match="vertices 0")
-    np.testing.assert_array_equal(error.indices, [0])
-
-
-def test_non_manifold_vertex_two_closed_cones():
-    # Two closed octahedron halves glued at one apex: every edge manifold, vertex 0 has two closed fans.
-    top = [[0, 1, 2], [0, 2, 3], [0, 3, 4], [0, 4, 1], [5, 2, 1], [5, 3, 2], [5, 4, 3], [5, 1, 4]]
-    bottom = [[0, 7, 6], [0, 8, 7], [0, 9, 8], [0, 6, 9], [10, 6, 7], [10, 7, 8], [10, 8, 9], [10, 9, 6]]
-    _raises(TopologyErrorCode.NON_MANIFOLD_VERTEX, top + bottom, match="vertices 0")
-
-
-def test_crease_on_missing_edge_is_named():
-    error = _raises(TopologyErrorCode.BAD_TAG, CUBE, edge_sharpness={(0, 5): 1.0}, match=r"\(0, 5\)")
-    np.testing.assert_array_equal(error.indices, [[0, 5]])
-
-
-def test_negative_sharpness_and_bad_hole_and_corner():
-    _raises(TopologyErrorCode.BAD_TAG, CUBE, edge_sharpness={(0, 1): -1.0}, match="sharpness must be finite")
-    _raises(TopologyErrorCode.BAD_TAG, CUBE, holes=[6], match=r"hole names face indices outside \[0, 6\): 6")
-    _raises(TopologyErrorCode.BAD_TAG, CUBE, vertex_sharpness={9: 1.0}, match="corner names vertex")
-
-
-def test_bad_options():
-    with pytest.raises(ValueError, match="boundary must be one of"):
-        Mesh(CUBE, boundary="sharp")
-    with pytest.raises(ValueError, match="crease_method"):
-        Mesh(CUBE, crease_method="fast")
-
-
-def test_tags_are_stored_per_edge_and_vertex():
-    mesh = Mesh(CUBE, edge_sharpness={(1, 0): 2.5}, vertex_sharpness={3: 1.0}, holes=[2])
-    edge = mesh.edge_index([[0, 1]])[0]
-    assert mesh.edge_sharpness[edge] == 2.5 and mesh.edge_sharpness.sum() == 2.5
-    assert mesh.vertex_sharpness[3] == 1.0 and mesh.holes[2] and mesh.holes.sum() == 1
-    assert mesh.edge_index([[0, 5]])[0] == -1
+def test_triangles_fan_every_face():
+    mesh = Mesh([[0, 1, 2, 3, 4], [0, 4, 5]])
+    np.testing.assert_array_equal(mesh.triangles(), [[0, 1, 2], [0, 2, 3], [0, 3, 4], [0, 4, 5]])

@@ -1,115 +1,102 @@
-"""`subdivision_operator(mesh, levels=k)`: `k` levels of Catmull-Clark refinement as one JAX operator.
+"""`subdivision_operator(mesh, levels)`: `levels` Catmull-Clark refinements as one JAX operator.
 
-The composite level-`k` table is built on the host with scipy (as OpenSubdiv's factorized `StencilTable`);
-reverse mode chains the per-level transposes (fewer weights in all than the composite's transpose).
+The composite table from the control points to level `k` is built on the host with scipy (as OpenSubdiv's
+factorized `StencilTable`) and applied in one gather pass; reverse mode chains the per-level transposes, which
+hold fewer weights in all than the composite's transpose and are cheaper to build. The operator holds only its
+tables (pytree leaves) and small static sizes, so operators of equal topology share compiled code.
 """
 
 import equinox as eqx
-import jax
 import numpy as np
 import scipy.sparse as sp
+from jaxtyping import Array, Float
 
-from .._refinement.hierarchy import compose, hierarchy
+from .._refinement.hierarchy import Hierarchy, hierarchy
 from .._topology.mesh import Mesh
 from .stencil import StencilOperator
 
 __all__ = ["SubdivisionOperator", "subdivision_operator"]
 
 
-class _Hierarchy:
-    """Host-side record of a refinement: the meshes of every level and the per-level scipy matrices.
-
-    Hashed by identity (it is static metadata of a `SubdivisionOperator`); per-level device operators are
-    built on first use of `SubdivisionOperator.levels` and kept here.
-    """
-
-    def __init__(self, meshes: list[Mesh], matrices: list[sp.csr_array], dtype):
-        self.meshes = meshes
-        self.matrices = matrices
-        self.dtype = dtype
-        self.level_operators: tuple[StencilOperator, ...] | None = None
-
-
 class SubdivisionOperator(eqx.Module):
-    """`k` levels of Catmull-Clark refinement as one operator from the control points to level `k`.
+    """`levels` levels of Catmull-Clark refinement as one linear operator from the control points to level `k`.
 
-    **Attributes:** `mesh` (the level-`k` `Mesh`), `base_mesh`, `meshes` (levels `0..k`), `levels` (the
-    per-level `StencilOperator`s, level 1 first, built on first access), `composite` (the `StencilOperator`
-    from the control points straight to level `k`). `op(x)`, `op.T`, `op.shape`, `op.nnz` and
-    `op.to_scipy()` refer to the composite.
+    Call it on `(n_vertices, d)` control points (or `(*batch, n_vertices, d)`, or `(n_vertices,)`): it returns
+    the level-`k` points. It works under `jit`, `grad`, `vjp`, `jvp`, `vmap`, `jacfwd`/`jacrev`, in float32 and
+    float64. The level-`k` topology is `ccjax.hierarchy(mesh, levels).mesh` (host side; pass that hierarchy to
+    `subdivision_operator` to refine only once).
+
+    **Attributes:** `composite` (the `StencilOperator`), `levels` (int). `op.T`, `op.shape`, `op.nnz`,
+    `op.to_scipy()`, `op.as_dense()` refer to the composite.
     """
 
     composite: StencilOperator
-    hierarchy: _Hierarchy = eqx.field(static=True)
+    levels: int = eqx.field(static=True)
 
-    @property
-    def mesh(self) -> Mesh:
-        return self.hierarchy.meshes[-1]
-
-    @property
-    def base_mesh(self) -> Mesh:
-        return self.hierarchy.meshes[0]
-
-    @property
-    def meshes(self) -> tuple[Mesh, ...]:
-        return tuple(self.hierarchy.meshes)
-
-    @property
-    def levels(self) -> tuple[StencilOperator, ...]:
-        hierarchy = self.hierarchy
-        if hierarchy.level_operators is None:
-            hierarchy.level_operators = tuple(
-                StencilOperator.from_scipy(m, dtype=hierarchy.dtype) for m in hierarchy.matrices
-            )
-        return hierarchy.level_operators
-
-    def __call__(self, x: jax.Array) -> jax.Array:
+    def __call__(self, x: Float[Array, "*batch n_vertices d"]) -> Float[Array, "*batch n_fine d"]:
         return self.composite(x)
 
     @property
     def T(self) -> StencilOperator:
+        """The transposed operator `(n_vertices, n_fine)` (tables swap roles; nothing is recomputed)."""
         return self.composite.T
 
     @property
     def shape(self) -> tuple[int, int]:
+        """`(n_fine, n_vertices)`."""
         return self.composite.shape
 
     @property
     def nnz(self) -> int:
+        """Number of stencil weights of the composite table."""
         return self.composite.nnz
 
+    @property
+    def dtype(self):
+        return self.composite.dtype
+
     def to_scipy(self) -> sp.csr_array:
+        """The composite matrix as a scipy CSR array (float64), rebuilt from the device tables."""
         return self.composite.to_scipy()
 
     def as_dense(self) -> np.ndarray:
+        """The composite matrix as a dense numpy array (tests and small meshes only)."""
         return self.composite.as_dense()
 
 
-def subdivision_operator(mesh: Mesh, levels: int = 1, *, dtype=None) -> SubdivisionOperator:
-    """Builds the operator for `levels` uniform Catmull-Clark refinements of `mesh`.
+def subdivision_operator(mesh: Mesh | Hierarchy, levels: int | None = None, *, dtype=None) -> SubdivisionOperator:
+    """Builds the operator of `levels` uniform Catmull-Clark refinements of `mesh`.
 
     **Arguments:**
 
-    - `mesh`: the control cage's `Mesh`.
+    - `mesh`: the control cage's `Mesh`, or a `Hierarchy` from `ccjax.hierarchy(mesh, levels)` (then `levels`
+      may be omitted; the hierarchy's meshes give the refined topology without refining twice).
     - `levels`: number of refinement levels `k >= 0`.
     - `dtype`: weight dtype on device; defaults to JAX's default float (float64 under `jax_enable_x64`).
 
-    **Returns:** a `SubdivisionOperator` mapping `(n_vertices, d)` control points to the
-    `(op.mesh.n_vertices, d)` level-`k` points.
+    **Returns:** a `SubdivisionOperator` mapping `(n_vertices, d)` control points to the level-`k` points.
 
     !!! Example
         ```python
         mesh, points = ccjax.load_obj("cage.obj")
-        op = ccjax.subdivision_operator(mesh, levels=2)
-        refined = op(points)            # (op.mesh.n_vertices, 3)
+        h = ccjax.hierarchy(mesh, levels=2)   # host: the meshes and matrices of levels 0..2
+        op = ccjax.subdivision_operator(h)    # device: one jit-friendly operator
+        ccjax.save_obj("refined.obj", h.mesh, op(points))
         ```
     """
-    meshes, matrices = hierarchy(mesh, levels)
-    composite = compose(matrices, mesh.n_vertices)
-    # Forward: the composite table (one gather pass, as OpenSubdiv's factorized stencils). Reverse: the
-    # per-level transposes, fewer weights in all than the composite's transpose and cheaper to build.
+    if isinstance(mesh, Hierarchy):
+        if levels is not None and levels != mesh.levels:
+            raise ValueError(f"levels={levels!r} disagrees with the hierarchy's {mesh.levels} levels")
+        refinement = mesh
+    elif isinstance(mesh, Mesh):
+        if levels is None:
+            raise TypeError("subdivision_operator(mesh, levels): levels is required with a Mesh")
+        refinement = hierarchy(mesh, levels)
+    else:
+        raise TypeError(f"subdivision_operator takes a ccjax.Mesh or ccjax.Hierarchy, got {type(mesh).__name__}")
+    matrices = refinement.matrices
+    composite = refinement.composite()
+    # Forward: the composite table (one gather pass). Reverse: the per-level transposes.
     transposes = [m.T for m in reversed(matrices)] if matrices else [composite.T]
     operator = StencilOperator.from_factors([composite], transposes, dtype=dtype)
-    return SubdivisionOperator(operator, _Hierarchy(meshes, matrices, dtype))
-
-
+    return SubdivisionOperator(operator, refinement.levels)

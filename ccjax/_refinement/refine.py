@@ -32,8 +32,9 @@ and the hole mask, so refining repeatedly follows semi-sharp creases across leve
 corners or smooth triangles take a fast path that derives every rule from the topology alone.
 
 Speed: the stencil matrix is written straight into its CSR arrays (no sparse products or COO sorting), and
-the child is a `RefinedMesh` whose edge, twin and vertex tables derive from the parent's on first use,
-without sorting; so the last level of a hierarchy never pays for tables nobody reads.
+the child `Mesh` gets its edge, twin and vertex relations derived from the parent's on first use
+(`Mesh.unchecked(relations=...)`), without sorting; so the last level of a hierarchy never pays for tables
+nobody reads.
 """
 
 import functools
@@ -41,7 +42,7 @@ import functools
 import numpy as np
 import scipy.sparse as sp
 
-from .._topology.mesh import Mesh, readonly, effective_holes
+from .._topology.mesh import Mesh, effective_holes, offsets_from_counts
 from .rules import (
     INFINITE_SHARPNESS,
     Rule,
@@ -52,7 +53,7 @@ from .rules import (
     vertex_rules,
 )
 
-__all__ = ["RefinedMesh", "child_faces", "refine", "vertex_rules_of"]
+__all__ = ["child_faces", "child_mesh", "refine", "vertex_rules_of"]
 
 SMOOTH_TRIANGLE_FACE_WEIGHT = 0.47  # OpenSubdiv's CATMARK_SMOOTH_TRI_EDGE_WEIGHT (from Hbr)
 
@@ -213,21 +214,9 @@ def _face_corner_slots(mesh: Mesh, first: int, skip_last: int):
         yield slot, source, mesh.face_offsets[mesh.corner_face[source]] + local
 
 
-def corners_by_vertex(mesh: Mesh) -> np.ndarray:
-    """`(C,)` int64: the corners grouped by vertex (CSR with `mesh.vertex_corner_offsets`), any order within.
-
-    Refined meshes derive it from their parent; otherwise a stable sort of `face_verts`.
-    """
-    cached = getattr(mesh, "_corners_by_vertex", None)
-    if cached is None:  # cached like the mesh's own derived tables (the topology never changes)
-        cached = readonly(np.argsort(mesh.face_verts, kind="stable"))
-        mesh.__dict__["_corners_by_vertex"] = cached
-    return cached
-
-
 def _offset_in_group(mesh: Mesh, block: np.ndarray | int) -> np.ndarray:
     """`(C,)` int64: where corner `c`'s block starts within its vertex's row, blocks `block` long."""
-    order = corners_by_vertex(mesh)
+    order = mesh.corners_by_vertex
     start = mesh.vertex_corner_offsets[mesh.face_verts[order]]
     offset = np.empty(mesh.n_corners, dtype=np.int64)
     if np.isscalar(block):
@@ -359,39 +348,47 @@ def child_faces(mesh: Mesh) -> np.ndarray:
     return faces
 
 
-def child_mesh(mesh: Mesh, creases: "_Creases | None" = None) -> "RefinedMesh":
-    """The refined topology (all quads) with the tags carried over; its tables derive from `mesh`'s."""
+def child_mesh(mesh: Mesh, creases: "_Creases | None" = None) -> Mesh:
+    """The refined topology (all quads) with the tags carried over; its relations derive from `mesh`'s."""
     n_child = mesh.n_vertices + mesh.n_faces + mesh.n_edges
     holes = effective_holes(mesh)
-    child = RefinedMesh._trusted(
+    relations = _ChildRelations(mesh)
+    if creases is None and (mesh.edge_sharpness.any() or mesh.vertex_sharpness.any()):
+        creases = _Creases(mesh)
+    edge_sharpness = vertex_sharpness = None
+    if creases is not None:
+        half_edge_ids, _ = relations.child_edge_ids
+        edges = np.zeros(2 * mesh.n_edges + mesh.n_corners)
+        edges[half_edge_ids] = creases.child_edge_tags()
+        vertices = np.zeros(n_child)
+        vertices[: mesh.n_vertices] = decrement_sharpness(mesh.vertex_sharpness)
+        edge_sharpness = edges if edges.any() else None
+        vertex_sharpness = vertices if vertices.any() else None
+    return Mesh.unchecked(
         child_faces(mesh).reshape(-1),
         np.full(mesh.n_corners, 4, dtype=np.int64),
         n_child,
+        edge_sharpness=edge_sharpness,
+        vertex_sharpness=vertex_sharpness,
         holes=holes[mesh.corner_face] if holes.any() else None,
         boundary=mesh.boundary,
         crease_method=mesh.crease_method,
         triangle_rule=mesh.triangle_rule,
+        relations=relations.providers(),
     )
-    child._parent = _ParentTables(mesh)
-    if creases is None and (mesh.edge_sharpness.any() or mesh.vertex_sharpness.any()):
-        creases = _Creases(mesh)
-    if creases is not None:
-        half_edge_ids, _ = child._child_edge_ids
-        edge_sharpness = np.zeros(2 * mesh.n_edges + mesh.n_corners)
-        edge_sharpness[half_edge_ids] = creases.child_edge_tags()
-        vertex_sharpness = np.zeros(n_child)
-        vertex_sharpness[: mesh.n_vertices] = decrement_sharpness(mesh.vertex_sharpness)
-        if edge_sharpness.any():
-            child._edge_sharpness = readonly(edge_sharpness)
-        if vertex_sharpness.any():
-            child._vertex_sharpness = readonly(vertex_sharpness)
-    return child
 
 
-class _ParentTables:
-    """The parent arrays a refined mesh derives its own tables from (references, not copies)."""
+class _ChildRelations:
+    """Derives the relations of a refined mesh from its parent's arrays, without sorting.
 
-    NAMES = (
+    Child edges, sorted by `(min, max)` vertex as `Mesh.edges` requires, are first the halves of parent edges
+    `(v, edge point of e)` ordered by `(v, e)`, then the edges `(face point of f, edge point of e)` inside
+    faces, ordered by `(f, e)`. Holds references to the parent's arrays (not the parent itself); the child
+    mesh drops each provider once it has used it.
+    """
+
+    _PARENT_ARRAYS = (
+        "face_verts",
         "edges",
         "corner_edge",
         "corner_prev",
@@ -404,105 +401,84 @@ class _ParentTables:
         "vertex_valence",
         "vertex_n_faces",
         "is_boundary_vertex",
+        "corners_by_vertex",
     )
 
     def __init__(self, mesh: Mesh):
-        for name in self.NAMES:
+        for name in self._PARENT_ARRAYS:
             setattr(self, name, getattr(mesh, name))
-        self.corners_by_vertex = corners_by_vertex(mesh)
         self.n_vertices, self.n_faces, self.n_edges, self.n_corners = (
             mesh.n_vertices,
             mesh.n_faces,
             mesh.n_edges,
             mesh.n_corners,
         )
+        self.n_child = mesh.n_vertices + mesh.n_faces + mesh.n_edges
+        self.rank_within_faces = _rank_within_faces(mesh)
 
-
-_LAZY_TABLES = (
-    "_child_edge_ids",
-    "_edge_keys_and_corner_edge",
-    "edge_n_faces",
-    "corner_twin",
-    "vertex_valence",
-    "vertex_n_faces",
-    "is_boundary_vertex",
-    "_corners_by_vertex",
-)
-
-
-class RefinedMesh(Mesh):
-    """A `Mesh` made by `refine`: its edge, twin and vertex tables derive from the parent's on first use.
-
-    Child edges, sorted by `(min, max)` vertex as `Mesh.edges` requires, are first the halves of parent
-    edges `(v, edge point of e)` ordered by `(v, e)`, then the edges `(face point of f, edge point of e)`
-    inside faces, ordered by `(f, e)`; so no table needs a sort. The parent's arrays are released once
-    every table is built. Everything else behaves as `Mesh`.
-    """
-
-    _parent: "_ParentTables | None" = None
-
-    def _derived(self, name: str, value):
-        self.__dict__[name] = value
-        if all(table in self.__dict__ for table in _LAZY_TABLES):
-            self._parent = None
-        return value
+    def providers(self) -> dict:
+        """`relation name -> function` for `Mesh.unchecked(relations=...)`."""
+        return {
+            "edge_keys": lambda: self.edge_keys_and_corner_edge[0],
+            "corner_edge": lambda: self.edge_keys_and_corner_edge[1],
+            "edge_n_faces": self.edge_n_faces_of_child,
+            "corner_twin": self.corner_twin_of_child,
+            "vertex_valence": lambda: np.concatenate([self.vertex_valence, self.face_sizes, 2 + self.edge_n_faces]),
+            "vertex_n_faces": lambda: np.concatenate([self.vertex_n_faces, self.face_sizes, 2 * self.edge_n_faces]),
+            "is_boundary_vertex": lambda: np.concatenate(
+                [self.is_boundary_vertex, np.zeros(self.n_faces, dtype=bool), self.edge_n_faces == 1]
+            ),
+            "corners_by_vertex": self.corners_by_vertex_of_child,
+        }
 
     @functools.cached_property
-    def _child_edge_ids(self) -> tuple[np.ndarray, np.ndarray]:
+    def child_edge_ids(self) -> tuple[np.ndarray, np.ndarray]:
         """`(half (E, 2), inner (C,))`: child edge ids of parent edge `e`'s half at end `j`, and of corner
         `c`'s edge (face point, edge point of its outgoing edge)."""
-        p = self._parent
-        lo, hi = p.edges[:, 0], p.edges[:, 1]
-        edge_ids = np.arange(p.n_edges)
+        lo, hi = self.edges[:, 0], self.edges[:, 1]
+        edge_ids = np.arange(self.n_edges)
         # Vertex v lists first the edges where it is the larger end, then those where it is the smaller.
-        start = np.zeros(p.n_vertices + 1, dtype=np.int64)
-        np.cumsum(p.vertex_valence, out=start[1:])
-        as_max = np.bincount(hi, minlength=p.n_vertices)
-        first_as_min = np.searchsorted(lo, np.arange(p.n_vertices))
-        half = np.empty((p.n_edges, 2), dtype=np.int64)
+        start = offsets_from_counts(self.vertex_valence)
+        as_max = np.bincount(hi, minlength=self.n_vertices)
+        first_as_min = np.searchsorted(lo, np.arange(self.n_vertices))
+        half = np.empty((self.n_edges, 2), dtype=np.int64)
         half[:, 0] = start[lo] + as_max[lo] + (edge_ids - first_as_min[lo])
         by_max = np.argsort(hi, kind="stable")
-        max_start = np.zeros(p.n_vertices + 1, dtype=np.int64)
-        np.cumsum(as_max, out=max_start[1:])
-        rank = np.empty(p.n_edges, dtype=np.int64)
+        max_start = offsets_from_counts(as_max)
+        rank = np.empty(self.n_edges, dtype=np.int64)
         rank[by_max] = edge_ids - max_start[hi[by_max]]
         half[:, 1] = start[hi] + rank
-        inner = 2 * p.n_edges + p.face_offsets[p.corner_face] + _rank_within_faces(p)
-        return self._derived("_child_edge_ids", (readonly(half), readonly(inner)))
+        inner = 2 * self.n_edges + self.face_offsets[self.corner_face] + self.rank_within_faces
+        return half, inner
 
     @functools.cached_property
-    def _edge_keys_and_corner_edge(self) -> tuple[np.ndarray, np.ndarray]:
-        p = self._parent
-        half, inner = self._child_edge_ids
-        n_child = self.n_vertices
-        edge_point = p.n_vertices + p.n_faces + np.arange(p.n_edges)
-        keys = np.empty(2 * p.n_edges + p.n_corners, dtype=np.int64)
-        keys[half[:, 0]] = p.edges[:, 0] * n_child + edge_point
-        keys[half[:, 1]] = p.edges[:, 1] * n_child + edge_point
-        keys[inner] = (p.n_vertices + p.corner_face) * n_child + edge_point[p.corner_edge]
-        v = self.face_verts[0::4]
-        out_edge, in_edge = p.corner_edge, p.corner_edge[p.corner_prev]
-        corner_edge = np.empty((p.n_corners, 4), dtype=np.int64)
-        corner_edge[:, 0] = half[out_edge, (p.edges[out_edge, 1] == v).view(np.int8)]
+    def edge_keys_and_corner_edge(self) -> tuple[np.ndarray, np.ndarray]:
+        half, inner = self.child_edge_ids
+        n_child = self.n_child
+        edge_point = self.n_vertices + self.n_faces + np.arange(self.n_edges)
+        keys = np.empty(2 * self.n_edges + self.n_corners, dtype=np.int64)
+        keys[half[:, 0]] = self.edges[:, 0] * n_child + edge_point
+        keys[half[:, 1]] = self.edges[:, 1] * n_child + edge_point
+        keys[inner] = (self.n_vertices + self.corner_face) * n_child + edge_point[self.corner_edge]
+        vertex = self.face_verts  # each child quad starts at the vertex point of its parent corner
+        out_edge, in_edge = self.corner_edge, self.corner_edge[self.corner_prev]
+        corner_edge = np.empty((self.n_corners, 4), dtype=np.int64)
+        corner_edge[:, 0] = half[out_edge, (self.edges[out_edge, 1] == vertex).view(np.int8)]
         corner_edge[:, 1] = inner
-        corner_edge[:, 2] = inner[p.corner_prev]
-        corner_edge[:, 3] = half[in_edge, (p.edges[in_edge, 1] == v).view(np.int8)]
-        return self._derived("_edge_keys_and_corner_edge", (readonly(keys), readonly(corner_edge.reshape(-1))))
+        corner_edge[:, 2] = inner[self.corner_prev]
+        corner_edge[:, 3] = half[in_edge, (self.edges[in_edge, 1] == vertex).view(np.int8)]
+        return keys, corner_edge.reshape(-1)
 
-    @functools.cached_property
-    def edge_n_faces(self) -> np.ndarray:
-        p = self._parent
-        half, inner = self._child_edge_ids
-        counts = np.empty(2 * p.n_edges + p.n_corners, dtype=np.int64)
-        counts[half] = p.edge_n_faces[:, None]
+    def edge_n_faces_of_child(self) -> np.ndarray:
+        half, inner = self.child_edge_ids
+        counts = np.empty(2 * self.n_edges + self.n_corners, dtype=np.int64)
+        counts[half] = self.edge_n_faces[:, None]
         counts[inner] = 2
-        return self._derived("edge_n_faces", readonly(counts))
+        return counts
 
-    @functools.cached_property
-    def corner_twin(self) -> np.ndarray:
-        p = self._parent
-        twin, prev, nxt = p.corner_twin, p.corner_prev, p.corner_next
-        out = np.empty((p.n_corners, 4), dtype=np.int64)
+    def corner_twin_of_child(self) -> np.ndarray:
+        twin, prev, nxt = self.corner_twin, self.corner_prev, self.corner_next
+        out = np.empty((self.n_corners, 4), dtype=np.int64)
         out[:, 0] = np.where(twin >= 0, 4 * nxt[twin] + 3, -1)
         np.multiply(nxt, 4, out=out[:, 1])
         out[:, 1] += 2
@@ -510,50 +486,25 @@ class RefinedMesh(Mesh):
         out[:, 2] += 1
         twin_prev = twin[prev]
         out[:, 3] = np.where(twin_prev >= 0, 4 * twin_prev, -1)
-        return self._derived("corner_twin", readonly(out.reshape(-1)))
+        return out.reshape(-1)
 
-    @functools.cached_property
-    def vertex_valence(self) -> np.ndarray:
-        p = self._parent
-        return self._derived(
-            "vertex_valence", readonly(np.concatenate([p.vertex_valence, p.face_sizes, 2 + p.edge_n_faces]))
-        )
-
-    @functools.cached_property
-    def vertex_n_faces(self) -> np.ndarray:
-        p = self._parent
-        return self._derived(
-            "vertex_n_faces", readonly(np.concatenate([p.vertex_n_faces, p.face_sizes, 2 * p.edge_n_faces]))
-        )
-
-    @functools.cached_property
-    def is_boundary_vertex(self) -> np.ndarray:
-        p = self._parent
-        inside = np.zeros(p.n_faces, dtype=bool)
-        return self._derived(
-            "is_boundary_vertex", readonly(np.concatenate([p.is_boundary_vertex, inside, p.edge_n_faces == 1]))
-        )
-
-    @functools.cached_property
-    def _corners_by_vertex(self) -> np.ndarray:
+    def corners_by_vertex_of_child(self) -> np.ndarray:
         """Corners grouped by child vertex: vertex points as their parents, face points by corner, edge
         points by the parent edge's corners (the first corner's pair, then its twin's)."""
-        p = self._parent
-        corners = np.arange(p.n_corners)
-        second = (p.corner_twin >= 0) & (p.corner_twin < corners)
-        pair_start = np.zeros(p.n_edges + 1, dtype=np.int64)
-        np.cumsum(2 * p.edge_n_faces, out=pair_start[1:])
-        at = pair_start[p.corner_edge] + 2 * second
-        out = np.empty(4 * p.n_corners, dtype=np.int64)
-        n_vertex_part, n_face_part = p.n_corners, p.n_corners
-        np.multiply(p.corners_by_vertex, 4, out=out[:n_vertex_part])
-        face_part = out[n_vertex_part : n_vertex_part + n_face_part]
+        corners = np.arange(self.n_corners)
+        second = (self.corner_twin >= 0) & (self.corner_twin < corners)
+        pair_start = offsets_from_counts(2 * self.edge_n_faces)
+        at = pair_start[self.corner_edge] + 2 * second
+        out = np.empty(4 * self.n_corners, dtype=np.int64)
+        n_part = self.n_corners
+        np.multiply(self.corners_by_vertex, 4, out=out[:n_part])
+        face_part = out[n_part : 2 * n_part]
         np.multiply(corners, 4, out=face_part)
         face_part += 2
-        edge_part = out[n_vertex_part + n_face_part :]
+        edge_part = out[2 * n_part :]
         edge_part[at] = 4 * corners + 1
-        edge_part[at + 1] = 4 * p.corner_next + 3
-        return self._derived("_corners_by_vertex", readonly(out))
+        edge_part[at + 1] = 4 * self.corner_next + 3
+        return out
 
 
 def _rank_within_faces(mesh) -> np.ndarray:

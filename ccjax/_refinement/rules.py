@@ -20,7 +20,7 @@ import enum
 
 import numpy as np
 
-from .._topology.mesh import INFINITE_SHARPNESS
+from .._topology.tags import INFINITE_SHARPNESS
 
 __all__ = [
     "INFINITE_SHARPNESS",

@@ -1,56 +1,70 @@
-"""Polygon-mesh topology: faces as flat indices + offsets, derived relations, validation.
+"""Polygon-mesh topology as a frozen value: faces as flat indices + sizes, tags, derived relations.
 
 A `Mesh` holds connectivity and subdivision tags only; vertex positions are a separate `(n_vertices, d)`
-array so that they can flow through JAX while topology stays static on the host. Every derived table is
-computed once, vectorised with numpy, and cached read-only.
+array so that they can flow through JAX while topology stays on the host. A mesh never changes: its arrays
+are read-only, every derived relation is computed once (vectorised numpy) and cached read-only, and two meshes
+are equal (and hash equal) when their faces, vertex count, tags and options are, whatever objects they are.
 
-Vocabulary: a *corner* is one entry of a face's vertex list (`n_corners = sum(face_sizes)`); the
-half-edge of corner `c` runs from `face_verts[c]` to the next corner's vertex of the same face. Edges are
-the unique undirected vertex pairs, sorted by `(min, max)`.
+Vocabulary: a *corner* is one entry of a face's vertex list (`n_corners = sum(face_sizes)`); the half-edge of
+corner `c` runs from `face_verts[c]` to the next corner's vertex of the same face. Edges are the unique
+undirected vertex pairs, sorted by `(min, max)`. Relations are named `<from>_<to>` (`corner_edge`,
+`vertex_corners`, ...), CSR tables come with `*_offsets`.
+
+Construction: `Mesh(faces, ...)` validates (`validate.py`) and normalises tags (`tags.py`).
+`Mesh.unchecked(...)` builds a mesh from arrays known to be valid, such as a refinement's child, and may be
+given some derived relations as functions of the parent (`relations=`), computed on first use.
 """
 
 import functools
-from collections.abc import Mapping, Sequence
+import hashlib
+from collections.abc import Callable, Mapping
 
 import numpy as np
+from jaxtyping import Bool, Float, Int
 
-from .._errors import TopologyError, TopologyErrorCode, list_some
+from .tags import (
+    BOUNDARY_MODES,
+    CREASE_METHODS,
+    INFINITE_SHARPNESS,
+    TRIANGLE_RULES,
+    check_option,
+    edge_sharpness,
+    hole_mask,
+    vertex_sharpness,
+)
+from .validate import check_topology, flat_faces, vertex_count
 
-__all__ = ["Mesh", "BOUNDARY_MODES", "CREASE_METHODS", "TRIANGLE_RULES", "INFINITE_SHARPNESS", "effective_holes"]
+__all__ = ["DERIVABLE_RELATIONS", "Mesh", "effective_holes", "offsets_from_counts", "readonly"]
 
-BOUNDARY_MODES = ("none", "edge_only", "edge_and_corner")
-CREASE_METHODS = ("uniform", "chaikin")
-TRIANGLE_RULES = ("catmark", "smooth")
-INFINITE_SHARPNESS = 10.0
+DERIVABLE_RELATIONS = (
+    "edge_keys",
+    "corner_edge",
+    "edge_n_faces",
+    "corner_twin",
+    "vertex_valence",
+    "vertex_n_faces",
+    "is_boundary_vertex",
+    "corners_by_vertex",
+)
+"""Relations that `Mesh.unchecked(..., relations=...)` accepts ready-made (as arrays or functions)."""
 
 
-def readonly(array: np.ndarray) -> np.ndarray:
-    """`array` as a C-contiguous array that cannot be written to."""
+def readonly(array) -> np.ndarray:
+    """`array` as a C-contiguous numpy array that cannot be written to."""
     array = np.ascontiguousarray(array)
     array.setflags(write=False)
     return array
 
 
-def _offsets_from_counts(counts: np.ndarray) -> np.ndarray:
+def offsets_from_counts(counts: Int[np.ndarray, " n"]) -> Int[np.ndarray, " n_plus_1"]:
+    """CSR offsets `(n + 1,)` int64 from row counts `(n,)`."""
     offsets = np.zeros(len(counts) + 1, dtype=np.int64)
     np.cumsum(counts, out=offsets[1:])
     return offsets
 
 
-def expand_ranges(starts: np.ndarray, counts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Flattens the integer ranges `[starts[i], starts[i] + counts[i])`.
-
-    **Returns:** `(values, owner)`, both `(sum(counts),)` int64: the range members and the `i` they came from.
-    """
-    counts = np.asarray(counts, dtype=np.int64)
-    owner = np.repeat(np.arange(len(counts)), counts)
-    first = _offsets_from_counts(counts)[:-1]
-    values = np.arange(owner.size, dtype=np.int64) - np.repeat(first - np.asarray(starts, np.int64), counts)
-    return values, owner
-
-
 class Mesh:
-    """Topology of a polygon mesh plus its subdivision tags.
+    """Topology of a polygon mesh plus its subdivision tags (a frozen, hashable value).
 
     **Arguments:**
 
@@ -70,6 +84,10 @@ class Mesh:
     with fewer than 3 vertices, an index out of range, a vertex repeated within a face, an edge shared by more
     than two faces, an edge used twice in the same direction (inconsistent orientation), a vertex whose faces
     form more than one fan, and tags naming non-existent edges, vertices or faces or negative sharpness.
+
+    **Attributes:** `face_verts (n_corners,)`, `face_sizes (n_faces,)`, `n_vertices`, the tags
+    `edge_sharpness (n_edges,)`, `vertex_sharpness (n_vertices,)`, `holes (n_faces,)`, the options `boundary`,
+    `crease_method`, `triangle_rule`, and the derived relations below (all read-only numpy arrays).
     """
 
     def __init__(
@@ -84,68 +102,92 @@ class Mesh:
         crease_method: str = "uniform",
         triangle_rule: str = "catmark",
     ):
-        face_verts, face_sizes = _flatten_faces(faces)
-        if n_vertices is None:
-            n_vertices = int(face_verts.max()) + 1 if face_verts.size else 0
-        self._init_arrays(face_verts, face_sizes, n_vertices, boundary, crease_method, triangle_rule)
-        self._validate_topology()
-        self._edge_sharpness = readonly(self._normalise_edge_sharpness(edge_sharpness))
-        self._vertex_sharpness = readonly(self._normalise_vertex_sharpness(vertex_sharpness))
-        self._holes = readonly(self._normalise_holes(holes))
+        face_verts, face_sizes = flat_faces(faces)
+        n_vertices = vertex_count(face_verts, len(face_verts), n_vertices)
+        self._set_arrays(face_verts, face_sizes, n_vertices, boundary, crease_method, triangle_rule, None)
+        check_topology(self)
+        self._set_tags(edge_sharpness, vertex_sharpness, holes)
 
     @classmethod
-    def from_arrays(
+    def unchecked(
         cls,
-        face_verts: np.ndarray,
-        face_sizes: np.ndarray,
-        n_vertices: int,
-        **tags,
-    ) -> "Mesh":
-        """Builds a validated mesh from flat `face_verts (n_corners,)` and `face_sizes (n_faces,)`."""
-        face_sizes = np.asarray(face_sizes, dtype=np.int64)
-        offsets = _offsets_from_counts(face_sizes)
-        faces = (np.asarray(face_verts, dtype=np.int64), offsets)
-        return cls(_RaggedFaces(*faces), n_vertices, **tags)
-
-    @classmethod
-    def _trusted(
-        cls,
-        face_verts: np.ndarray,
-        face_sizes: np.ndarray,
+        face_verts: Int[np.ndarray, " n_corners"],
+        face_sizes: Int[np.ndarray, " n_faces"],
         n_vertices: int,
         *,
-        edge_sharpness: np.ndarray | None = None,
-        vertex_sharpness: np.ndarray | None = None,
-        holes: np.ndarray | None = None,
+        edge_sharpness: Float[np.ndarray, " n_edges"] | None = None,
+        vertex_sharpness: Float[np.ndarray, " n_vertices"] | None = None,
+        holes: Bool[np.ndarray, " n_faces"] | None = None,
         boundary: str = "edge_only",
         crease_method: str = "uniform",
         triangle_rule: str = "catmark",
-        derived: dict | None = None,
+        relations: Mapping[str, "np.ndarray | Callable[[], np.ndarray]"] | None = None,
     ) -> "Mesh":
-        """Builds a mesh known to be valid (a refinement's child), skipping validation.
+        """A mesh from flat arrays known to be valid (a refinement's child, a subset of a valid mesh's faces),
+        without the topology checks.
 
-        `edge_sharpness`, when given, must be in the order of the edges the mesh derives (or of
-        `derived["edges"]` when that is given); `derived` may pre-fill cached tables.
+        Tags are dense arrays in the mesh's own order (`edge_sharpness` in the order of the edges it derives;
+        `None` for all zero). `relations` may supply any of `DERIVABLE_RELATIONS`, each an array or a function
+        called once on first use (e.g. derived from a parent mesh without sorting); they are trusted.
         """
+        unknown = set(relations or ()) - set(DERIVABLE_RELATIONS)
+        if unknown:
+            raise ValueError(f"relations must be among {DERIVABLE_RELATIONS}, got {sorted(unknown)}")
         mesh = cls.__new__(cls)
-        mesh._init_arrays(face_verts, face_sizes, n_vertices, boundary, crease_method, triangle_rule)
-        for name, value in (derived or {}).items():
-            mesh.__dict__[name] = tuple(map(readonly, value)) if isinstance(value, tuple) else readonly(value)
-        mesh._edge_sharpness = None if edge_sharpness is None else readonly(edge_sharpness)
-        mesh._vertex_sharpness = None if vertex_sharpness is None else readonly(vertex_sharpness)
-        mesh._holes = None if holes is None else readonly(holes)
+        mesh._set_arrays(face_verts, face_sizes, n_vertices, boundary, crease_method, triangle_rule, relations)
+        for name, value in (("_edge_sharpness", edge_sharpness), ("_vertex_sharpness", vertex_sharpness),
+                            ("_holes", holes)):
+            object.__setattr__(mesh, name, None if value is None else readonly(value))
         return mesh
 
-    def _init_arrays(self, face_verts, face_sizes, n_vertices, boundary, crease_method, triangle_rule):
-        _check_option("boundary", boundary, BOUNDARY_MODES)
-        _check_option("crease_method", crease_method, CREASE_METHODS)
-        _check_option("triangle_rule", triangle_rule, TRIANGLE_RULES)
-        self.face_verts = readonly(np.asarray(face_verts, dtype=np.int64))
-        self.face_sizes = readonly(np.asarray(face_sizes, dtype=np.int64))
-        self.n_vertices = int(n_vertices)
-        self.boundary = boundary
-        self.crease_method = crease_method
-        self.triangle_rule = triangle_rule
+    def _set_arrays(self, face_verts, face_sizes, n_vertices, boundary, crease_method, triangle_rule, relations):
+        set_ = functools.partial(object.__setattr__, self)
+        set_("boundary", check_option("boundary", boundary, BOUNDARY_MODES))
+        set_("crease_method", check_option("crease_method", crease_method, CREASE_METHODS))
+        set_("triangle_rule", check_option("triangle_rule", triangle_rule, TRIANGLE_RULES))
+        set_("face_verts", readonly(np.asarray(face_verts, dtype=np.int64)))
+        set_("face_sizes", readonly(np.asarray(face_sizes, dtype=np.int64)))
+        set_("n_vertices", int(n_vertices))
+        set_("_relations", dict(relations or {}))
+
+    def _set_tags(self, edges, vertices, holes):
+        set_ = functools.partial(object.__setattr__, self)
+        set_("_edge_sharpness", None if edges is None else readonly(
+            edge_sharpness(edges, self.n_edges, self.edge_index, self.edges)))
+        set_("_vertex_sharpness", None if vertices is None else readonly(vertex_sharpness(vertices, self.n_vertices)))
+        set_("_holes", None if holes is None else readonly(hole_mask(holes, self.n_faces)))
+
+    def _derive(self, name: str, compute: Callable[[], np.ndarray]) -> np.ndarray:
+        """A derivable relation: the one supplied at construction if any (then forgotten), else `compute()`."""
+        supplied = self._relations.pop(name, None)
+        value = compute() if supplied is None else (supplied() if callable(supplied) else supplied)
+        return readonly(value)
+
+    def __setattr__(self, name, value):
+        raise AttributeError(f"Mesh is immutable: cannot set {name!r} (use with_tags() for other tags)")
+
+    def __delattr__(self, name):
+        raise AttributeError(f"Mesh is immutable: cannot delete {name!r}")
+
+    # ---------------------------------------------------------------------------------------- value semantics
+
+    @functools.cached_property
+    def digest(self) -> str:
+        """A hex digest of the faces, vertex count, tags and options: equal meshes have equal digests."""
+        h = hashlib.blake2b(digest_size=20)
+        h.update(f"{self.n_vertices}|{self.boundary}|{self.crease_method}|{self.triangle_rule}|".encode())
+        for array in (self.face_sizes, self.face_verts, self.edge_sharpness, self.vertex_sharpness, self.holes):
+            h.update(np.int64(array.size).tobytes())
+            h.update(np.ascontiguousarray(array).tobytes())
+        return h.hexdigest()
+
+    def __eq__(self, other) -> bool:
+        if not isinstance(other, Mesh):
+            return NotImplemented
+        return self is other or self.digest == other.digest
+
+    def __hash__(self) -> int:
+        return hash(self.digest)
 
     # ----------------------------------------------------------------------------------------------- sizes
 
@@ -159,7 +201,7 @@ class Mesh:
 
     @property
     def n_edges(self) -> int:
-        return len(self.edges)
+        return len(self.edge_keys)
 
     def __repr__(self) -> str:
         sizes = np.bincount(self.face_sizes)
@@ -169,22 +211,22 @@ class Mesh:
     # ------------------------------------------------------------------------------------------- face tables
 
     @functools.cached_property
-    def face_offsets(self) -> np.ndarray:
+    def face_offsets(self) -> Int[np.ndarray, " n_faces_plus_1"]:
         """`(n_faces + 1,)` int64: face `f` owns corners `face_offsets[f]:face_offsets[f + 1]`."""
-        return readonly(_offsets_from_counts(self.face_sizes))
+        return readonly(offsets_from_counts(self.face_sizes))
 
     @functools.cached_property
-    def corner_face(self) -> np.ndarray:
+    def corner_face(self) -> Int[np.ndarray, " n_corners"]:
         """`(n_corners,)` int64: the face of each corner."""
         return readonly(np.repeat(np.arange(self.n_faces), self.face_sizes))
 
     @functools.cached_property
-    def corner_local(self) -> np.ndarray:
+    def corner_local(self) -> Int[np.ndarray, " n_corners"]:
         """`(n_corners,)` int64: the position of each corner within its face."""
         return readonly(np.arange(self.n_corners) - self.face_offsets[self.corner_face])
 
     @functools.cached_property
-    def corner_next(self) -> np.ndarray:
+    def corner_next(self) -> Int[np.ndarray, " n_corners"]:
         """`(n_corners,)` int64: the next corner of the same face (counter-clockwise)."""
         nxt = np.arange(1, self.n_corners + 1)
         last = self.face_offsets[1:] - 1
@@ -192,7 +234,7 @@ class Mesh:
         return readonly(nxt)
 
     @functools.cached_property
-    def corner_prev(self) -> np.ndarray:
+    def corner_prev(self) -> Int[np.ndarray, " n_corners"]:
         """`(n_corners,)` int64: the previous corner of the same face."""
         prv = np.empty(self.n_corners, dtype=np.int64)
         prv[self.corner_next] = np.arange(self.n_corners)
@@ -202,7 +244,7 @@ class Mesh:
         """The faces as a Python list of vertex lists (for small meshes and interop)."""
         return [part.tolist() for part in np.split(self.face_verts, self.face_offsets[1:-1])]
 
-    def triangles(self) -> np.ndarray:
+    def triangles(self) -> Int[np.ndarray, "n_triangles 3"]:
         """`(n_corners - 2 n_faces, 3)` int64: each face split into a fan of triangles from its first corner."""
         n_tris = self.face_sizes - 2
         tri_face = np.repeat(np.arange(self.n_faces), n_tris)
@@ -214,7 +256,17 @@ class Mesh:
     # ------------------------------------------------------------------------------------------- edge tables
 
     @functools.cached_property
-    def _edge_keys_and_corner_edge(self) -> tuple[np.ndarray, np.ndarray]:
+    def edge_keys(self) -> Int[np.ndarray, " n_edges"]:
+        """`(n_edges,)` int64, sorted: `min * n_vertices + max` of each edge (the key `edge_index` searches)."""
+        return self._derive("edge_keys", lambda: self._unique_edges[0])
+
+    @functools.cached_property
+    def corner_edge(self) -> Int[np.ndarray, " n_corners"]:
+        """`(n_corners,)` int64: the edge of each corner's half-edge (from the corner to the next one)."""
+        return self._derive("corner_edge", lambda: self._unique_edges[1])
+
+    @functools.cached_property
+    def _unique_edges(self) -> tuple[np.ndarray, np.ndarray]:
         a = self.face_verts
         b = self.face_verts[self.corner_next]
         key = np.minimum(a, b) * np.int64(self.n_vertices) + np.maximum(a, b)
@@ -222,26 +274,21 @@ class Mesh:
         return unique_keys, corner_edge.reshape(-1)
 
     @functools.cached_property
-    def edges(self) -> np.ndarray:
+    def edges(self) -> Int[np.ndarray, "n_edges 2"]:
         """`(n_edges, 2)` int64: unique undirected edges `(min, max)`, sorted."""
-        keys = self._edge_keys_and_corner_edge[0]
+        keys = self.edge_keys
         n = np.int64(max(self.n_vertices, 1))
         return readonly(np.stack([keys // n, keys % n], axis=1))
 
     @functools.cached_property
-    def corner_edge(self) -> np.ndarray:
-        """`(n_corners,)` int64: the edge of each corner's half-edge (from the corner to the next one)."""
-        return readonly(self._edge_keys_and_corner_edge[1])
-
-    @functools.cached_property
-    def edge_n_faces(self) -> np.ndarray:
+    def edge_n_faces(self) -> Int[np.ndarray, " n_edges"]:
         """`(n_edges,)` int64: number of faces on each edge (1 on the boundary)."""
-        return readonly(np.bincount(self.corner_edge, minlength=self.n_edges))
+        return self._derive("edge_n_faces", lambda: np.bincount(self.corner_edge, minlength=self.n_edges))
 
     @functools.cached_property
     def edge_corner_offsets(self) -> np.ndarray:
         """`(n_edges + 1,)` int64: CSR offsets into `edge_corners`."""
-        return readonly(_offsets_from_counts(self.edge_n_faces))
+        return readonly(offsets_from_counts(self.edge_n_faces))
 
     @functools.cached_property
     def edge_corners(self) -> np.ndarray:
@@ -254,38 +301,56 @@ class Mesh:
         return readonly(self.corner_face[self.edge_corners])
 
     @functools.cached_property
-    def is_boundary_edge(self) -> np.ndarray:
+    def is_boundary_edge(self) -> Bool[np.ndarray, " n_edges"]:
         """`(n_edges,)` bool: edges with exactly one face."""
         return readonly(self.edge_n_faces == 1)
 
     @functools.cached_property
-    def corner_twin(self) -> np.ndarray:
+    def corner_twin(self) -> Int[np.ndarray, " n_corners"]:
         """`(n_corners,)` int64: the corner whose half-edge is opposite this one's, or -1 on the boundary."""
+        return self._derive("corner_twin", self._compute_corner_twin)
+
+    def _compute_corner_twin(self) -> np.ndarray:
         twin = np.full(self.n_corners, -1, dtype=np.int64)
         interior = np.flatnonzero(self.edge_n_faces == 2)
         first = self.edge_corners[self.edge_corner_offsets[interior]]
         second = self.edge_corners[self.edge_corner_offsets[interior] + 1]
         twin[first] = second
         twin[second] = first
-        return readonly(twin)
+        return twin
 
     # ----------------------------------------------------------------------------------------- vertex tables
 
     @functools.cached_property
-    def vertex_valence(self) -> np.ndarray:
+    def vertex_valence(self) -> Int[np.ndarray, " n_vertices"]:
         """`(n_vertices,)` int64: number of incident edges."""
-        return readonly(np.bincount(self.edges.ravel(), minlength=self.n_vertices))
+        return self._derive("vertex_valence", lambda: np.bincount(self.edges.ravel(), minlength=self.n_vertices))
 
     @functools.cached_property
-    def vertex_n_faces(self) -> np.ndarray:
+    def vertex_n_faces(self) -> Int[np.ndarray, " n_vertices"]:
         """`(n_vertices,)` int64: number of incident faces."""
-        return readonly(np.bincount(self.face_verts, minlength=self.n_vertices))
+        return self._derive("vertex_n_faces", lambda: np.bincount(self.face_verts, minlength=self.n_vertices))
 
     @functools.cached_property
-    def is_boundary_vertex(self) -> np.ndarray:
+    def is_boundary_vertex(self) -> Bool[np.ndarray, " n_vertices"]:
         """`(n_vertices,)` bool: vertices on a boundary edge."""
-        boundary_ends = self.edges[self.is_boundary_edge].ravel()
-        return readonly(np.bincount(boundary_ends, minlength=self.n_vertices) > 0)
+        return self._derive(
+            "is_boundary_vertex",
+            lambda: np.bincount(self.edges[self.is_boundary_edge].ravel(), minlength=self.n_vertices) > 0,
+        )
+
+    @functools.cached_property
+    def corners_by_vertex(self) -> Int[np.ndarray, " n_corners"]:
+        """`(n_corners,)` int64: the corners grouped by vertex (CSR with `vertex_corner_offsets`), in any
+        order within a vertex (cheaper than the rotation order of `vertex_corners`)."""
+        return self._derive("corners_by_vertex", lambda: np.argsort(self.face_verts, kind="stable"))
+
+    @functools.cached_property
+    def vertex_n_fans(self) -> Int[np.ndarray, " n_vertices"]:
+        """`(n_vertices,)` int64: the number of fans of faces at each vertex (1 on a manifold; 0 if unused)."""
+        head, _ = self._vertex_rings
+        pairs = np.unique(np.stack([self.face_verts, head], axis=1), axis=0)
+        return readonly(np.bincount(pairs[:, 0], minlength=self.n_vertices))
 
     @functools.cached_property
     def _vertex_rings(self) -> tuple[np.ndarray, np.ndarray]:
@@ -322,10 +387,10 @@ class Mesh:
     @functools.cached_property
     def vertex_corner_offsets(self) -> np.ndarray:
         """`(n_vertices + 1,)` int64: CSR offsets into `vertex_corners`."""
-        return readonly(_offsets_from_counts(self.vertex_n_faces))
+        return readonly(offsets_from_counts(self.vertex_n_faces))
 
     @functools.cached_property
-    def vertex_corners(self) -> np.ndarray:
+    def vertex_corners(self) -> Int[np.ndarray, " n_corners"]:
         """`(n_corners,)` int64: each vertex's corners in rotation order (CSR with `vertex_corner_offsets`).
 
         Consecutive corners share an edge: the outgoing half-edge of one is the incoming half-edge of the
@@ -335,18 +400,18 @@ class Mesh:
         return readonly(np.lexsort((rank, self.face_verts)))
 
     @functools.cached_property
-    def vertex_faces(self) -> np.ndarray:
+    def vertex_faces(self) -> Int[np.ndarray, " n_corners"]:
         """`(n_corners,)` int64: each vertex's faces in rotation order (CSR with `vertex_corner_offsets`)."""
         return readonly(self.corner_face[self.vertex_corners])
 
     # ------------------------------------------------------------------------------------------------ charts
 
     @functools.cached_property
-    def ptex_offsets(self) -> np.ndarray:
+    def ptex_offsets(self) -> Int[np.ndarray, " n_faces_plus_1"]:
         """`(n_faces + 1,)` int64: face `f` owns Ptex charts `ptex_offsets[f]:ptex_offsets[f + 1]`."""
-        return readonly(_offsets_from_counts(np.where(self.face_sizes == 4, 1, self.face_sizes)))
+        return readonly(offsets_from_counts(np.where(self.face_sizes == 4, 1, self.face_sizes)))
 
-    def ptex_faces(self) -> tuple[np.ndarray, np.ndarray]:
+    def ptex_faces(self) -> tuple[Int[np.ndarray, " n_charts"], Int[np.ndarray, " n_charts"]]:
         """Maps Ptex charts to base faces (OpenSubdiv's `Far::PtexIndices`).
 
         A quad has one chart with `u` along its first edge (corner 0 to 1) and `v` along its last edge
@@ -367,31 +432,54 @@ class Mesh:
 
     # ------------------------------------------------------------------------------------------------- tags
 
-    @property
-    def edge_sharpness(self) -> np.ndarray:
+    @functools.cached_property
+    def edge_sharpness(self) -> Float[np.ndarray, " n_edges"]:
         """`(n_edges,)` float64: crease sharpness of each edge in `edges` order (0 = smooth)."""
-        if self._edge_sharpness is None:
-            self._edge_sharpness = readonly(np.zeros(self.n_edges))
-        return self._edge_sharpness
+        return self._edge_sharpness if self._edge_sharpness is not None else readonly(np.zeros(self.n_edges))
 
-    @property
-    def vertex_sharpness(self) -> np.ndarray:
+    @functools.cached_property
+    def vertex_sharpness(self) -> Float[np.ndarray, " n_vertices"]:
         """`(n_vertices,)` float64: corner sharpness of each vertex (0 = smooth)."""
-        if self._vertex_sharpness is None:
-            self._vertex_sharpness = readonly(np.zeros(self.n_vertices))
-        return self._vertex_sharpness
+        return self._vertex_sharpness if self._vertex_sharpness is not None else readonly(np.zeros(self.n_vertices))
 
-    @property
-    def holes(self) -> np.ndarray:
+    @functools.cached_property
+    def holes(self) -> Bool[np.ndarray, " n_faces"]:
         """`(n_faces,)` bool: faces tagged as holes."""
-        if self._holes is None:
-            self._holes = readonly(np.zeros(self.n_faces, dtype=bool))
-        return self._holes
+        return self._holes if self._holes is not None else readonly(np.zeros(self.n_faces, dtype=bool))
 
     @property
     def has_tags(self) -> bool:
         """Whether any crease, corner or hole is set."""
         return bool(self.edge_sharpness.any() or self.vertex_sharpness.any() or self.holes.any())
+
+    def edge_index(self, pairs) -> Int[np.ndarray, " k"]:
+        """`(k,)` int64 indices into `edges` of the vertex pairs `(k, 2)`, or -1 where no such edge exists."""
+        pairs = np.asarray(pairs, dtype=np.int64).reshape(-1, 2)
+        lo, hi = pairs.min(axis=1), pairs.max(axis=1)
+        inside = (lo >= 0) & (hi < self.n_vertices)
+        keys = np.where(inside, lo, 0) * np.int64(self.n_vertices) + np.where(inside, hi, 0)
+        table = self.edge_keys
+        where = np.clip(np.searchsorted(table, keys), 0, max(len(table) - 1, 0))
+        found = inside & (len(table) > 0) & (table[where] == keys)
+        return np.where(found, where, -1)
+
+    def with_tags(self, **tags) -> "Mesh":
+        """A mesh of the same topology with some tags replaced (the constructor's keywords: `edge_sharpness`,
+        `vertex_sharpness`, `holes`, `boundary`, `crease_method`, `triangle_rule`). The topology is not
+        checked or derived again: the relations computed so far are shared."""
+        allowed = ("edge_sharpness", "vertex_sharpness", "holes", "boundary", "crease_method", "triangle_rule")
+        unknown = set(tags) - set(allowed)
+        if unknown:
+            raise TypeError(f"with_tags() got unexpected keywords {sorted(unknown)}; allowed: {allowed}")
+        options = {name: tags.get(name, getattr(self, name)) for name in ("boundary", "crease_method", "triangle_rule")}
+        known = {name: self.__dict__[name] for name in DERIVABLE_RELATIONS if name in self.__dict__}
+        mesh = Mesh.unchecked(self.face_verts, self.face_sizes, self.n_vertices, relations=known, **options)
+        mesh._set_tags(
+            tags.get("edge_sharpness", self._edge_sharpness),
+            tags.get("vertex_sharpness", self._vertex_sharpness),
+            tags.get("holes", self._holes),
+        )
+        return mesh
 
     def without_holes(self) -> "Mesh":
         """The faces that produce surface, as a mesh over the same vertices (for export and display).
@@ -405,272 +493,22 @@ class Mesh:
         if not holes.any():
             return self
         keep = ~holes
-        corners = np.repeat(keep, self.face_sizes)
-        mesh = Mesh._trusted(
-            self.face_verts[corners],
+        mesh = Mesh.unchecked(
+            self.face_verts[np.repeat(keep, self.face_sizes)],
             self.face_sizes[keep],
             self.n_vertices,
-            vertex_sharpness=self.vertex_sharpness,
+            vertex_sharpness=self._vertex_sharpness,
             boundary=self.boundary,
             crease_method=self.crease_method,
             triangle_rule=self.triangle_rule,
         )
         if self.edge_sharpness.any():
-            mesh._edge_sharpness = readonly(self.edge_sharpness[self.edge_index(mesh.edges)])
+            object.__setattr__(mesh, "_edge_sharpness", readonly(self.edge_sharpness[self.edge_index(mesh.edges)]))
         return mesh
 
-    def edge_index(self, pairs) -> np.ndarray:
-        """`(k,)` int64 indices into `edges` of the vertex pairs `(k, 2)`, or -1 where no such edge exists."""
-        pairs = np.asarray(pairs, dtype=np.int64).reshape(-1, 2)
-        lo, hi = pairs.min(axis=1), pairs.max(axis=1)
-        inside = (lo >= 0) & (hi < self.n_vertices)
-        keys = np.where(inside, lo, 0) * np.int64(self.n_vertices) + np.where(inside, hi, 0)
-        table = self._edge_keys_and_corner_edge[0]
-        where = np.clip(np.searchsorted(table, keys), 0, max(len(table) - 1, 0))
-        found = inside & (len(table) > 0) & (table[where] == keys)
-        return np.where(found, where, -1)
 
-    def with_tags(self, **tags) -> "Mesh":
-        """A copy with some tags replaced (same keywords as the constructor); topology is not re-derived."""
-        current = dict(
-            edge_sharpness=self.edge_sharpness,
-            vertex_sharpness=self.vertex_sharpness,
-            holes=self.holes,
-            boundary=self.boundary,
-            crease_method=self.crease_method,
-            triangle_rule=self.triangle_rule,
-        )
-        current.update(tags)
-        mesh = Mesh._trusted(
-            self.face_verts,
-            self.face_sizes,
-            self.n_vertices,
-            boundary=current["boundary"],
-            crease_method=current["crease_method"],
-            triangle_rule=current["triangle_rule"],
-        )
-        mesh.__dict__.update({k: v for k, v in self.__dict__.items() if isinstance(v, np.ndarray | tuple)})
-        mesh._edge_sharpness = readonly(mesh._normalise_edge_sharpness(current["edge_sharpness"]))
-        mesh._vertex_sharpness = readonly(mesh._normalise_vertex_sharpness(current["vertex_sharpness"]))
-        mesh._holes = readonly(mesh._normalise_holes(current["holes"]))
-        return mesh
-
-    def _normalise_edge_sharpness(self, value) -> np.ndarray:
-        if value is None:
-            return np.zeros(self.n_edges)
-        if isinstance(value, Mapping):
-            value = (list(value.keys()), list(value.values()))
-        if isinstance(value, tuple) and len(value) == 2:
-            pairs = np.asarray(value[0], dtype=np.int64).reshape(-1, 2)
-            sharp = np.broadcast_to(np.asarray(value[1], dtype=np.float64), (len(pairs),))
-            index = self.edge_index(pairs)
-            missing = np.flatnonzero(index < 0)
-            if missing.size:
-                raise TopologyError(
-                    TopologyErrorCode.BAD_TAG,
-                    pairs[missing],
-                    f"crease names {missing.size} vertex pair(s) that are not edges of the mesh: "
-                    + list_some(pairs[missing]),
-                )
-            _check_sharpness("edge", pairs, sharp)
-            out = np.zeros(self.n_edges)
-            np.maximum.at(out, index, sharp)
-            return out
-        array = np.asarray(value, dtype=np.float64)
-        if array.shape != (self.n_edges,):
-            raise ValueError(f"edge_sharpness array must have shape (n_edges,) = ({self.n_edges},), got {array.shape}")
-        _check_sharpness("edge", self.edges, array)
-        return array.copy()
-
-    def _normalise_vertex_sharpness(self, value) -> np.ndarray:
-        if value is None:
-            return np.zeros(self.n_vertices)
-        if isinstance(value, Mapping):
-            value = (list(value.keys()), list(value.values()))
-        if isinstance(value, tuple) and len(value) == 2:
-            verts = np.asarray(value[0], dtype=np.int64).reshape(-1)
-            sharp = np.broadcast_to(np.asarray(value[1], dtype=np.float64), verts.shape)
-            bad = np.flatnonzero((verts < 0) | (verts >= self.n_vertices))
-            if bad.size:
-                raise TopologyError(
-                    TopologyErrorCode.BAD_TAG,
-                    verts[bad],
-                    f"corner names vertex indices outside [0, {self.n_vertices}): " + list_some(verts[bad]),
-                )
-            _check_sharpness("vertex", verts, sharp)
-            out = np.zeros(self.n_vertices)
-            np.maximum.at(out, verts, sharp)
-            return out
-        array = np.asarray(value, dtype=np.float64)
-        if array.shape != (self.n_vertices,):
-            raise ValueError(
-                f"vertex_sharpness array must have shape (n_vertices,) = ({self.n_vertices},), got {array.shape}"
-            )
-        _check_sharpness("vertex", np.arange(self.n_vertices), array)
-        return array.copy()
-
-    def _normalise_holes(self, value) -> np.ndarray:
-        if value is None:
-            return np.zeros(self.n_faces, dtype=bool)
-        array = np.asarray(value)
-        if array.dtype == bool:
-            if array.shape != (self.n_faces,):
-                raise ValueError(f"holes mask must have shape (n_faces,) = ({self.n_faces},), got {array.shape}")
-            return array.copy()
-        faces = array.astype(np.int64).reshape(-1)
-        bad = np.flatnonzero((faces < 0) | (faces >= self.n_faces))
-        if bad.size:
-            raise TopologyError(
-                TopologyErrorCode.BAD_TAG,
-                faces[bad],
-                f"hole names face indices outside [0, {self.n_faces}): " + list_some(faces[bad]),
-            )
-        mask = np.zeros(self.n_faces, dtype=bool)
-        mask[faces] = True
-        return mask
-
-    # ----------------------------------------------------------------------------------------- validation
-
-    def _validate_topology(self) -> None:
-        if self.n_faces == 0:
-            raise TopologyError(TopologyErrorCode.EMPTY_MESH, [], "got 0 faces", "A mesh needs at least one face")
-        small = np.flatnonzero(self.face_sizes < 3)
-        if small.size:
-            raise TopologyError(
-                TopologyErrorCode.DEGENERATE_FACE,
-                small,
-                f"{small.size} face(s) with fewer than 3 vertices: faces " + list_some(small),
-            )
-        bad = np.flatnonzero((self.face_verts < 0) | (self.face_verts >= self.n_vertices))
-        if bad.size:
-            faces = self.corner_face[bad]
-            detail = ", ".join(
-                f"face {f} uses vertex {v}" for f, v in zip(faces[:10].tolist(), self.face_verts[bad][:10].tolist())
-            )
-            raise TopologyError(
-                TopologyErrorCode.INDEX_OUT_OF_RANGE,
-                np.stack([faces, self.face_verts[bad]], axis=1),
-                f"valid indices are 0..{self.n_vertices - 1}; {detail}" + (" ..." if bad.size > 10 else ""),
-            )
-        self._check_repeated_vertices()
-        self._check_edges()
-        self._check_vertex_fans()
-
-    def _check_repeated_vertices(self) -> None:
-        order = np.lexsort((self.face_verts, self.corner_face))
-        same = (np.diff(self.corner_face[order]) == 0) & (np.diff(self.face_verts[order]) == 0)
-        if same.any():
-            faces = np.unique(self.corner_face[order][1:][same])
-            raise TopologyError(
-                TopologyErrorCode.REPEATED_VERTEX,
-                faces,
-                f"{faces.size} face(s) use a vertex twice: faces " + list_some(faces),
-                "Degenerate faces are not supported; remove or split them",
-            )
-
-    def _check_edges(self) -> None:
-        many = np.flatnonzero(self.edge_n_faces > 2)
-        if many.size:
-            details = [
-                f"edge {tuple(self.edges[e].tolist())} at faces "
-                f"{self.edge_faces[self.edge_corner_offsets[e]:self.edge_corner_offsets[e + 1]].tolist()}"
-                for e in many[:10]
-            ]
-            raise TopologyError(
-                TopologyErrorCode.NON_MANIFOLD_EDGE,
-                self.edges[many],
-                f"{many.size} edge(s) with more than two faces: " + "; ".join(details) + (" ..." if many.size > 10 else ""),
-                "Non-manifold meshes are not supported",
-            )
-        interior = np.flatnonzero(self.edge_n_faces == 2)
-        first = self.edge_corners[self.edge_corner_offsets[interior]]
-        second = self.edge_corners[self.edge_corner_offsets[interior] + 1]
-        same_direction = self.face_verts[first] == self.face_verts[second]
-        if same_direction.any():
-            e = interior[same_direction]
-            pairs = [
-                f"edge {tuple(self.edges[i].tolist())} in faces {self.corner_face[a]} and {self.corner_face[b]}"
-                for i, a, b in zip(e[:10], first[same_direction][:10], second[same_direction][:10])
-            ]
-            raise TopologyError(
-                TopologyErrorCode.INCONSISTENT_ORIENTATION,
-                self.edges[e],
-                f"{e.size} edge(s) traversed in the same direction by both faces: "
-                + "; ".join(pairs)
-                + (" ..." if e.size > 10 else ""),
-                "Reorient the faces consistently (e.g. trimesh's fix_normals)",
-            )
-
-    def _check_vertex_fans(self) -> None:
-        head, _ = self._vertex_rings
-        pairs = np.unique(np.stack([self.face_verts, head], axis=1), axis=0)
-        fans = np.bincount(pairs[:, 0], minlength=self.n_vertices)
-        bad = np.flatnonzero(fans > 1)
-        if bad.size:
-            raise TopologyError(
-                TopologyErrorCode.NON_MANIFOLD_VERTEX,
-                bad,
-                f"{bad.size} vertex/vertices where separate fans of faces meet: vertices "
-                + list_some(bad)
-                + f" (with {list_some(fans[bad])} fans)",
-                "Split such vertices into one copy per fan",
-            )
-
-
-class _RaggedFaces:
-    """Faces already flattened as `(face_verts, face_offsets)`."""
-
-    def __init__(self, face_verts: np.ndarray, face_offsets: np.ndarray):
-        self.face_verts = face_verts
-        self.face_offsets = face_offsets
-
-
-def _flatten_faces(faces) -> tuple[np.ndarray, np.ndarray]:
-    if isinstance(faces, _RaggedFaces):
-        return faces.face_verts, np.diff(faces.face_offsets)
-    if isinstance(faces, np.ndarray):
-        if faces.ndim != 2:
-            raise ValueError(f"a faces array must be 2-D (n_faces, k), got shape {faces.shape}")
-        if faces.size and not np.issubdtype(faces.dtype, np.integer):
-            raise ValueError(f"face indices must be integers, got dtype {faces.dtype}")
-        return faces.astype(np.int64).reshape(-1), np.full(len(faces), faces.shape[1], dtype=np.int64)
-    if not isinstance(faces, Sequence):
-        raise ValueError(f"faces must be a list of vertex lists or an (n_faces, k) int array, got {type(faces)}")
-    sizes = np.fromiter((len(face) for face in faces), dtype=np.int64, count=len(faces))
-    flat = [v for face in faces for v in face]
-    verts = np.asarray(flat)
-    if verts.size and not np.issubdtype(verts.dtype, np.integer):
-        raise ValueError(f"face indices must be integers, got {verts.dtype}")
-    return verts.astype(np.int64), sizes
-
-
-def _check_option(name: str, value: str, allowed: tuple[str, ...]) -> None:
-    if value not in allowed:
-        raise ValueError(f"{name} must be one of {allowed}, got {value!r}")
-
-
-def _check_sharpness(kind: str, elements: np.ndarray, sharpness: np.ndarray) -> None:
-    bad = np.flatnonzero(~np.isfinite(sharpness) | (sharpness < 0))
-    if bad.size:
-        raise TopologyError(
-            TopologyErrorCode.BAD_TAG,
-            np.asarray(elements)[bad],
-            f"{kind} sharpness must be finite and >= 0; got "
-            + ", ".join(f"{_plain(e)}: {s}" for e, s in zip(np.asarray(elements)[bad][:10], sharpness[bad][:10])),
-        )
-
-
-def _plain(element):
-    element = np.asarray(element)
-    return element.item() if element.ndim == 0 else tuple(element.tolist())
-
-
-def _size_name(size: int) -> str:
-    return {3: "tris", 4: "quads"}.get(size, f"{size}-gons")
-
-
-def effective_holes(mesh: Mesh) -> np.ndarray:
-    """`(F,)` bool: the faces that produce no surface, `mesh.holes` plus the faces `boundary="none"` drops.
+def effective_holes(mesh: Mesh) -> Bool[np.ndarray, " n_faces"]:
+    """`(n_faces,)` bool: the faces that produce no surface, `mesh.holes` plus the faces `boundary="none"` drops.
 
     With `"none"` (OpenSubdiv's `VTX_BOUNDARY_NONE`), a boundary vertex with an incident boundary edge whose
     sharpness is below infinite (`< 10`) makes every face around it a hole; tagging the boundary edges
@@ -683,3 +521,7 @@ def effective_holes(mesh: Mesh) -> np.ndarray:
     excluding = np.bincount(mesh.edges[soft].reshape(-1), minlength=mesh.n_vertices) > 0
     touches = np.bincount(mesh.corner_face, weights=excluding[mesh.face_verts], minlength=mesh.n_faces) > 0
     return holes | touches
+
+
+def _size_name(size: int) -> str:
+    return {3: "tris", 4: "quads"}.get(size, f"{size}-gons")

@@ -13,7 +13,7 @@ import warnings
 
 import numpy as np
 
-from .._errors import InputError
+from .._errors import InputError, TopologyError, TopologyErrorCode, list_some
 from .._topology.mesh import Mesh
 
 __all__ = ["load_obj", "save_obj", "ObjParseError"]
@@ -59,6 +59,7 @@ class _ObjReader:
         self.positions: list[list[float]] = []
         self.faces: list[list[int]] = []
         self.tags: dict = {"crease": [], "corner": [], "hole": []}
+        self.tag_lines: list[int] = []
         self.options: dict = {}
 
     def fail(self, number: int, line: str, why: str):
@@ -103,10 +104,9 @@ class _ObjReader:
         if len(words) < 2:
             self.fail(number, line, "a tag needs a name and counts 'ni/nf/ns'")
         name, counts = words[0], words[1].split("/")
-        try:
-            ni, nf, ns = (int(c) for c in counts)
-        except ValueError:
-            self.fail(number, line, "tag counts must be 'ni/nf/ns'")
+        if len(counts) != 3 or not all(c.isdigit() for c in counts):
+            self.fail(number, line, "tag counts must be three non-negative integers 'ni/nf/ns'")
+        ni, nf, ns = (int(c) for c in counts)
         values = words[2:]
         if len(values) < ni + nf + ns:
             self.fail(number, line, f"tag declares {ni} ints, {nf} floats and {ns} strings but has {len(values)} values")
@@ -115,6 +115,10 @@ class _ObjReader:
             floats = [float(w) for w in values[ni : ni + nf]]
         except ValueError:
             self.fail(number, line, "tag values do not match the declared ints and floats")
+        if any(not -(2**63) <= i < 2**63 for i in ints):
+            self.fail(number, line, "tag integers must fit in 64 bits")
+        if name in ("crease", "corner", "hole"):
+            self.tag_lines.append(number)
         strings = values[ni + nf : ni + nf + ns]
         if name == "crease":
             if ni % 2 or nf not in (1, ni // 2):
@@ -153,9 +157,19 @@ class _ObjReader:
             options["boundary"] = boundary
         crease = self.tags["crease"]
         corner = self.tags["corner"]
-        mesh = Mesh(
+        try:
+            mesh = self._mesh(len(positions), crease, corner, options)
+        except TopologyError as error:
+            if error.code is TopologyErrorCode.BAD_TAG and self.tag_lines:
+                raise TopologyError(error.code, error.indices, f"{self.path} (tags on lines "
+                                    f"{list_some(self.tag_lines)}): " + str(error).split(": ", 2)[-1]) from None
+            raise
+        return mesh, positions
+
+    def _mesh(self, n_vertices, crease, corner, options) -> Mesh:
+        return Mesh(
             self.faces,
-            len(positions),
+            n_vertices,
             edge_sharpness=(np.concatenate([c[0] for c in crease]), np.concatenate([c[1] for c in crease]))
             if crease
             else None,
@@ -165,7 +179,6 @@ class _ObjReader:
             holes=np.asarray(self.tags["hole"], dtype=np.int64) if self.tags["hole"] else None,
             **options,
         )
-        return mesh, positions
 
 
 def save_obj(path: str | os.PathLike, mesh: Mesh, positions) -> None:

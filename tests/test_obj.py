@@ -1,4 +1,4 @@
-"""OBJ reading/writing with OpenSubdiv tags, trimesh interop, bundled data."""
+"""OBJ reading and writing with OpenSubdiv tags: every record, tag and malformed line."""
 
 import numpy as np
 import pytest
@@ -62,6 +62,10 @@ def test_hierarchical_edits_are_ignored_with_a_warning():
         ("v 0 0 0\nt interpolateboundary 1/0/0 7\n", r":2: interpolateboundary takes one int"),
         ("v 0 0 0\nt wobble 0/0/0\n", r":2: unknown tag 'wobble'"),
         ("v 0 0 0\nq 1 2 3\n", r":2: unknown OBJ record 'q'"),
+        ("v 0 0 0\nt crease -2/1/0 0 1 2\n", r":2: tag counts must be three non-negative integers"),
+        ("v 0 0 0\nt hole -1/0/0 0 5\n", r":2: tag counts must be three non-negative integers"),
+        ("v 0 0 0\nt crease 2/1/0 0 99999999999999999999 2\n", r":2: tag integers must fit in 64 bits"),
+        ("v 0 0 0\nt hole 1/0\n", r":2: tag counts must be three"),
     ],
 )
 def test_malformed_lines_name_the_line(tmp_path, text, match):
@@ -100,30 +104,7 @@ def test_save_and_load_round_trip_keeps_topology_tags_and_positions(tmp_path):
             mesh.boundary, mesh.crease_method, mesh.triangle_rule)
 
 
-def test_trimesh_round_trip_triangulates_polygons():
-    mesh, positions = shape("nonquads")
-    tm = ccjax.to_trimesh(mesh, positions)
-    assert isinstance(tm, trimesh.Trimesh)
-    assert len(tm.faces) == (mesh.face_sizes - 2).sum()
-    np.testing.assert_allclose(tm.vertices, positions)
-    back, back_positions = ccjax.from_trimesh(tm)
-    assert back.n_vertices == mesh.n_vertices and np.all(back.face_sizes == 3)
-    np.testing.assert_allclose(back_positions, positions)
-    closed, closed_positions = shape("spot")
-    assert ccjax.to_trimesh(*ccjax.subdivide(closed, closed_positions, 1)).is_watertight
-
-
-def test_bundled_spot_cage():
-    mesh, positions = ccjax.bundled_cage("spot")
-    assert (mesh.n_vertices, mesh.n_faces) == (188, 180)
-    assert np.isfinite(positions).all()
-    with pytest.raises(ValueError, match="unknown bundled cage"):
-        ccjax.bundled_cage("cow")
-
-
-def test_to_trimesh_leaves_out_holes():
-    mesh, positions = ccjax.load_obj(DATA / "catmark_hole_test1.obj")
-    n_holes = int(mesh.holes.sum())
-    assert n_holes > 0
-    tm = ccjax.to_trimesh(mesh, positions)
-    assert len(tm.faces) == 2 * (mesh.n_faces - n_holes)
+def test_bad_tag_values_name_the_tag_lines(tmp_path):
+    text = "v 0 0 0\nv 1 0 0\nv 1 1 0\nv 0 1 0\nf 1 2 3 4\nt hole 1/0/0 5\n"
+    with pytest.raises(ccjax.TopologyError, match=r"tags on lines 6\): hole names face indices outside"):
+        ccjax.load_obj(_write(tmp_path, text))

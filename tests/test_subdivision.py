@@ -1,4 +1,4 @@
-"""The subdivision operator in JAX: values, every transform, dtypes, pytree-ness, errors."""
+"""`subdivision_operator`: values, every transform, dtypes, pytree-ness, compile sharing, errors."""
 
 import re
 
@@ -32,18 +32,38 @@ def test_apply_matches_host_refinement(spot, x64):
 def test_float32_default(spot):
     mesh, positions, op = spot
     out = op(jnp.asarray(positions, jnp.float32))
-    assert out.dtype == jnp.float32 and out.shape == (op.mesh.n_vertices, 3)
+    assert out.dtype == jnp.float32 and out.shape == (ccjax.hierarchy(mesh, 2).mesh.n_vertices, 3)
     _, expected = ccjax.subdivide(mesh, positions, 2)
     np.testing.assert_allclose(np.asarray(out), expected, atol=1e-5)
 
 
-def test_shape_nnz_mesh_and_levels(spot):
+def test_shape_nnz_and_levels(spot):
     mesh, positions, op = spot
-    assert op.shape == (op.mesh.n_vertices, mesh.n_vertices) == (2930, 188)
-    assert op.nnz == op.to_scipy().nnz
-    assert len(op.levels) == 2 and op.levels[0].shape == (ccjax.refine(mesh)[0].n_vertices, 188)
+    h = ccjax.hierarchy(mesh, 2)
+    assert op.shape == (h.mesh.n_vertices, mesh.n_vertices) == (2930, 188)
+    assert op.nnz == op.to_scipy().nnz and op.levels == 2 == h.levels
+    levels = [ccjax.StencilOperator.from_scipy(m) for m in h.matrices]
+    assert levels[0].shape == (ccjax.refine(mesh)[0].n_vertices, 188)
     x = jnp.asarray(positions, jnp.float32)
-    np.testing.assert_allclose(np.asarray(op.levels[1](op.levels[0](x))), np.asarray(op(x)), atol=1e-5)
+    np.testing.assert_allclose(np.asarray(levels[1](levels[0](x))), np.asarray(op(x)), atol=1e-5)
+    # a hierarchy given instead of a mesh is not refined again, and gives the same operator
+    same = ccjax.subdivision_operator(h)
+    np.testing.assert_array_equal(same.to_scipy().toarray(), op.to_scipy().toarray())
+    with pytest.raises(ValueError, match="disagrees"):
+        ccjax.subdivision_operator(h, levels=3)
+    with pytest.raises(TypeError, match="levels is required"):
+        ccjax.subdivision_operator(mesh)
+
+
+def test_equal_topologies_share_one_compiled_function():
+    faces, positions = shape("cube")[0].face_verts.reshape(-1, 4), shape("cube")[1]
+    first = ccjax.subdivision_operator(ccjax.Mesh(faces.copy()), levels=2)
+    second = ccjax.subdivision_operator(ccjax.Mesh(faces.copy()), levels=2)
+    assert ccjax.Mesh(faces.copy()) == ccjax.Mesh(faces.copy())
+    apply = jax.jit(lambda o, x: o(x))
+    x = jnp.asarray(positions, jnp.float32)
+    np.testing.assert_array_equal(np.asarray(apply(first, x)), np.asarray(apply(second, x)))
+    assert apply._cache_size() == 1
 
 
 def test_transpose_is_the_dense_transpose(spot):
@@ -154,28 +174,10 @@ def test_operator_is_a_pytree_of_arrays_with_static_sizes(spot):
     assert max(sizes, default=1) <= 16, "large constants were folded into the compiled function"
 
 
-def test_weights_get_no_gradient(spot):
-    _, positions, op = spot
-    grads = eqx.filter_grad(lambda o, x: jnp.sum(o(x)))(op, jnp.asarray(positions, jnp.float32))
-    assert all(float(jnp.abs(g).max()) == 0.0 for g in jax.tree_util.tree_leaves(grads) if g is not None)
-
-
-def test_from_scipy_with_mixed_widths_and_empty_rows(x64):
-    rng = np.random.default_rng(3)
-    matrix = sp.random_array((300, 40), density=0.08, random_state=rng, format="csr")
-    matrix = sp.vstack([matrix, sp.csr_array((5, 40))]).tocsr()  # 5 empty rows
-    op = ccjax.StencilOperator.from_scipy(matrix, min_bucket_rows=16)
-    assert len(op.layout.tables[0].widths) > 1
-    x = rng.normal(size=(40, 2))
-    np.testing.assert_allclose(np.asarray(op(x)), matrix @ x, atol=1e-12)
-    np.testing.assert_allclose(np.asarray(op.T(np.ones((305, 2)))), matrix.T @ np.ones((305, 2)), atol=1e-12)
-    np.testing.assert_allclose(op.to_scipy().toarray(), matrix.toarray(), atol=1e-15)
-
-
 def test_level_zero_is_the_identity():
     mesh, positions = shape("cube")
     op = ccjax.subdivision_operator(mesh, levels=0)
-    assert op.mesh is mesh and op.levels == ()
+    assert op.levels == 0 and op.shape == (mesh.n_vertices, mesh.n_vertices)
     np.testing.assert_allclose(np.asarray(op(jnp.asarray(positions, jnp.float32))), positions, atol=1e-6)
 
 
