@@ -101,15 +101,23 @@ def hole_mask(value, n_faces: int) -> Bool[np.ndarray, " n_faces"]:
         if array.shape != (n_faces,):
             raise ValueError(f"holes mask must have shape (n_faces,) = ({n_faces},), got {array.shape}")
         return array.copy()
-    faces = index_array(array, "hole face indices").reshape(-1)
-    bad = np.flatnonzero((faces < 0) | (faces >= n_faces))
-    if bad.size:
-        raise TopologyError(
-            TopologyErrorCode.BAD_TAG, faces[bad], f"hole names face indices outside [0, {n_faces}): " + list_some(faces[bad])
-        )
+    faces = _indices_in_range(array, n_faces, "hole", "face")
     mask = np.zeros(n_faces, dtype=bool)
     mask[faces] = True
     return mask
+
+
+def _indices_in_range(values, size: int, tag: str, kind: str) -> np.ndarray:
+    """`(k,)` int64 indices of a `tag`, each in `[0, size)`, else `TopologyError(BAD_TAG)` naming them."""
+    indices = index_array(values, f"{tag} {kind} indices").reshape(-1)
+    bad = np.flatnonzero((indices < 0) | (indices >= size))
+    if bad.size:
+        raise TopologyError(
+            TopologyErrorCode.BAD_TAG,
+            indices[bad],
+            f"{tag} names {kind} indices outside [0, {size}): " + list_some(indices[bad]),
+        )
+    return indices
 
 
 def _edge_lookup(edge_index):
@@ -133,14 +141,7 @@ def _edge_lookup(edge_index):
 
 def _vertex_lookup(n_vertices: int):
     def lookup(keys):
-        verts = index_array(keys, "corner vertex indices").reshape(-1)
-        bad = np.flatnonzero((verts < 0) | (verts >= n_vertices))
-        if bad.size:
-            raise TopologyError(
-                TopologyErrorCode.BAD_TAG,
-                verts[bad],
-                f"corner names vertex indices outside [0, {n_vertices}): " + list_some(verts[bad]),
-            )
+        verts = _indices_in_range(keys, n_vertices, "corner", "vertex")
         return verts, verts
 
     return lookup
