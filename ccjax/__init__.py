@@ -6,6 +6,7 @@ one of their names, so `import ccjax` and host-only work never import JAX. See `
 """
 
 import importlib
+from types import ModuleType
 from typing import TYPE_CHECKING
 
 from ._errors import InputError as InputError
@@ -85,7 +86,8 @@ def __dir__() -> list[str]:
 
 
 __all__ = sorted(
-    [name for name in globals() if not name.startswith("_") and name not in ("importlib", "TYPE_CHECKING")]
+    [name for name, value in globals().items() if not name.startswith("_") and not isinstance(value, ModuleType)
+     and name not in ("ModuleType", "TYPE_CHECKING")]
     + list(_DEVICE_NAMES)
 )
 

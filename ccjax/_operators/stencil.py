@@ -11,6 +11,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import scipy.sparse as sp
+from jaxtyping import Array, Float
 
 from .._errors import InputError
 from .kernels import stencil_apply
@@ -19,7 +20,7 @@ from .tables import ChainLayout, bucket_rows, table_to_scipy
 __all__ = ["StencilOperator", "default_dtype"]
 
 
-def default_dtype():
+def default_dtype() -> np.dtype:
     """JAX's default float dtype (float32, or float64 under `jax_enable_x64`)."""
     return jnp.zeros((), dtype=float).dtype
 
@@ -72,7 +73,7 @@ class StencilOperator(eqx.Module):
     def dtype(self):
         return self.arrays[-1].dtype
 
-    def __call__(self, x: jax.Array) -> jax.Array:
+    def __call__(self, x: Float[Array, "*batch n_in d"]) -> Float[Array, "*batch n_out d"]:
         """Applies the operator along the vertex axis: `(n_in,)`, `(n_in, d)` or `(*batch, n_in, d)`."""
         x = jnp.asarray(x)
         if not jnp.issubdtype(x.dtype, jnp.floating):

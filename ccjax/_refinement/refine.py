@@ -41,6 +41,7 @@ import functools
 
 import numpy as np
 import scipy.sparse as sp
+from jaxtyping import Int, UInt8
 
 from .._topology.mesh import Mesh, effective_holes, offsets_from_counts
 from .rules import (
@@ -74,7 +75,7 @@ def refine(mesh: Mesh) -> tuple[Mesh, sp.csr_array]:
     return child_mesh(mesh, creases), stencils
 
 
-def vertex_rules_of(mesh: Mesh) -> np.ndarray:
+def vertex_rules_of(mesh: Mesh) -> UInt8[np.ndarray, " n_vertices"]:
     """`(V,)` uint8: the `Rule` OpenSubdiv applies to each vertex of `mesh` (its sharpness and sharp incident
     edges, with boundary edges infinitely sharp and `"edge_and_corner"` corners sharpened). Isolated
     vertices are `CORNER` (they are copied)."""
@@ -337,7 +338,7 @@ def _assemble(mesh: Mesh, edge_masks, vertex_masks) -> sp.csr_array:
 # ------------------------------------------------------------------------------------------- child mesh
 
 
-def child_faces(mesh: Mesh) -> np.ndarray:
+def child_faces(mesh: Mesh) -> Int[np.ndarray, "n_corners 4"]:
     """`(n_corners, 4)` int64: the child quads, one per parent corner (see the module docstring)."""
     faces = np.empty((mesh.n_corners, 4), dtype=np.int64)
     edge_base = mesh.n_vertices + mesh.n_faces

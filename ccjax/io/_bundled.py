@@ -4,6 +4,7 @@ import importlib.resources
 import os
 
 import numpy as np
+from jaxtyping import Float
 
 from .._topology.mesh import Mesh
 from ._obj import load_obj
@@ -23,7 +24,7 @@ def bundled_path(name: str) -> str:
     return os.fspath(path)
 
 
-def bundled_cage(name: str = "spot", boundary: str | None = None) -> tuple[Mesh, np.ndarray]:
+def bundled_cage(name: str = "spot", boundary: str | None = None) -> tuple[Mesh, Float[np.ndarray, "n_vertices 3"]]:
     """`(mesh, positions (n_vertices, 3))` of a bundled control cage: `"spot"` (Keenan Crane's Spot, public
     domain). `boundary` overrides the file's boundary rule, as in `load_obj`."""
     return load_obj(cage_path(name), boundary=boundary)

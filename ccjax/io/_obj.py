@@ -12,6 +12,7 @@ import os
 import warnings
 
 import numpy as np
+from jaxtyping import Float
 
 from .._errors import InputError, TopologyError, TopologyErrorCode, list_some
 from .._topology.mesh import Mesh
@@ -30,7 +31,7 @@ class ObjParseError(ValueError):
     """A malformed OBJ line; the message gives the file, the line number and the line."""
 
 
-def load_obj(path: str | os.PathLike, boundary: str | None = None) -> tuple[Mesh, np.ndarray]:
+def load_obj(path: str | os.PathLike, boundary: str | None = None) -> tuple[Mesh, Float[np.ndarray, "n_vertices 3"]]:
     """Reads an OBJ file with polygon faces and OpenSubdiv tags.
 
     **Arguments:**
@@ -181,7 +182,7 @@ class _ObjReader:
         )
 
 
-def save_obj(path: str | os.PathLike, mesh: Mesh, positions) -> None:
+def save_obj(path: str | os.PathLike, mesh: Mesh, positions: Float[np.ndarray, "n_vertices 3"]) -> None:
     """Writes `mesh` with `positions (n_vertices, 3)` as OBJ polygons plus OpenSubdiv tags.
 
     Tags are written only where they differ from the defaults (edge-only boundary, uniform creases,

@@ -3,6 +3,7 @@
 import os
 
 import numpy as np
+from jaxtyping import Float
 
 from .._errors import InputError, list_some
 from .._inputs import check_points
@@ -18,7 +19,7 @@ SCAN_FORMATS = (".ply", ".obj", ".off", ".stl", ".glb", ".xyz", ".txt", ".pts", 
 _POINT_FORMATS = (".xyz", ".txt", ".pts")
 
 
-def load_scan(path: str | os.PathLike, *, n_points: int | None = None, seed: int = 0):
+def load_scan(path: str | os.PathLike, *, n_points: int | None = None, seed: int = 0) -> tuple[Float[np.ndarray, "n 3"], "trimesh.Trimesh | None"]:
     """Reads a scan: the target points and, when the file has faces, the scan's triangle mesh.
 
     **Arguments:**
@@ -60,7 +61,7 @@ def load_scan(path: str | os.PathLike, *, n_points: int | None = None, seed: int
     return points, surface
 
 
-def sample_surface(surface, n_points: int, *, seed: int = 0) -> np.ndarray:
+def sample_surface(surface: "trimesh.Trimesh", n_points: int, *, seed: int = 0) -> Float[np.ndarray, "n_points 3"]:
     """`(n_points, 3)` points uniformly distributed (by area) on a `trimesh.Trimesh`, reproducibly."""
     import trimesh
 
@@ -102,7 +103,7 @@ def _read_numpy(path: str) -> np.ndarray:
     return data, None
 
 
-def bundled_scan(name: str = "spot") -> tuple[np.ndarray, object]:
+def bundled_scan(name: str = "spot") -> tuple[Float[np.ndarray, "n 3"], "trimesh.Trimesh | None"]:
     """`(points (n, 3), trimesh.Trimesh)` of a bundled scan: `"spot"` (20,000 points on Crane's Spot)."""
 
     if name not in _SCAN_FILES:
