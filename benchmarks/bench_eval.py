@@ -20,12 +20,12 @@ import numpy as np
 
 import ccjax
 from _common import best_time, machine_line, print_table, torus
-from ccjax._limit.patches import vertex_charts
+from ccjax._ptex import PtexCharts
 
 
 def nearest_vertex_table(mesh, level):
     """`(table (n_charts, g, g), g)`: the level-`level` vertex at each dyadic grid point of each chart."""
-    vertex, chart, u, v = vertex_charts(mesh, level)
+    vertex, chart, u, v = PtexCharts(mesh).vertex_charts(level)
     quad = mesh.face_sizes[mesh.ptex_faces()[0]] == 4
     g = 2**level + 1
     table = np.zeros((mesh.n_ptex_faces, g, g), dtype=np.int32)

@@ -1,4 +1,4 @@
-"""Cage fitting (`ccjax.fit_cage`): charts and walking, correspondences, the matrix-free solvers, recovery of
+"""Cage fitting (`ccjax.fit_cage`): correspondences, the matrix-free solvers, recovery of
 Spot from a perturbed start with both methods, robust losses, bad input, reported failures.
 
 All fits share one cage topology and one number of points, so the solves compile once per method.
@@ -15,12 +15,10 @@ import pytest
 from helpers import DATA, diagonal, shape
 
 import ccjax
-from ccjax._fit.charts import ChartAtlas
 from ccjax._fit.linear import CGLS, SchurCG, Truncated
 from ccjax._fit.progress import Progress
 from ccjax._fit.regularizers import Regularization, resolve_regularization, umbrella_laplacian
 from ccjax._fit.residuals import robust_weights
-from ccjax._limit.masks import limit_masks
 
 N_POINTS = 1500
 
@@ -44,63 +42,6 @@ def perturbed(mesh, positions, diag, noise=0.02, seed=0):
         start = start - 0.5 * (laplacian @ start)
     rng = np.random.default_rng(seed)
     return start + noise * diag * rng.standard_normal(start.shape) / np.sqrt(3)
-
-
-# ----------------------------------------------------------------------------------- charts and walking
-
-
-def test_refined_quad_frames_match_the_evaluator(spot):
-    """Corners of every level-2 quad, mapped to chart coordinates by its frame and evaluated exactly, are the
-    limit positions of that quad's vertices (so frames follow the evaluator's Ptex convention, n-gons too)."""
-    mesh, positions = spot
-    atlas = ChartAtlas(mesh)
-    frames = atlas.frames(2)
-    n_quads = len(frames.chart)
-    corner_st = np.array([[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0]])
-    quad = np.repeat(np.arange(n_quads), 4)
-    uv = frames.to_chart(quad, np.tile(corner_st, (n_quads, 1)))
-    evaluator = ccjax.LimitEvaluator(mesh)
-    with jax.enable_x64(True):
-        got = np.asarray(evaluator(jnp.asarray(positions), frames.chart[quad], uv[:, 0], uv[:, 1]))
-    refined_mesh, refined = ccjax.subdivide(mesh, positions, 2)
-    expected = (limit_masks(refined_mesh)[0] @ refined)[refined_mesh.face_verts]
-    assert np.abs(got - expected).max() < 1e-7 * diagonal(positions)  # exact up to the EV tables
-
-
-def test_walk_is_continuous_across_chart_boundaries(spot):
-    """A point just outside its chart walks to a chart point whose surface position is the boundary's."""
-    mesh, positions = spot
-    atlas = ChartAtlas(mesh)
-    rng = np.random.default_rng(0)
-    n = 4000
-    chart = rng.integers(0, mesh.n_ptex_faces, n)
-    uv = rng.random((n, 2))
-    side = rng.integers(0, 4, n)
-    eps = 1e-4
-    uv[side == 0, 1] = -eps
-    uv[side == 1, 0] = 1 + eps
-    uv[side == 2, 1] = 1 + eps
-    uv[side == 3, 0] = -eps
-    walked_chart, walked_uv = atlas.walk(chart, uv)
-    assert np.all((walked_uv >= 0) & (walked_uv <= 1))
-    assert np.all(walked_chart != chart)  # closed mesh: every side has a neighbour
-    evaluator = ccjax.LimitEvaluator(mesh)
-    with jax.enable_x64(True):
-        p = jnp.asarray(positions)
-        at_edge = np.asarray(evaluator(p, chart, *np.clip(uv, 0, 1).T))
-        after = np.asarray(evaluator(p, walked_chart, *walked_uv.T))
-    assert np.linalg.norm(at_edge - after, axis=1).max() < 20 * eps * diagonal(positions)
-
-
-def test_walk_leaves_inside_points_alone_and_crosses_several_charts(spot):
-    mesh, _ = spot
-    atlas = ChartAtlas(mesh)
-    chart = np.arange(mesh.n_ptex_faces)
-    uv = np.full((len(chart), 2), 0.3)
-    same_chart, same_uv = atlas.walk(chart, uv)
-    assert np.array_equal(same_chart, chart) and np.array_equal(same_uv, uv)
-    far_chart, far_uv = atlas.walk(chart, uv + np.array([2.6, 0.0]))
-    assert np.all((far_uv >= 0) & (far_uv <= 1)) and np.mean(far_chart != chart) > 0.9
 
 
 # ------------------------------------------------------------------------------------------ linear solvers

@@ -10,7 +10,7 @@ from helpers import bspline_basis, diagonal, shape, torus
 
 import ccjax
 from ccjax import InputError, LimitEvaluator
-from ccjax._limit.patches import chart_frames, child_frames, vertex_charts
+from ccjax._ptex import PtexCharts
 from ccjax._refinement.hierarchy import hierarchy
 
 # (shape, levels): valences 3 (cube), 4 (torus), 3-7 (Spot, Blub, Bob), 8 and 64 (poles, at a boundary),
@@ -39,8 +39,9 @@ def test_dyadic_points_equal_limit_stencils(name, levels, x64):
     mesh, x = shape(name)
     x = jnp.asarray(x)
     expected, params = [], []
+    charts = PtexCharts(mesh)
     for level in range(1, levels + 1):
-        vertex, chart, u, v = vertex_charts(mesh, level)
+        vertex, chart, u, v = charts.vertex_charts(level)
         expected.append(np.asarray(ccjax.limit_operator(mesh, levels=level).positions(x))[vertex])
         params.append((chart, u, v))
     chart, u, v = (np.concatenate(p) for p in zip(*params))
@@ -78,9 +79,9 @@ def _chart_seams(mesh):
     """Pairs of level-1 quads on either side of a level-1 edge that separates two charts, with the
     edge's end points in both charts' coordinates: `(chart_a, uv_a (k, 2, 2), chart_b, uv_b (k, 2, 2))`."""
     meshes, _ = hierarchy(mesh, 1)
-    frames = child_frames(mesh, chart_frames(mesh))
+    frames = PtexCharts(mesh).frames(1)
     fine = meshes[1]
-    coords = frames.corner_coords().reshape(-1, 2)  # per level-1 corner
+    coords = frames.corners().reshape(-1, 2)  # per level-1 corner
     twin = fine.corner_twin
     c = np.flatnonzero(twin >= 0)
     c = c[c < twin[c]]
@@ -151,7 +152,7 @@ def test_normals_converge_at_extraordinary_vertices(name, x64):
     mesh, x = shape(name)
     x = jnp.asarray(x)
     ev = LimitEvaluator(mesh)
-    vertex, chart, u, v = vertex_charts(mesh, 0)
+    vertex, chart, u, v = PtexCharts(mesh).vertex_charts(0)
     fine = ccjax.subdivision_operator(mesh, levels=1).mesh
     # Corners of charts at base vertices (u, v in {0, 1}) that are extraordinary.
     kind_ev = fine.vertex_n_faces[vertex] != np.where(fine.is_boundary_vertex[vertex], 2, 4)

@@ -13,7 +13,7 @@ from helpers import FIXTURES, diagonal, shape, subset_distance, torus
 import ccjax
 from ccjax import LimitEvaluator
 from ccjax._limit.masks import limit_masks, subdominant_eigenvalue
-from ccjax._limit.patches import vertex_charts
+from ccjax._ptex import PtexCharts
 
 SHAPES = ["cube", "pole8", "tent", "edgecorner", "nonquads", "gregory_test2", "xord_interior", "xord_boundary", "spot"]
 
@@ -98,7 +98,7 @@ def test_normals_match_exact_evaluation(name, x64):
     mesh, x = shape(name)
     x = jnp.asarray(x)
     lim = ccjax.limit_operator(mesh, levels=2)
-    vertex, chart, u, v = vertex_charts(mesh, 2)
+    vertex, chart, u, v = PtexCharts(mesh).vertex_charts(2)
     normals = np.asarray(LimitEvaluator(mesh).normals(x, chart, u, v))
     expected = np.asarray(lim.normals(x))[vertex]
     np.testing.assert_allclose(np.linalg.norm(expected, axis=1), 1.0, atol=1e-12)

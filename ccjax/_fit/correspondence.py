@@ -12,7 +12,7 @@ the neighbouring chart), so the result is the foot point on the limit surface it
 import numpy as np
 from scipy.spatial import cKDTree
 
-from .charts import ChartAtlas
+from .._ptex import PtexCharts
 
 __all__ = ["SurfaceSamples", "closest_points", "project_points"]
 
@@ -20,7 +20,7 @@ __all__ = ["SurfaceSamples", "closest_points", "project_points"]
 class SurfaceSamples:
     """Fixed sample sites `(chart, uv)` on the level-`levels` quads: `per_side^2` cell centres per quad."""
 
-    def __init__(self, atlas: ChartAtlas, levels: int, per_side: int = 2):
+    def __init__(self, atlas: PtexCharts, levels: int, per_side: int = 2):
         frames = atlas.frames(levels)
         g = (np.arange(per_side) + 0.5) / per_side
         s, t = np.meshgrid(g, g, indexing="ij")
@@ -35,7 +35,7 @@ class SurfaceSamples:
         return len(self.chart)
 
 
-def closest_points(evaluate, targets: np.ndarray, samples: SurfaceSamples, atlas: ChartAtlas, *, newton_steps: int = 5):
+def closest_points(evaluate, targets: np.ndarray, samples: SurfaceSamples, atlas: PtexCharts, *, newton_steps: int = 5):
     """Foot points on the limit surface of `targets (n, 3)` (see the module docs).
 
     `evaluate(chart, uv) -> (position, du, dv)` (numpy, `(m, 3)` each) evaluates the current surface.
@@ -48,7 +48,7 @@ def closest_points(evaluate, targets: np.ndarray, samples: SurfaceSamples, atlas
     return project_points(evaluate, targets, chart, uv, atlas, steps=newton_steps)
 
 
-def project_points(evaluate, targets, chart, uv, atlas: ChartAtlas, *, steps: int = 5, max_step: float = 0.5):
+def project_points(evaluate, targets, chart, uv, atlas: PtexCharts, *, steps: int = 5, max_step: float = 0.5):
     """Damped Gauss-Newton refinement of foot points `(chart, uv)` of `targets` (see the module docs)."""
     position, du, dv = evaluate(chart, uv)
     error = np.linalg.norm(position - targets, axis=1)

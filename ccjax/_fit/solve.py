@@ -38,9 +38,9 @@ from .._errors import InputError
 from .._inputs import check_points, check_positions
 from .._limit.evaluator import LimitEvaluator
 from .._operators.stencil import StencilOperator, default_dtype
+from .._ptex import PtexCharts
 from .._refinement.hierarchy import compose, hierarchy
 from .._topology.mesh import Mesh
-from .charts import ChartAtlas
 from .correspondence import SurfaceSamples, closest_points, project_points
 from .linear import CGLS, SchurCG, as_linear_solver
 from .progress import Progress
@@ -252,13 +252,12 @@ class _Problem:
         self.cage0 = (cage - self.centre) / self.diagonal
         self.n_points = len(targets)
         meshes, matrices = hierarchy(mesh, self.levels)
-        self.atlas = ChartAtlas(mesh, meshes[1])
+        self.atlas = PtexCharts(mesh, refined=meshes[1:])
         self.refined_mesh = meshes[-1]
         self.subdivision = compose(matrices, mesh.n_vertices)
         self.samples = SurfaceSamples(self.atlas, self.levels, per_side)
         self.coverage_sites = SurfaceSamples(self.atlas, self.levels, 1)
         self.target_tree = cKDTree(self.targets)
-        self.quad_lookup = _QuadLookup(self.atlas, self.levels, self.refined_mesh)
         self.evaluator = shared_evaluator(mesh, dtype) if evaluator is None else evaluator
         factors = thin_plate_factors(self.refined_mesh, matrices)
         self.thin_plate = compose(factors, mesh.n_vertices)
@@ -301,7 +300,7 @@ class _Problem:
             chart = np.concatenate([chart, extra[0]])
             uv = np.concatenate([uv, extra[1]])
             weights = np.concatenate([weights, extra[2]])
-        vertex = self.quad_lookup.nearest_vertex(chart, uv)
+        vertex = self.atlas.nearest_vertex(chart, uv, self.levels)
         mass = np.bincount(vertex, weights=weights, minlength=self.refined_mesh.n_vertices)
         data = self.subdivision_sq.T @ mass
         diag = data + smooth_weight * self.thin_plate_diag + pull_weight
@@ -341,37 +340,6 @@ def shared_evaluator(mesh: Mesh, dtype=None):
             _EVALUATORS.pop(next(iter(_EVALUATORS)))
         _EVALUATORS[key] = LimitEvaluator(mesh, dtype=dtype)
     return _EVALUATORS[key]
-
-
-class _QuadLookup:
-    """Maps chart points to the level-`k` quad containing them and its nearest vertex."""
-
-    def __init__(self, atlas: ChartAtlas, levels: int, refined_mesh: Mesh):
-        frames = atlas.frames(levels)
-        self.frames = frames
-        self.n = 2**levels
-        size = np.abs(frames.ex).sum(axis=1)
-        cells = np.rint(1.0 / size).astype(np.int64)  # quads per chart side: 2^k (quad) or 2^(k-1)
-        centre = frames.origin + 0.5 * frames.ex + 0.5 * frames.ey
-        self.cells_of_chart = np.zeros(atlas.n_charts, dtype=np.int64)
-        self.cells_of_chart[frames.chart] = cells
-        ij = np.minimum(np.floor(centre * cells[:, None]).astype(np.int64), cells[:, None] - 1)
-        self.offsets = np.zeros(atlas.n_charts + 1, dtype=np.int64)
-        np.cumsum(self.cells_of_chart**2, out=self.offsets[1:])
-        self.table = np.empty(self.offsets[-1], dtype=np.int64)
-        self.table[self.offsets[frames.chart] + ij[:, 0] * cells + ij[:, 1]] = np.arange(len(frames.chart))
-        self.quad_verts = refined_mesh.face_verts.reshape(-1, 4)
-
-    def quad(self, chart, uv):
-        cells = self.cells_of_chart[chart]
-        ij = np.clip(np.floor(uv * cells[:, None]).astype(np.int64), 0, cells[:, None] - 1)
-        return self.table[self.offsets[chart] + ij[:, 0] * cells + ij[:, 1]]
-
-    def nearest_vertex(self, chart, uv):
-        quad = self.quad(chart, uv)
-        st = self.frames.to_local(quad, uv)
-        corner = np.where(st[:, 1] < 0.5, np.where(st[:, 0] < 0.5, 0, 1), np.where(st[:, 0] < 0.5, 3, 2))
-        return self.quad_verts[quad, corner]
 
 
 def _bucket(n: int) -> int:

@@ -36,14 +36,12 @@ from .._refinement.hierarchy import compose
 from .._refinement.refine import effective_holes, refine
 from .._topology.mesh import Mesh
 from .masks import reject_sharp_tags
+from .._ptex import Frames, PtexCharts
 from .patches import (
     EXTRAORDINARY,
     INVALID,
     ROTATIONS,
-    ChartFrames,
     Walker,
-    chart_frames,
-    child_frames,
     INVERSE_ROTATIONS,
     corner_rank,
     ev_slots,
@@ -98,7 +96,7 @@ class _Patches:
     ev_config: dict  # signature -> (indices into this level's patches, (p_g, W) vertex ids)
 
 
-def _classify(mesh: Mesh, frames: ChartFrames, faces: np.ndarray) -> tuple[np.ndarray, dict]:
+def _classify(mesh: Mesh, frames: Frames, faces: np.ndarray) -> tuple[np.ndarray, dict]:
     """Which of `faces` (of `mesh`) are exact patches, and their data. Returns `(valid, info)`."""
     walker = Walker(mesh)
     kind, ring_quads = vertex_kinds(mesh)
@@ -157,7 +155,8 @@ def _build_patches(mesh: Mesh, max_level: int = MAX_LEVEL):
     n_charts = mesh.n_ptex_faces
     chart_level = np.full(n_charts, -1, dtype=np.int64)
     meshes, matrices, accepted = [mesh], [], []
-    frames = chart_frames(mesh)
+    charts = PtexCharts(mesh)
+    frames = charts.frames(0)
     level = 0
     while True:
         current = meshes[-1]
@@ -184,7 +183,7 @@ def _build_patches(mesh: Mesh, max_level: int = MAX_LEVEL):
                 2,
                 np.where(info["sides"][sel].all(axis=1), 0, 1),
             )
-            cell_ij = frames.cell()[faces[sel]]
+            cell_ij = frames.cells()[faces[sel]]
             depth = frames.depth[faces[sel]]
             accepted.append(
                 _Patches(
@@ -212,10 +211,10 @@ def _build_patches(mesh: Mesh, max_level: int = MAX_LEVEL):
                 "vertex with two faces)"
             )
         child, matrix = refine(current)
-        frames = child_frames(current, frames)
         meshes.append(child)
         matrices.append(matrix)
         level += 1
+        frames = charts.frames(level)
 
 
 # ------------------------------------------------------------------------------------- device: B-spline

@@ -1,6 +1,6 @@
-"""Host-side patch topology: Ptex chart frames, half-edge walks, and the classification of quads into
-patches that can be evaluated exactly (regular B-spline patches, with phantom points at smooth boundaries,
-and patches with a single extraordinary corner).
+"""Host-side patch topology: half-edge walks and the classification of quads into patches that can be
+evaluated exactly (regular B-spline patches, with phantom points at smooth boundaries, and patches with a
+single extraordinary corner). Where faces lie in their Ptex charts is `ccjax._ptex`.
 
 Conventions used throughout:
 
@@ -8,44 +8,31 @@ Conventions used throughout:
   toward the next corner's vertex, `t` toward the previous corner's vertex.
 - The B-spline control grid of a regular patch is indexed `(a, b)` with `a, b` in `-1..2` (grid position of
   the vertex in units of the quad, `(0, 0)` the frame origin), flattened as `4 (a + 1) + (b + 1)`.
-- Ptex charts (`Mesh.ptex_faces`): a quad face is one chart with its own frame at corner 0; the child quad
-  `j` of the first refinement of an `n`-gon (`n != 4`) is chart `ptex_offsets[f] + j` with its frame at
-  its corner 0 (the face's corner `j`; `u` toward the midpoint of edge `j`, `v` toward the midpoint of edge
-  `j - 1`, as OpenSubdiv's `Bfr::Parameterization` for quad sub-faces).
-- The child quad of parent corner `c` (of local index `k` in a quad whose frame is at corner 0) has its own
-  frame rotated by `k` quarter turns: its origin is the parent's corner `k`.
+- A patch's frame is turned by `r` quarter turns in its chart cell (`ROTATIONS`, `INVERSE_ROTATIONS`).
 """
-
-import dataclasses
 
 import numpy as np
 
-from .._refinement.hierarchy import hierarchy
+from .._ptex import CORNERS
 from .._topology.mesh import Mesh
 
 __all__ = [
-    "Walker",
-    "ChartFrames",
-    "chart_frames",
-    "child_frames",
-    "vertex_kinds",
-    "regular_grid",
-    "phantom_matrix",
-    "ev_slots",
-    "REGULAR",
     "EXTRAORDINARY",
     "INVALID",
-    "ROTATIONS",
     "INVERSE_ROTATIONS",
+    "REGULAR",
+    "ROTATIONS",
+    "Walker",
+    "corner_rank",
+    "ev_slots",
     "grid_permutations",
-    "vertex_charts",
+    "phantom_matrix",
+    "regular_grid",
+    "vertex_kinds",
 ]
 
 # Vertex kinds.
 REGULAR, EXTRAORDINARY, INVALID = 0, 1, 2
-
-# Corner positions of the unit square, corner k of a frame.
-CORNER_POS = np.array([[0, 0], [1, 0], [1, 1], [0, 1]], dtype=np.int64)
 
 # (s, t) of a quad frame rotated by r quarter turns, from the coordinates (a, b) in its cell:
 # s = c_s + A_sa a + A_sb b, t = c_t + A_ta a + A_tb b.
@@ -87,15 +74,6 @@ def grid_permutations() -> np.ndarray:
         gt = np.rint(c_t + a_ta * a + a_tb * b).astype(np.int64)
         perms.append(4 * (gs + 1) + (gt + 1))
     return np.stack(perms)
-
-
-def rotate(vec: np.ndarray, r: np.ndarray) -> np.ndarray:
-    """Rotates integer or float 2-vectors `(..., 2)` by `r` quarter turns counter-clockwise."""
-    x, y = vec[..., 0], vec[..., 1]
-    r = np.asarray(r) % 4
-    out_x = np.select([r == 0, r == 1, r == 2, r == 3], [x, -y, -x, y])
-    out_y = np.select([r == 0, r == 1, r == 2, r == 3], [y, x, -y, -x])
-    return np.stack([out_x, out_y], axis=-1)
 
 
 class Walker:
@@ -158,58 +136,6 @@ class Walker:
         return {o: paths[o](c) for o in offsets}
 
 
-# ----------------------------------------------------------------------------------------------- charts
-
-
-@dataclasses.dataclass
-class ChartFrames:
-    """Where each face of one refinement level sits in its Ptex chart.
-
-    Face `f`'s frame at its corner 0 maps to chart coordinates `origin + 2^-depth R_rot (s, t)`.
-    `chart` is -1 for level-0 faces that are not quads (their charts start at level 1).
-    """
-
-    chart: np.ndarray  # (n_faces,) int64
-    origin: np.ndarray  # (n_faces, 2) float64
-    rot: np.ndarray  # (n_faces,) int64 in 0..3
-    depth: np.ndarray  # (n_faces,) int64
-
-    def cell(self) -> np.ndarray:
-        """`(n_faces, 2)` int64: the face's cell `(i, j)` in its chart's `2^depth x 2^depth` grid."""
-        h = 0.5 ** self.depth
-        centre = self.origin + h[:, None] * rotate(np.full((len(h), 2), 0.5), self.rot)
-        return np.floor(centre / h[:, None]).astype(np.int64)
-
-    def corner_coords(self) -> np.ndarray:
-        """`(n_faces, 4, 2)`: chart coordinates of each face's four corners."""
-        h = 0.5 ** self.depth
-        corners = rotate(CORNER_POS[None, :, :].astype(np.float64), self.rot[:, None])
-        return self.origin[:, None, :] + h[:, None, None] * corners
-
-
-def chart_frames(mesh: Mesh) -> ChartFrames:
-    """Frames of the base faces: quads are their own charts; other faces get chart -1."""
-    quad = mesh.face_sizes == 4
-    chart = np.where(quad, mesh.ptex_offsets[:-1], -1)
-    n = mesh.n_faces
-    return ChartFrames(chart, np.zeros((n, 2)), np.zeros(n, np.int64), np.zeros(n, np.int64))
-
-
-def child_frames(mesh: Mesh, frames: ChartFrames) -> ChartFrames:
-    """Frames of the child quads of `mesh` (child quad `c` belongs to parent corner `c`)."""
-    f = mesh.corner_face
-    k = mesh.corner_local
-    quad_parent = mesh.face_sizes[f] == 4
-    parent_h = 0.5 ** frames.depth[f]
-    offset = rotate(CORNER_POS[np.minimum(k, 3)].astype(np.float64), frames.rot[f])
-    origin = frames.origin[f] + parent_h[:, None] * offset
-    chart = np.where(quad_parent, frames.chart[f], mesh.ptex_offsets[f] + k)
-    origin = np.where(quad_parent[:, None], origin, 0.0)
-    rot = np.where(quad_parent, (frames.rot[f] + k) % 4, 0)
-    depth = np.where(quad_parent, frames.depth[f] + 1, 0)
-    return ChartFrames(chart, origin, rot, depth)
-
-
 # ----------------------------------------------------------------------------------------- vertex kinds
 
 
@@ -254,7 +180,7 @@ def regular_grid(walker: Walker, frames: np.ndarray) -> tuple[np.ndarray, np.nda
         verts = walker.quad_verts(fr)
         present = (fr >= 0) & (walker.face_size(fr) == 4)
         ok &= (fr < 0) | present
-        for q, (ca, cb) in enumerate(CORNER_POS):
+        for q, (ca, cb) in enumerate(CORNERS):
             slot = 4 * (da + ca + 1) + (db + cb + 1)
             v = np.where(present, verts[:, q], -1)
             seen = grid[:, slot]
@@ -338,25 +264,3 @@ def corner_rank(mesh: Mesh, corners: np.ndarray) -> np.ndarray:
     pos = np.empty(mesh.n_corners, dtype=np.int64)
     pos[mesh.vertex_corners] = np.arange(mesh.n_corners)
     return pos[corners] - mesh.vertex_corner_offsets[mesh.face_verts[corners]]
-
-
-def vertex_charts(mesh: Mesh, level: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """Where the vertices of the level-`level` refinement of `mesh` lie in the Ptex charts.
-
-    Every incidence is listed (a vertex lies in every chart around it), so the same vertex appears
-    several times with different `(chart, u, v)`; all are dyadic parameters of level `level` (quad
-    charts) or `level - 1` (charts of non-quad faces).
-
-    **Returns:** `(vertex, chart, u, v)`, all `(k,)`: vertex ids of the level-`level` mesh, chart indices
-    and parameters in `[0, 1]`.
-    """
-    meshes, _ = hierarchy(mesh, level + 1)
-    frames = chart_frames(mesh)
-    for m in meshes[:-1]:
-        frames = child_frames(m, frames)
-    fine = meshes[-1]
-    coords = frames.corner_coords()  # (n_faces, 4, 2): all level-(level+1) faces are quads with charts
-    verts = fine.face_verts.reshape(-1, 4)
-    keep = verts < meshes[level].n_vertices
-    chart = np.broadcast_to(frames.chart[:, None], verts.shape)
-    return verts[keep], chart[keep], coords[..., 0][keep], coords[..., 1][keep]

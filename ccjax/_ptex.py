@@ -1,0 +1,267 @@
+"""Ptex charts of a cage: where every refined face lies in its chart, chart lookups and walking across charts.
+
+Every Ptex chart (`Mesh.ptex_faces()`, OpenSubdiv's `Far::PtexIndices`) is a unit square `(u, v)`. A quad face
+is one chart, `u` along its first edge (corner 0 to 1), `v` along its last edge (corner 0 to 3). An `n`-gon
+(`n != 4`) has `n` charts, one per corner `j`: the child quad `(corner j, midpoint of edge j, face centre,
+midpoint of edge j - 1)` of the first refinement, `u` toward the midpoint of edge `j`, `v` toward the midpoint
+of edge `j - 1` (as `Bfr::Parameterization`'s normalised sub-face coordinates).
+
+Refinement (child quad `c` of a level-`l` mesh belongs to its parent corner `c`, see `refine`) tiles the
+charts: from level 1 on every face is a quad in exactly one chart, the quads of a quad chart form a
+`2^l x 2^l` grid, those of an `n`-gon's chart a `2^(l-1) x 2^(l-1)` grid. Each face carries a *frame*: its own
+coordinates `(s, t) in [0, 1]^2` (`s` along its first edge, `t` along its last edge) map to chart coordinates
+
+    uv = origin + 2^-depth R_rot (s, t),
+
+`R_r` the rotation by `r` quarter turns counter-clockwise. The child quad of parent corner `k` (in a face whose
+frame is at corner 0) has its origin at the parent's corner `k` and its frame turned by `k` quarter turns.
+
+A point whose `(u, v)` leaves `[0, 1]^2` is walked across the level-1 quads (all quads, manifold): it crosses
+the side it left by into the neighbouring quad, at the same depth and the mirrored position along the shared
+side, until it lies inside a quad; at a boundary edge it is clamped. The map is continuous across every shared
+side, so a point on a chart boundary keeps its surface position.
+"""
+
+import dataclasses
+from collections.abc import Sequence
+
+import numpy as np
+from jaxtyping import Float, Int
+
+from ._refinement.refine import refine
+from ._topology.mesh import Mesh
+
+__all__ = ["CORNERS", "Frames", "PtexCharts", "rotate"]
+
+# Corner k of the unit square (a chart's or a quad's corner order).
+CORNERS = np.array([[0, 0], [1, 0], [1, 1], [0, 1]], dtype=np.int64)
+
+
+def rotate(vec: Float[np.ndarray, "*batch 2"], r: Int[np.ndarray, "*batch"] | int) -> Float[np.ndarray, "*batch 2"]:
+    """Rotates 2-vectors by `r` quarter turns counter-clockwise (exactly: only signs and swaps).
+
+    **Arguments:** `vec (..., 2)`; `r`, broadcastable to `vec.shape[:-1]`.
+
+    **Returns:** `(..., 2)`, of `vec`'s dtype.
+    """
+    x, y = vec[..., 0], vec[..., 1]
+    r = np.asarray(r) % 4
+    out_x = np.select([r == 0, r == 1, r == 2, r == 3], [x, -y, -x, y])
+    out_y = np.select([r == 0, r == 1, r == 2, r == 3], [y, x, -y, -x])
+    return np.stack([out_x, out_y], axis=-1)
+
+
+@dataclasses.dataclass(frozen=True)
+class Frames:
+    """Where each face of one refinement level lies in its Ptex chart: `uv = origin + 2^-depth R_rot (s, t)`.
+
+    **Attributes:**
+
+    - `chart`: `Int[np.ndarray, "n_faces"]`, the face's chart; -1 for level-0 faces that are not quads (their
+      charts start at level 1).
+    - `origin`: `Float[np.ndarray, "n_faces 2"]`, chart coordinates of the face's corner 0.
+    - `rot`: `Int[np.ndarray, "n_faces"]` in `0..3`, quarter turns from the chart's axes to the face's.
+    - `depth`: `Int[np.ndarray, "n_faces"]`, the face spans `2^-depth` of its chart's side.
+    """
+
+    chart: Int[np.ndarray, " n_faces"]
+    origin: Float[np.ndarray, "n_faces 2"]
+    rot: Int[np.ndarray, " n_faces"]
+    depth: Int[np.ndarray, " n_faces"]
+
+    def to_chart(self, quad: Int[np.ndarray, " n"], st: Float[np.ndarray, "n 2"]) -> Float[np.ndarray, "n 2"]:
+        """Chart coordinates of local coordinates `st (n, 2)` in faces `quad (n,)`."""
+        h = 0.5 ** self.depth[quad]
+        return self.origin[quad] + h[:, None] * rotate(st, self.rot[quad])
+
+    def to_local(self, quad: Int[np.ndarray, " n"], uv: Float[np.ndarray, "n 2"]) -> Float[np.ndarray, "n 2"]:
+        """Local coordinates in faces `quad (n,)` of chart coordinates `uv (n, 2)` (the inverse of `to_chart`)."""
+        scale = 2.0 ** self.depth[quad]
+        return scale[:, None] * rotate(uv - self.origin[quad], -self.rot[quad])
+
+    def corners(self) -> Float[np.ndarray, "n_faces 4 2"]:
+        """Chart coordinates of each face's four corners (in the face's corner order)."""
+        h = 0.5**self.depth
+        corners = rotate(CORNERS[None, :, :].astype(np.float64), self.rot[:, None])
+        return self.origin[:, None, :] + h[:, None, None] * corners
+
+    def cells(self) -> Int[np.ndarray, "n_faces 2"]:
+        """Each face's cell `(i, j)` in its chart's `2^depth x 2^depth` grid (`i` along `u`)."""
+        h = 0.5**self.depth
+        centre = self.origin + h[:, None] * rotate(np.full((len(h), 2), 0.5), self.rot)
+        return np.floor(centre / h[:, None]).astype(np.int64)
+
+
+def _base_frames(mesh: Mesh) -> Frames:
+    """Level 0: quads are their own charts (frame at corner 0); other faces get chart -1."""
+    n = mesh.n_faces
+    chart = np.where(mesh.face_sizes == 4, mesh.ptex_offsets[:-1], -1)
+    return Frames(chart, np.zeros((n, 2)), np.zeros(n, np.int64), np.zeros(n, np.int64))
+
+
+def _child_frames(frames: Frames, face, local, quad_parent, ptex_first) -> Frames:
+    """Frames of the child quads of parent corners (of faces `face`, local index `local`)."""
+    h = 0.5 ** frames.depth[face]
+    offset = rotate(CORNERS[np.minimum(local, 3)].astype(np.float64), frames.rot[face])
+    origin = frames.origin[face] + h[:, None] * offset
+    chart = np.where(quad_parent, frames.chart[face], ptex_first + local)
+    origin = np.where(quad_parent[:, None], origin, 0.0)
+    rot = np.where(quad_parent, (frames.rot[face] + local) % 4, 0)
+    depth = np.where(quad_parent, frames.depth[face] + 1, 0)
+    return Frames(chart, origin, rot, depth)
+
+
+class PtexCharts:
+    """The Ptex charts of a cage: frames of its refined faces, point lookups and the chart walk (host, numpy).
+
+    **Arguments:**
+
+    - `mesh`: the cage.
+    - `refined`: the meshes of levels `1, 2, ...` of `mesh` when already built (`hierarchy(mesh, k).meshes[1:]`);
+      they are reused, and further levels are refined when a method needs them.
+
+    **Attributes:** `mesh`; `n_charts`; `chart_face`, `chart_corner`: `Int[np.ndarray, "n_charts"]`, the base
+    face of each chart and its corner in that face (0 for quads), as `mesh.ptex_faces()`.
+
+    Every method takes chart points as `chart: Int[np.ndarray, "n"]` and `uv: Float[np.ndarray, "n 2"]`.
+    """
+
+    def __init__(self, mesh: Mesh, *, refined: Sequence[Mesh] = ()):
+        self.mesh = mesh
+        self.chart_face, self.chart_corner = mesh.ptex_faces()
+        self._meshes = [mesh, *refined]
+        self._frames = {0: _base_frames(mesh)}
+        self._lookups = {}
+
+    @property
+    def n_charts(self) -> int:
+        return int(self.mesh.n_ptex_faces)
+
+    def frames(self, level: int) -> Frames:
+        """Frames of the faces of the level-`level` mesh (`level >= 0`), in the order of `hierarchy`'s meshes."""
+        if isinstance(level, bool) or int(level) != level or level < 0:
+            raise ValueError(f"level must be a non-negative integer, got {level!r}")
+        level = int(level)
+        if level not in self._frames:
+            parent = self.frames(level - 1)
+            if level == 1:
+                m = self.mesh
+                face, local = m.corner_face, m.corner_local
+                quad_parent, ptex_first = m.face_sizes[face] == 4, m.ptex_offsets[face]
+            else:  # an all-quad level: corner c is corner c % 4 of face c // 4
+                n = 4 * len(parent.chart)
+                face, local = np.arange(n) // 4, np.arange(n) % 4
+                quad_parent, ptex_first = np.ones(n, bool), 0
+            self._frames[level] = _child_frames(parent, face, local, quad_parent, ptex_first)
+        return self._frames[level]
+
+    def quad_at(self, chart: Int[np.ndarray, " n"], uv: Float[np.ndarray, "n 2"], level: int) -> Int[np.ndarray, " n"]:
+        """The face of the level-`level` mesh (`level >= 1`) that contains each chart point.
+
+        `uv` is clamped to `[0, 1]^2`; a point on a side between two quads belongs to the one with larger `(u, v)`.
+        """
+        cells_of_chart, offsets, table = self._lookup(level)
+        chart = np.asarray(chart, dtype=np.int64)
+        cells = cells_of_chart[chart]
+        ij = np.clip(np.floor(np.asarray(uv) * cells[:, None]).astype(np.int64), 0, cells[:, None] - 1)
+        return table[offsets[chart] + ij[:, 0] * cells + ij[:, 1]]
+
+    def nearest_vertex(self, chart: Int[np.ndarray, " n"], uv: Float[np.ndarray, "n 2"], level: int) -> Int[np.ndarray, " n"]:
+        """The vertex of the level-`level` mesh (`level >= 1`) nearest to each chart point in its quad."""
+        quad = self.quad_at(chart, uv, level)
+        st = self.frames(level).to_local(quad, np.asarray(uv))
+        corner = np.where(st[:, 1] < 0.5, np.where(st[:, 0] < 0.5, 0, 1), np.where(st[:, 0] < 0.5, 3, 2))
+        return self._mesh(level).face_verts.reshape(-1, 4)[quad, corner]
+
+    def vertex_charts(self, level: int) -> tuple[Int[np.ndarray, " k"], Int[np.ndarray, " k"], Float[np.ndarray, " k"], Float[np.ndarray, " k"]]:
+        """Where the vertices of the level-`level` mesh lie in the charts.
+
+        Every incidence is listed (a vertex lies in every chart around it), so a vertex appears several times
+        with different `(chart, u, v)`; all are dyadic parameters of level `level` (quad charts) or `level - 1`
+        (charts of other faces).
+
+        **Returns:** `(vertex, chart, u, v)`, all `(k,)`: vertex ids of the level-`level` mesh, chart indices and
+        parameters in `[0, 1]`.
+        """
+        coords = self.frames(level + 1).corners()  # every level-(level + 1) face is a quad in a chart
+        verts = self._mesh(level + 1).face_verts.reshape(-1, 4)
+        keep = verts < self._mesh(level).n_vertices
+        chart = np.broadcast_to(self.frames(level + 1).chart[:, None], verts.shape)
+        return verts[keep], chart[keep], coords[..., 0][keep], coords[..., 1][keep]
+
+    def walk(
+        self, chart: Int[np.ndarray, " n"], uv: Float[np.ndarray, "n 2"], max_hops: int = 16
+    ) -> tuple[Int[np.ndarray, " n"], Float[np.ndarray, "n 2"]]:
+        """Moves chart points with `uv` outside `[0, 1]^2` into the chart they have walked into (see the module).
+
+        **Returns:** `(chart (n,), uv (n, 2))`, every `uv` in `[0, 1]^2`. Points inside their chart are returned
+        unchanged; points stopped by a boundary edge (or by `max_hops` crossings) are clamped.
+        """
+        chart = np.asarray(chart, dtype=np.int64).copy()
+        uv = np.asarray(uv, dtype=np.float64).copy()
+        outside = np.flatnonzero(~np.all((uv >= 0.0) & (uv <= 1.0), axis=1))
+        if outside.size == 0:
+            return chart, uv
+        frames = self.frames(1)
+        quad = self.quad_at(chart[outside], uv[outside], 1)
+        st = frames.to_local(quad, uv[outside])
+        quad, st = self._walk_level1(quad, st, max_hops)
+        chart[outside] = frames.chart[quad]
+        uv[outside] = np.clip(frames.to_chart(quad, st), 0.0, 1.0)
+        return chart, uv
+
+    # ----------------------------------------------------------------------------------------------- private
+
+    def _mesh(self, level: int) -> Mesh:
+        while len(self._meshes) <= level:
+            self._meshes.append(refine(self._meshes[-1])[0])
+        return self._meshes[level]
+
+    def _lookup(self, level: int):
+        """`(cells_of_chart (n_charts,), offsets (n_charts + 1,), table)`: level-`level` quad of each chart cell."""
+        if isinstance(level, bool) or int(level) != level or level < 1:
+            raise ValueError(f"refined quads tile every chart from level 1 on, got level {level!r}")
+        if level not in self._lookups:
+            frames = self.frames(level)
+            cells = 2 ** frames.depth
+            cells_of_chart = np.zeros(self.n_charts, dtype=np.int64)
+            cells_of_chart[frames.chart] = cells
+            offsets = np.zeros(self.n_charts + 1, dtype=np.int64)
+            np.cumsum(cells_of_chart**2, out=offsets[1:])
+            ij = frames.cells()
+            table = np.empty(offsets[-1], dtype=np.int64)
+            table[offsets[frames.chart] + ij[:, 0] * cells + ij[:, 1]] = np.arange(len(frames.chart))
+            self._lookups[level] = (cells_of_chart, offsets, table)
+        return self._lookups[level]
+
+    def _walk_level1(self, quad, st, max_hops):
+        twin = self._mesh(1).corner_twin
+        for _ in range(max_hops):
+            s, t = st[:, 0], st[:, 1]
+            excess = np.stack([-t, s - 1.0, t - 1.0, -s], axis=1)  # outward depth past sides 0..3
+            side = np.argmax(excess, axis=1)
+            depth = excess[np.arange(len(side)), side]
+            moving = depth > 0
+            if not moving.any():
+                break
+            across = twin[4 * quad + side]
+            blocked = moving & (across < 0)
+            st[blocked] = np.clip(st[blocked], 0.0, 1.0)
+            go = np.flatnonzero(moving & (across >= 0))
+            along = _along_side(st[go], side[go])
+            quad[go] = across[go] // 4
+            st[go] = _enter_side(1.0 - along, depth[go], across[go] % 4)
+        return quad, np.clip(st, 0.0, 1.0)
+
+
+def _along_side(st, side):
+    """Position along side `side` (0..3) of a quad, in the side's direction (corner `side` to `side + 1`)."""
+    s, t = st[:, 0], st[:, 1]
+    return np.choose(side, [s, t, 1.0 - s, 1.0 - t])
+
+
+def _enter_side(along, depth, side):
+    """Local coordinates at `along` on side `side`, `depth` inward (the inverse of `_along_side`)."""
+    s = np.choose(side, [along, 1.0 - depth, 1.0 - along, depth])
+    t = np.choose(side, [depth, along, 1.0 - depth, 1.0 - along])
+    return np.stack([s, t], axis=1)
