@@ -1,10 +1,10 @@
-"""Exact limit evaluation (`LimitEvaluator`): points per second for random `(face, u, v)`.
+"""Exact limit evaluation (`LimitEvaluator`): points per second for random `(chart, u, v)`.
 
 Run: `python benchmarks/bench_eval.py [--points N] [--quick]`. For Spot's cage and a 200x200 (40k-quad)
 torus it times, in float32 under `jit`: positions; positions with first derivatives; the gradient of a
 loss on positions (and on first derivatives) with respect to the control points. Beside it, in the same
 process, a dense reference: refine `k` levels with `subdivision_operator` and take the level-`k` vertex
-nearest to each `(face, u, v)` (one gather per point), with its error against the exact surface.
+nearest to each `(chart, u, v)` (one gather per point), with its error against the exact surface.
 
 Anchor (from the issue, not measured here): OpenSubdiv 3.6, single thread, evaluates its patch table
 (positions + first derivatives) at about 4.6 M points/s on the regular 40k-quad torus and 0.85-1.4 M
@@ -46,22 +46,22 @@ def bench(name, mesh, positions, n_points, dense_level):
     ev = ccjax.LimitEvaluator(mesh)
     build = time.perf_counter() - start
     x = jnp.asarray(positions, jnp.float32)
-    face = jnp.asarray(rng.integers(0, mesh.n_ptex_faces, n_points), dtype=jnp.int32)
+    chart = jnp.asarray(rng.integers(0, mesh.n_ptex_faces, n_points), dtype=jnp.int32)
     u = jnp.asarray(rng.random(n_points), dtype=jnp.float32)
     v = jnp.asarray(rng.random(n_points), dtype=jnp.float32)
     weights = jnp.asarray(rng.normal(size=(n_points, 3)), dtype=jnp.float32)
 
-    positions_fn = jax.jit(lambda e, p, f, a, b: e(p, f, a, b))
-    first_fn = jax.jit(lambda e, p, f, a, b: e.evaluate(p, f, a, b, derivatives=1))
-    grad_fn = jax.jit(jax.grad(lambda p, e, f, a, b, w: jnp.sum(e(p, f, a, b) * w)))
+    positions_fn = jax.jit(lambda e, p, c, a, b: e(p, c, a, b))
+    first_fn = jax.jit(lambda e, p, c, a, b: e.evaluate(p, c, a, b, derivatives=1))
+    grad_fn = jax.jit(jax.grad(lambda p, e, c, a, b, w: jnp.sum(e(p, c, a, b) * w)))
     grad_first_fn = jax.jit(
-        jax.grad(lambda p, e, f, a, b, w: jnp.sum(e.evaluate(p, f, a, b, 1).du * w + e.evaluate(p, f, a, b, 1).dv * w))
+        jax.grad(lambda p, e, c, a, b, w: jnp.sum(e.evaluate(p, c, a, b, 1).du * w + e.evaluate(p, c, a, b, 1).dv * w))
     )
     times = {
-        "positions": best_time(lambda: positions_fn(ev, x, face, u, v)),
-        "positions + d/du, d/dv": best_time(lambda: first_fn(ev, x, face, u, v)),
-        "grad of positions w.r.t. control points": best_time(lambda: grad_fn(x, ev, face, u, v, weights)),
-        "grad of d/du, d/dv w.r.t. control points": best_time(lambda: grad_first_fn(x, ev, face, u, v, weights)),
+        "positions": best_time(lambda: positions_fn(ev, x, chart, u, v)),
+        "positions + d/du, d/dv": best_time(lambda: first_fn(ev, x, chart, u, v)),
+        "grad of positions w.r.t. control points": best_time(lambda: grad_fn(x, ev, chart, u, v, weights)),
+        "grad of d/du, d/dv w.r.t. control points": best_time(lambda: grad_first_fn(x, ev, chart, u, v, weights)),
     }
 
     # Dense reference: deep subdivision, then the nearest level-k vertex of each point.
@@ -69,16 +69,16 @@ def bench(name, mesh, positions, n_points, dense_level):
     table, g = nearest_vertex_table(mesh, dense_level)
 
     @jax.jit
-    def dense(o, p, f, a, b):
+    def dense(o, p, c, a, b):
         refined = o(p)
         i = jnp.rint(a * (g - 1)).astype(jnp.int32)
         j = jnp.rint(b * (g - 1)).astype(jnp.int32)
-        return refined[table[f, i, j]]
+        return refined[table[c, i, j]]
 
-    dense_time = best_time(lambda: dense(op, x, face, u, v))
-    exact = positions_fn(ev, x, face, u, v)
+    dense_time = best_time(lambda: dense(op, x, chart, u, v))
+    exact = positions_fn(ev, x, chart, u, v)
     diag = float(jnp.linalg.norm(x.max(0) - x.min(0)))
-    dense_error = float(jnp.linalg.norm(dense(op, x, face, u, v) - exact, axis=1).max()) / diag
+    dense_error = float(jnp.linalg.norm(dense(op, x, chart, u, v) - exact, axis=1).max()) / diag
 
     rows = [[label, t * 1e3, n_points / t / 1e6, t / dense_time] for label, t in times.items()]
     rows.append([f"dense reference: level {dense_level} ({op.shape[0]} vertices) + nearest vertex",

@@ -46,6 +46,9 @@ if TYPE_CHECKING:
     from ._fit.results import FitResult as FitResult
     from ._fit.solve import fit_cage as fit_cage
     from ._limit.evaluator import LimitEvaluator as LimitEvaluator
+    from ._limit.evaluator import LimitFirstDerivatives as LimitFirstDerivatives
+    from ._limit.evaluator import LimitPosition as LimitPosition
+    from ._limit.evaluator import LimitSecondDerivatives as LimitSecondDerivatives
     from ._limit.limit_operator import LimitOperator as LimitOperator
     from ._limit.limit_operator import limit_operator as limit_operator
     from ._operators.stencil import StencilOperator as StencilOperator
@@ -58,6 +61,9 @@ _DEVICE_NAMES = {
     "SubdivisionOperator": ("._operators.subdivision", "SubdivisionOperator"),
     "subdivision_operator": ("._operators.subdivision", "subdivision_operator"),
     "LimitEvaluator": ("._limit.evaluator", "LimitEvaluator"),
+    "LimitPosition": ("._limit.evaluator", "LimitPosition"),
+    "LimitFirstDerivatives": ("._limit.evaluator", "LimitFirstDerivatives"),
+    "LimitSecondDerivatives": ("._limit.evaluator", "LimitSecondDerivatives"),
     "LimitOperator": ("._limit.limit_operator", "LimitOperator"),
     "limit_operator": ("._limit.limit_operator", "limit_operator"),
     "fit_cage": ("._fit.solve", "fit_cage"),

@@ -155,7 +155,9 @@ class PtexCharts:
             self._frames[level] = _child_frames(parent, face, local, quad_parent, ptex_first)
         return self._frames[level]
 
-    def quad_at(self, chart: Int[np.ndarray, " n"], uv: Float[np.ndarray, "n 2"], level: int) -> Int[np.ndarray, " n"]:
+    def quad_at(
+        self, chart: Int[np.ndarray, " n"], uv: Float[np.ndarray, "n 2"], level: int
+    ) -> Int[np.ndarray, " n"]:
         """The face of the level-`level` mesh (`level >= 1`) that contains each chart point.
 
         `uv` is clamped to `[0, 1]^2`; a point on a side between two quads belongs to the one with larger `(u, v)`.
@@ -166,14 +168,18 @@ class PtexCharts:
         ij = np.clip(np.floor(np.asarray(uv) * cells[:, None]).astype(np.int64), 0, cells[:, None] - 1)
         return table[offsets[chart] + ij[:, 0] * cells + ij[:, 1]]
 
-    def nearest_vertex(self, chart: Int[np.ndarray, " n"], uv: Float[np.ndarray, "n 2"], level: int) -> Int[np.ndarray, " n"]:
+    def nearest_vertex(
+        self, chart: Int[np.ndarray, " n"], uv: Float[np.ndarray, "n 2"], level: int
+    ) -> Int[np.ndarray, " n"]:
         """The vertex of the level-`level` mesh (`level >= 1`) nearest to each chart point in its quad."""
         quad = self.quad_at(chart, uv, level)
         st = self.frames(level).to_local(quad, np.asarray(uv))
         corner = np.where(st[:, 1] < 0.5, np.where(st[:, 0] < 0.5, 0, 1), np.where(st[:, 0] < 0.5, 3, 2))
         return self._mesh(level).face_verts.reshape(-1, 4)[quad, corner]
 
-    def vertex_charts(self, level: int) -> tuple[Int[np.ndarray, " k"], Int[np.ndarray, " k"], Float[np.ndarray, " k"], Float[np.ndarray, " k"]]:
+    def vertex_charts(
+        self, level: int
+    ) -> tuple[Int[np.ndarray, " k"], Int[np.ndarray, " k"], Float[np.ndarray, " k"], Float[np.ndarray, " k"]]:
         """Where the vertices of the level-`level` mesh lie in the charts.
 
         Every incidence is listed (a vertex lies in every chart around it), so a vertex appears several times

@@ -19,8 +19,8 @@ from mpl_toolkits.mplot3d.art3d import Poly3DCollection  # noqa: E402
 import ccjax  # noqa: E402
 
 
-def mean_curvature(r) -> np.ndarray:
-    """Mean curvature from `LimitSecondDerivatives` (positive where the surface bulges outward)."""
+def mean_curvature(r: ccjax.LimitSecondDerivatives) -> np.ndarray:
+    """Mean curvature from `evaluate(..., derivatives=2)` (positive where the surface bulges outward)."""
     du, dv, duu, duv, dvv = (np.asarray(a, np.float64) for a in (r.du, r.dv, r.duu, r.duv, r.dvv))
     normal = np.cross(du, dv)
     normal /= np.linalg.norm(normal, axis=1, keepdims=True)

@@ -7,7 +7,7 @@ Layers, lowest first (`docs/architecture.md`); a module may import modules of it
 2. `_refinement`: rules, one level, hierarchies (numpy/scipy)
 3. `_operators`: bucketed tables (numpy) and the JAX operators
 4. `_ptex`: Ptex charts (numpy)
-5. `_limit`: limit masks, patches (numpy) and exact evaluation (JAX)
+5. `_limit`: limit masks, patches, patch tables (numpy) and exact evaluation (JAX)
 6. `_fit`: fitting
 7. `io`: files, bundled data, pictures
 8. `cli`, `__main__`, `__init__`
@@ -137,6 +137,7 @@ def test_the_host_layers_import_without_jax():
         "ccjax._operators.tables",
         "ccjax._ptex",
         "ccjax._limit.masks",
+        "ccjax._limit.patch_tables",
         "ccjax._limit.patches",
         "ccjax._limit.stam",
         "ccjax.io",

@@ -1,232 +1,81 @@
-"""`LimitEvaluator`: exact evaluation of the Catmull-Clark limit surface at any `(chart, u, v)`.
+"""`LimitEvaluator`: exact evaluation of the Catmull-Clark limit surface at any `(chart, u, v)`, on the device.
 
-Design (all topology on the host, once; evaluation is batched gathers on device):
+The topology work is done once on the host (`patch_tables`: the patches tiling every chart, the table `T0` of
+the control points they use, the extraordinary sub-patch tables). Per call:
 
-1. Charts are refined adaptively, each chart uniformly: a quad chart stays at level 0 if its face is
-   already an exact patch, else it is split into its `2^l x 2^l` level-`l` quads; a non-quad face's
-   charts start at level 1. A quad is an exact patch when its one-ring is all quads and either every
-   corner is regular (bicubic B-spline patch, with phantom points `2 P0 - P1` beyond smooth boundaries) or
-   exactly one corner is extraordinary (Stam's case, see `_stam`). Level 1 suffices for all-quad meshes,
-   level 2 for meshes with other faces; the 40k-quad torus stays at level 0.
-2. One `StencilOperator` maps the base control points to the table `T0`: the level-`l` vertices that
-   patches use, followed by the 16 control points of every boundary B-spline patch.
-3. Every patch becomes one or more 17-row grids (16 B-spline control points and a base point, see
-   `_patch_kernel.patch_sum`), stored in the orientation of the patch's cell: one per regular patch (a
-   gather from `T0`), `3 n_max + 1` per extraordinary patch (one dense product per configuration). This
-   `control_table` is the per-call precomputation, independent of the number of points.
-4. A point `(chart, u, v)` finds its cell in the chart (one lookup), rotates `(u, v)` into the patch frame
-   (extraordinary corner at the origin) to pick the sub-patch from `n = floor(-log2 max(s, t)) + 1`, and
-   evaluates the bicubic B-spline of that grid and its derivatives in `(u, v)` directly (`patch_sum`: 17
-   fused gathers per output channel, a single wide scatter-add in reverse mode).
+1. `control_table(points)`: every (sub-)patch as a 17-row grid (16 B-spline control points and a base point,
+   see `patch_kernel.patch_sum`), linear in `points`; its cost does not depend on the number of points.
+2. Per point `(chart, u, v)`: its cell in the chart (one lookup), `(u, v)` rotated into the patch frame
+   (extraordinary corner at the origin) to pick the sub-patch from `n = floor(-log2 max(s, t)) + 1`, and the
+   bicubic B-spline of that grid and its derivatives in `(u, v)` directly (`patch_sum`: 17 fused gathers per
+   output channel, a single wide scatter-add in reverse mode).
 """
 
-import dataclasses
 from typing import NamedTuple
 
 import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
-import scipy.sparse as sp
+from jaxtyping import Array, ArrayLike, Bool, Float, Int
 
 from .._errors import InputError, list_some
-from .._operators.stencil import StencilOperator
+from .._operators.stencil import StencilOperator, default_dtype
 from .._operators.vectors import safe_normalize
-from .._refinement.hierarchy import compose
-from .._refinement.refine import effective_holes, refine
 from .._topology.mesh import Mesh
-from .masks import reject_sharp_tags
-from .._ptex import Frames, PtexCharts
-from .patches import (
-    EXTRAORDINARY,
-    INVALID,
-    ROTATIONS,
-    Walker,
-    INVERSE_ROTATIONS,
-    corner_rank,
-    ev_slots,
-    grid_permutations,
-    phantom_matrix,
-    regular_grid,
-    vertex_kinds,
-)
-from .patch_kernel import bspline_weights, patch_sum
-from .stam import ev_table
+from .patch_kernel import patch_sum
+from .patch_tables import patch_tables
+from .patches import INVERSE_ROTATIONS, ROTATIONS
 
-__all__ = ["LimitEvaluator", "LimitFirstDerivatives", "LimitSecondDerivatives", "bspline_weights", "patch_sum"]
+__all__ = ["LimitEvaluator", "LimitFirstDerivatives", "LimitPosition", "LimitSecondDerivatives"]
 
-MAX_LEVEL = 4
+
+class LimitPosition(NamedTuple):
+    """`LimitEvaluator.evaluate(..., derivatives=0)`: limit positions.
+
+    **Attributes:** `position`: `Float[Array, "n d"]`.
+    """
+
+    position: Float[Array, "n d"]
 
 
 class LimitFirstDerivatives(NamedTuple):
-    """Positions and first partial derivatives, each `(n, d)`."""
+    """`LimitEvaluator.evaluate(..., derivatives=1)`: positions and first partial derivatives in `(u, v)`.
 
-    position: jax.Array
-    du: jax.Array
-    dv: jax.Array
+    **Attributes:** `position`, `du`, `dv`: each `Float[Array, "n d"]`.
+    """
+
+    position: Float[Array, "n d"]
+    du: Float[Array, "n d"]
+    dv: Float[Array, "n d"]
 
 
 class LimitSecondDerivatives(NamedTuple):
-    """Positions, first and second partial derivatives, each `(n, d)`."""
+    """`LimitEvaluator.evaluate(..., derivatives=2)`: positions, first and second partial derivatives.
 
-    position: jax.Array
-    du: jax.Array
-    dv: jax.Array
-    duu: jax.Array
-    duv: jax.Array
-    dvv: jax.Array
+    **Attributes:** `position`, `du`, `dv`, `duu`, `duv`, `dvv`: each `Float[Array, "n d"]`.
+    """
 
-
-# --------------------------------------------------------------------------------------- host: patches
-
-
-@dataclasses.dataclass
-class _Patches:
-    """Accepted patches of one level (host arrays)."""
-
-    level: int
-    face: np.ndarray  # (p,) faces of the level-l mesh
-    chart: np.ndarray  # (p,)
-    cell: np.ndarray  # (p,) cell index within the chart
-    rot: np.ndarray  # (p,) rotation of the patch frame in its cell
-    kind: np.ndarray  # (p,) 0 interior regular, 1 boundary regular, 2 extraordinary
-    grid: np.ndarray  # (p, 16) level-l vertex ids of regular patches (-1 for phantom slots)
-    sides: np.ndarray  # (p, 4) bool
-    ev_key: list  # (p,) signature tuples for extraordinary patches, None otherwise
-    ev_config: dict  # signature -> (indices into this level's patches, (p_g, W) vertex ids)
+    position: Float[Array, "n d"]
+    du: Float[Array, "n d"]
+    dv: Float[Array, "n d"]
+    duu: Float[Array, "n d"]
+    duv: Float[Array, "n d"]
+    dvv: Float[Array, "n d"]
 
 
-def _classify(mesh: Mesh, frames: Frames, faces: np.ndarray) -> tuple[np.ndarray, dict]:
-    """Which of `faces` (of `mesh`) are exact patches, and their data. Returns `(valid, info)`."""
-    walker = Walker(mesh)
-    kind, ring_quads = vertex_kinds(mesh)
-    p = len(faces)
-    quad = mesh.face_sizes[faces] == 4
-    corner0 = mesh.face_offsets[faces]
-    corners = corner0[:, None] + np.arange(4)[None]
-    corners = np.where(quad[:, None], corners, corner0[:, None])
-    fv = mesh.face_verts[corners]
-    k = kind[fv]
-    n_ev = (k == EXTRAORDINARY).sum(axis=1)
-    good = quad & ring_quads[fv].all(axis=1) & ~(k == INVALID).any(axis=1)
-    regular = good & (n_ev == 0)
-    single = good & (n_ev == 1)
+_RESULTS = (LimitPosition, LimitFirstDerivatives, LimitSecondDerivatives)
 
-    grid = np.full((p, 16), -1, dtype=np.int64)
-    sides = np.ones((p, 4), dtype=bool)
-    valid = np.zeros(p, dtype=bool)
-    r_idx = np.flatnonzero(regular)
-    g, s, ok = regular_grid(walker, corner0[r_idx])
-    grid[r_idx], sides[r_idx] = g, s
-    valid[r_idx] = ok
-
-    q = np.argmax(k == EXTRAORDINARY, axis=1)
-    rot = (frames.rot[faces] + np.where(single, q, 0)) % 4
-    ev_key = [None] * p
-    ev_config = {}
-    e_idx = np.flatnonzero(single)
-    frame = corner0[e_idx] + q[e_idx]
-    v = mesh.face_verts[frame]
-    boundary = mesh.is_boundary_vertex[v]
-    n_faces = mesh.vertex_n_faces[v]
-    rank = corner_rank(mesh, frame)
-    position = np.where(boundary, rank, 0)
-    keys = np.stack([boundary.astype(np.int64), n_faces, position], axis=1)
-    for key in np.unique(keys, axis=0) if len(keys) else []:
-        members = np.flatnonzero((keys == key).all(axis=1))
-        b, nf, pos = bool(key[0]), int(key[1]), int(key[2])
-        table = ev_table(b, nf, pos, mesh.boundary)
-        start = np.zeros(len(members), np.int64) if b else rank[members]
-        slots = ev_slots(walker, frame[members], start, nf)
-        ok = table.check(slots)
-        idx = e_idx[members]
-        valid[idx] = ok
-        signature = (b, nf, pos, mesh.boundary)
-        for i in idx[ok]:
-            ev_key[i] = signature
-        ev_config[signature] = (idx[ok], slots[ok][:, table.selection])
-    info = dict(grid=grid, sides=sides, rot=rot, ev_key=ev_key, ev_config=ev_config)
-    return valid, info
-
-
-
-def _build_patches(mesh: Mesh, max_level: int = MAX_LEVEL):
-    """Refines charts until each is tiled by exact patches. Returns `(levels, patches, matrices)`."""
-    n_charts = mesh.n_ptex_faces
-    chart_level = np.full(n_charts, -1, dtype=np.int64)
-    meshes, matrices, accepted = [mesh], [], []
-    charts = PtexCharts(mesh)
-    frames = charts.frames(0)
-    level = 0
-    while True:
-        current = meshes[-1]
-        in_chart = frames.chart >= 0
-        pending_face = in_chart & (chart_level[np.maximum(frames.chart, 0)] < 0)
-        faces = np.flatnonzero(pending_face)
-        valid, info = _classify(current, frames, faces)
-        bad_charts = np.unique(frames.chart[faces[~valid]])
-        pending_charts = np.unique(frames.chart[faces])
-        good_charts = np.setdiff1d(pending_charts, bad_charts)
-        chart_level[good_charts] = level
-        take = np.isin(frames.chart[faces], good_charts)
-        if take.any():
-            sel = np.flatnonzero(take)
-            ev_config = {}
-            remap = np.full(len(faces), -1, dtype=np.int64)
-            remap[sel] = np.arange(len(sel))
-            for key, (idx, config) in info["ev_config"].items():
-                keep = take[idx]
-                if keep.any():
-                    ev_config[key] = (remap[idx[keep]], config[keep])
-            kinds = np.where(
-                np.array([k is not None for k in info["ev_key"]], dtype=bool)[sel],
-                2,
-                np.where(info["sides"][sel].all(axis=1), 0, 1),
-            )
-            cell_ij = frames.cells()[faces[sel]]
-            depth = frames.depth[faces[sel]]
-            accepted.append(
-                _Patches(
-                    level,
-                    faces[sel],
-                    frames.chart[faces[sel]],
-                    cell_ij[:, 0] * (2**depth) + cell_ij[:, 1],
-                    info["rot"][sel],
-                    kinds,
-                    info["grid"][sel],
-                    info["sides"][sel],
-                    [info["ev_key"][i] for i in sel],
-                    ev_config,
-                )
-            )
-        if (chart_level >= 0).all():
-            return meshes, accepted, matrices, chart_level
-        if level == max_level:
-            left = np.flatnonzero(chart_level < 0)
-            face, _ = mesh.ptex_faces()
-            raise NotImplementedError(
-                f"LimitEvaluator: {left.size} chart(s) are not tiled by exact patches after {max_level} "
-                f"levels of refinement (charts {list_some(left)}, base faces {list_some(np.unique(face[left]))}); "
-                "their neighbourhood has a feature without an exact evaluation rule (e.g. an interior "
-                "vertex with two faces)"
-            )
-        child, matrix = refine(current)
-        meshes.append(child)
-        matrices.append(matrix)
-        level += 1
-        frames = charts.frames(level)
-
-
-# ------------------------------------------------------------------------------------- device: B-spline
+# Argument types of the evaluation methods: control points of the base mesh, and one query per point.
+_Points = Float[ArrayLike, "n_vertices d"]
+_Charts = Int[ArrayLike, " n"]
+_Params = Float[ArrayLike, " n"]
 
 
 @eqx.filter_jit
-def _evaluate_jit(evaluator: "LimitEvaluator", points, face, u, v, order: int):
+def _evaluate_jit(evaluator: "LimitEvaluator", points, chart, u, v, order: int):
     """Compiled once per input shape, so eager calls do not dispatch hundreds of small ops."""
-    return evaluator._evaluate(evaluator.control_table(points), face, u, v, order)
-
-
-_PERMS = grid_permutations()
+    return evaluator._evaluate(evaluator.control_table(points), chart, u, v, order)
 
 
 def _clamp01(x: jax.Array) -> jax.Array:
@@ -234,21 +83,22 @@ def _clamp01(x: jax.Array) -> jax.Array:
     return jnp.where(x < 0.0, 0.0, jnp.where(x > 1.0, 1.0, x))
 
 
-# ----------------------------------------------------------------------------------------- evaluator
+def _is_traced(*arrays) -> bool:
+    return any(isinstance(x, jax.core.Tracer) for x in arrays)
 
 
 class LimitEvaluator(eqx.Module):
     """Exact evaluation of the limit surface of a Catmull-Clark cage at any `(chart, u, v)`.
 
     Build once on the host: `ev = ccjax.LimitEvaluator(mesh)`. Then, with control points
-    `points (n_vertices, d)` of the base mesh and equal-length arrays `face` (int Ptex chart indices),
+    `points (n_vertices, d)` of the base mesh and equal-length arrays `chart` (int Ptex chart indices),
     `u`, `v` (in `[0, 1]`):
 
-    - `ev(points, face, u, v)` -> positions `(n, d)`;
-    - `ev.evaluate(points, face, u, v, derivatives=1)` -> `LimitFirstDerivatives(position, du, dv)`;
+    - `ev(points, chart, u, v)` -> positions `(n, d)`;
+    - `ev.evaluate(points, chart, u, v, derivatives=1)` -> `LimitFirstDerivatives(position, du, dv)`;
       `derivatives=2` -> `LimitSecondDerivatives(position, du, dv, duu, duv, dvv)`; `derivatives=0` ->
-      positions;
-    - `ev.normals(points, face, u, v)` -> unit normals `(n, 3)` (`du x dv`, normalised).
+      `LimitPosition(position)`;
+    - `ev.normals(points, chart, u, v)` -> unit normals `(n, 3)` (`du x dv`, normalised).
 
     Charts follow OpenSubdiv's Ptex convention (`Far::PtexIndices`, `mesh.ptex_faces()`): one chart per
     quad, `u` along corner 0 -> 1 and `v` along corner 0 -> 3; one chart per corner `j` of any other face,
@@ -256,12 +106,13 @@ class LimitEvaluator(eqx.Module):
     refinement, `u` from corner `j` toward the midpoint of edge `j`, `v` toward the midpoint of edge `j - 1`
     (as `Bfr::Parameterization`'s normalised sub-face coordinates). On an all-quad mesh chart = face.
 
-    Everything is an equinox Module whose tables are pytree leaves: it works under `jit`, `vmap`, `grad`,
-    `jvp`, `jacfwd`; outputs are linear in `points` and piecewise polynomial in `(u, v)`, differentiable in
-    both (no NaN at `u = v = 0` or on seams; cell and level selection carry no gradient).
+    Everything is an equinox Module whose tables are pytree leaves (its only static field is a bool): it works
+    under `jit`, `vmap`, `grad`, `jvp`, `jacfwd`, and evaluators of equal topology share compiled code.
+    Outputs are linear in `points` and piecewise polynomial in `(u, v)`, differentiable in both (no NaN at
+    `u = v = 0` or on seams; cell and level selection carry no gradient).
 
     Accuracy: regular patches are the bicubic B-spline (exact); extraordinary patches use tabulated
-    powers of the local subdivision matrix (`_stam`), exact except inside a square of relative size
+    powers of the local subdivision matrix (`stam`), exact except inside a square of relative size
     `<= 1e-10` at the extraordinary vertex, where values interpolate the exact limit point (the value at
     the vertex is the limit point, the normal there the exact limit normal). Measured in float64: dyadic
     points agree with the limit stencils of the refined vertices to ~1e-15 of the bounding box on all of
@@ -283,162 +134,104 @@ class LimitEvaluator(eqx.Module):
     """
 
     t0_op: StencilOperator
-    ev_configs: tuple[jax.Array, ...]
-    ev_tables: tuple[jax.Array, ...]
-    ev_perms: tuple[jax.Array, ...]
-    regular_rows: jax.Array  # (n_regular, 16) int32 rows of T0 holding regular patches' control points
-    patch_base: jax.Array  # (n_patches,) int32 first control grid of each patch
-    patch_levels: jax.Array  # (n_patches,) int32: n_max of extraordinary patches, 0 for regular ones
-    cell_info: jax.Array  # (n_cells,) int32: 4 * patch + rotation of the patch frame in the cell
-    chart_info: jax.Array  # (n_charts,) int32: 8 * first cell + log2 of the chart's grid size
-    chart_hole: jax.Array  # (n_charts,) bool: charts of hole faces (no surface)
-    mesh: Mesh = eqx.field(static=True)
-    n_charts: int = eqx.field(static=True)
-    chart_level: tuple = eqx.field(static=True)
+    ev_configs: tuple[Int[Array, "p w"], ...]
+    ev_tables: tuple[Float[Array, "r w"], ...]
+    ev_perms: tuple[Int[Array, "p 17"], ...]
+    regular_rows: Int[Array, "n_regular 16"]  # rows of T0 holding regular patches' control points
+    patch_base: Int[Array, " n_patches"]  # first control grid of each patch
+    patch_levels: Int[Array, " n_patches"]  # n_max of extraordinary patches, 0 for regular ones
+    cell_info: Int[Array, " n_cells"]  # 4 * patch + rotation of the patch frame in the cell
+    chart_info: Int[Array, " n_charts"]  # 8 * first cell + log2 of the chart's grid size
+    chart_hole: Bool[Array, " n_charts"]  # charts of hole faces (no surface)
+    chart_face: Int[Array, " n_charts"]  # base face of each chart (for error messages)
     has_holes: bool = eqx.field(static=True)
 
     def __init__(self, mesh: Mesh, *, dtype=None):
-        reject_sharp_tags(mesh, "LimitEvaluator: exact evaluation")
-        dtype = np.dtype(dtype or jnp.zeros((), dtype=float).dtype)
-        meshes, accepted, matrices, chart_level = _build_patches(mesh)
-        self.mesh = mesh
-        self.n_charts = mesh.n_ptex_faces
-        self.chart_level = tuple(int(x) for x in chart_level)
+        """**Arguments:**
 
-        # Rows of T0: the level-l vertices used by patches, then boundary patches' control points.
-        composites = [compose(matrices[:level], mesh.n_vertices) for level in range(len(meshes))]
-        used = {}
-        for pa in accepted:
-            ids = [pa.grid[pa.grid >= 0]]
-            ids += [cfg.reshape(-1) for _, cfg in pa.ev_config.values()]
-            used[pa.level] = np.union1d(used.get(pa.level, np.zeros(0, np.int64)), np.concatenate(ids))
-        level_rows, blocks, offset = {}, [], 0
-        for level in sorted(used):
-            rows = used[level]
-            lookup = np.full(meshes[level].n_vertices, -1, dtype=np.int64)
-            lookup[rows] = offset + np.arange(len(rows))
-            level_rows[level] = lookup
-            blocks.append(composites[level][rows])
-            offset += len(rows)
-        n_vertex_rows = offset
-
-        # Boundary B-spline patches: 16 control points each (phantom points), as sparse rows over T0.
-        b_rows, b_cols, b_vals = [], [], []
-        regular_rows, patch_base, patch_levels = [], [], []
-        ev_configs, ev_tables, ev_perms, ev_members = [], [], [], []
-        n_boundary, n_regular, first_patch = 0, 0, 0
-        for pa in accepted:
-            lookup = level_rows[pa.level]
-            base = np.zeros(len(pa.face), dtype=np.int64)
-            levels = np.zeros(len(pa.face), dtype=np.int64)
-            rows16 = np.zeros((len(pa.face), 16), dtype=np.int64)
-            interior = pa.kind == 0
-            rows16[interior] = lookup[pa.grid[interior]]
-            perm = _PERMS[pa.rot]  # control grids are stored in their cell's orientation
-            bnd = np.flatnonzero(pa.kind == 1)
-            if bnd.size:
-                side_keys = pa.sides[bnd]
-                for key in np.unique(side_keys, axis=0):
-                    members = bnd[(side_keys == key).all(axis=1)]
-                    e = phantom_matrix(tuple(bool(x) for x in key))
-                    grid = pa.grid[members]
-                    cols = np.where(grid >= 0, lookup[np.maximum(grid, 0)], 0)
-                    rr, ss = np.nonzero(e)
-                    out_row = n_boundary + 16 * np.arange(len(members))[:, None] + rr[None]
-                    b_rows.append(out_row.reshape(-1))
-                    b_cols.append(cols[:, ss].reshape(-1))
-                    b_vals.append(np.broadcast_to(e[rr, ss], out_row.shape).reshape(-1))
-                    rows16[members] = n_vertex_rows + n_boundary + 16 * np.arange(len(members))[:, None] + np.arange(16)
-                    n_boundary += 16 * len(members)
-            regular = pa.kind != 2
-            rows16 = np.take_along_axis(rows16, perm, axis=1)
-            regular_rows.append(rows16[regular])
-            base[regular] = n_regular + np.arange(np.count_nonzero(regular))
-            n_regular += np.count_nonzero(regular)
-            for key, (idx, config) in pa.ev_config.items():
-                table = ev_table(*key)
-                levels[idx] = table.n_max
-                ev_configs.append(lookup[config])
-                ev_tables.append(table.table.reshape(-1, table.width))
-                # Grids are stored in their cell's orientation: a row permutation per patch.
-                ev_perms.append(np.concatenate([_PERMS[pa.rot[idx]], np.full((len(idx), 1), 16)], axis=1))
-                ev_members.append((first_patch + idx, table.table.shape[0]))
-            patch_base.append(base)
-            patch_levels.append(levels)
-            first_patch += len(pa.face)
-        patch_base = np.concatenate(patch_base)
-        vertex_part = sp.vstack(blocks, format="csr") if blocks else sp.csr_array((0, mesh.n_vertices))
-        if n_boundary:
-            boundary_part = sp.csr_array(
-                (np.concatenate(b_vals), (np.concatenate(b_rows), np.concatenate(b_cols))),
-                shape=(n_boundary, n_vertex_rows),
-            )
-            t0 = sp.vstack([vertex_part, boundary_part @ vertex_part], format="csr")
-        else:
-            t0 = vertex_part
-        # Extraordinary sub-patches follow the regular patches in the table of control grids.
-        start = n_regular
-        for members, n_sub in ev_members:
-            patch_base[members] = start + n_sub * np.arange(len(members))
-            start += n_sub * len(members)
-
-        # Cells: per chart a 2^depth x 2^depth grid.
-        base_face, _ = mesh.ptex_faces()
-        start_level = np.where(mesh.face_sizes[base_face] == 4, 0, 1)
-        depth = chart_level - start_level
-        chart_cells = np.zeros(self.n_charts + 1, dtype=np.int64)
-        np.cumsum(4**depth, out=chart_cells[1:])
-        cell_patch = np.zeros(chart_cells[-1], dtype=np.int64)
-        cell_rot = np.zeros(chart_cells[-1], dtype=np.int64)
-        first_patch = 0
-        for pa in accepted:
-            cells = chart_cells[pa.chart] + pa.cell
-            cell_patch[cells] = first_patch + np.arange(len(pa.face))
-            cell_rot[cells] = pa.rot
-            first_patch += len(pa.face)
-
-        holes = effective_holes(mesh)[base_face]
-        self.chart_hole = jnp.asarray(holes)
-        self.has_holes = bool(holes.any())
-        self.t0_op = StencilOperator.from_scipy(t0, dtype=dtype)
-        self.ev_configs = tuple(jnp.asarray(c, dtype=jnp.int32) for c in ev_configs)
-        self.ev_tables = tuple(jnp.asarray(t.astype(dtype)) for t in ev_tables)
-        self.ev_perms = tuple(jnp.asarray(q, dtype=jnp.int32) for q in ev_perms)
-        self.regular_rows = jnp.asarray(np.concatenate(regular_rows).reshape(-1, 16), dtype=jnp.int32)
-        self.patch_base = jnp.asarray(patch_base, dtype=jnp.int32)
-        self.patch_levels = jnp.asarray(np.concatenate(patch_levels), dtype=jnp.int32)
-        self.cell_info = jnp.asarray(4 * cell_patch + cell_rot, dtype=jnp.int32)
-        self.chart_info = jnp.asarray(8 * chart_cells[:-1] + depth, dtype=jnp.int32)
+        - `mesh`: the control cage (any polygons, boundaries and holes; no creases yet).
+        - `dtype`: floating dtype of the device tables (default: JAX's default float).
+        """
+        dtype = np.dtype(dtype or default_dtype())
+        tables = patch_tables(mesh)
+        self.t0_op = StencilOperator.from_scipy(tables.t0, dtype=dtype)
+        self.ev_configs = tuple(jnp.asarray(c, dtype=jnp.int32) for c in tables.ev_configs)
+        self.ev_tables = tuple(jnp.asarray(t.astype(dtype)) for t in tables.ev_tables)
+        self.ev_perms = tuple(jnp.asarray(q, dtype=jnp.int32) for q in tables.ev_perms)
+        self.regular_rows = jnp.asarray(tables.regular_rows, dtype=jnp.int32)
+        self.patch_base = jnp.asarray(tables.patch_base, dtype=jnp.int32)
+        self.patch_levels = jnp.asarray(tables.patch_levels, dtype=jnp.int32)
+        self.cell_info = jnp.asarray(tables.cell_info, dtype=jnp.int32)
+        self.chart_info = jnp.asarray(tables.chart_info, dtype=jnp.int32)
+        self.chart_hole = jnp.asarray(tables.chart_hole)
+        self.chart_face = jnp.asarray(tables.chart_face, dtype=jnp.int32)
+        self.has_holes = bool(tables.chart_hole.any())
 
     # ------------------------------------------------------------------------------------------ public
 
-    def __call__(self, points, face, u, v) -> jax.Array:
-        """Limit positions `(n, d)` at `(face[i], u[i], v[i])`."""
-        return self.evaluate(points, face, u, v, derivatives=0)
+    @property
+    def n_vertices(self) -> int:
+        """Number of control points (vertices of the base mesh)."""
+        return self.t0_op.shape[1]
 
-    def evaluate(self, points, face, u, v, derivatives: int = 1):
-        """Positions and partial derivatives w.r.t. `(u, v)`; see the class docstring."""
+    @property
+    def n_charts(self) -> int:
+        """Number of Ptex charts (`mesh.n_ptex_faces`)."""
+        return self.chart_info.shape[0]
+
+    @property
+    def n_patches(self) -> int:
+        """Number of patches tiling the charts (regular and extraordinary)."""
+        return self.patch_base.shape[0]
+
+    def __call__(self, points: _Points, chart: _Charts, u: _Params, v: _Params) -> Float[Array, "n d"]:
+        """Limit positions at `(chart[i], u[i], v[i])`.
+
+        **Arguments:**
+
+        - `points`: `(n_vertices, d)` control points of the base mesh.
+        - `chart`: `(n,)` integer Ptex chart indices.
+        - `u`, `v`: `(n,)` parameters in `[0, 1]`.
+
+        **Returns:** `(n, d)` positions, of `points`' dtype.
+        """
+        return self.evaluate(points, chart, u, v, derivatives=0).position
+
+    def evaluate(
+        self, points: _Points, chart: _Charts, u: _Params, v: _Params, derivatives: int = 1
+    ) -> LimitPosition | LimitFirstDerivatives | LimitSecondDerivatives:
+        """Limit positions and partial derivatives with respect to `(u, v)`.
+
+        **Arguments:** `points`, `chart`, `u`, `v` as for `__call__`; `derivatives`: 0, 1 or 2, the highest order.
+
+        **Returns:** `LimitPosition(position)`, `LimitFirstDerivatives(position, du, dv)` or
+        `LimitSecondDerivatives(position, du, dv, duu, duv, dvv)`, each field `(n, d)`.
+        """
         if derivatives not in (0, 1, 2):
             raise ValueError(f"derivatives must be 0, 1 or 2, got {derivatives!r}")
-        points, face, u, v = self._check(points, face, u, v)
-        out = _evaluate_jit(self, points, face, u, v, derivatives)
-        if derivatives == 0:
-            return out[0]
-        if derivatives == 1:
-            return LimitFirstDerivatives(*out)
-        return LimitSecondDerivatives(*out)
+        points, chart, u, v = self._check(points, chart, u, v)
+        return _RESULTS[derivatives](*_evaluate_jit(self, points, chart, u, v, derivatives))
 
-    def normals(self, points, face, u, v) -> jax.Array:
-        """Unit normals `(n, 3)`: `du x dv / |du x dv|`."""
-        _, du, dv = self.evaluate(points, face, u, v, derivatives=1)
+    def normals(self, points: _Points, chart: _Charts, u: _Params, v: _Params) -> Float[Array, "n 3"]:
+        """Unit normals `du x dv / |du x dv|` at `(chart[i], u[i], v[i])`.
+
+        **Arguments:** as for `__call__`, with `d = 3`.
+
+        **Returns:** `(n, 3)` unit normals (zero where `du x dv` vanishes).
+        """
+        _, du, dv = self.evaluate(points, chart, u, v, derivatives=1)
         return safe_normalize(jnp.cross(du, dv))
 
-    def control_table(self, points: jax.Array) -> jax.Array:
-        """`(n_grids, 17, d)`: every (sub-)patch (see `patch_sum`), linear in `points`.
+    def control_table(self, points: _Points) -> Float[Array, "n_grids 17 d"]:
+        """Every (sub-)patch as a 17-row grid (see `patch_kernel.patch_sum`), linear in `points`.
 
         Regular patches first (one each: 16 control points and a zero base point), then `3 n_max + 1`
         per extraordinary patch. This is the per-call precomputation; its cost does not depend on the
         number of points evaluated.
+
+        **Arguments:** `points`, `(n_vertices, d)` control points.
+
+        **Returns:** `(n_grids, 17, d)`.
         """
         t0 = self.t0_op(points)
         d = t0.shape[-1]
@@ -451,41 +244,39 @@ class LimitEvaluator(eqx.Module):
             parts.append(grids.reshape(-1, 17, d))
         return jnp.concatenate(parts, axis=0)
 
-    @property
-    def n_patches(self) -> int:
-        return int(self.patch_base.shape[0])
-
     # ----------------------------------------------------------------------------------------- private
 
-    def _check(self, points, face, u, v):
+    def _check(self, points, chart, u, v):
         points = jnp.asarray(points)
-        if points.ndim != 2 or points.shape[0] != self.mesh.n_vertices:
-            raise InputError(
-                f"points must have shape (n_vertices, d) = ({self.mesh.n_vertices}, d), got {points.shape}"
-            )
+        n_vertices, n_charts = self.n_vertices, self.n_charts
+        if points.ndim != 2 or points.shape[0] != n_vertices:
+            raise InputError(f"points must have shape (n_vertices, d) = ({n_vertices}, d), got {points.shape}")
         if not jnp.issubdtype(points.dtype, jnp.floating):
             raise InputError(f"points must be floating point, got {points.dtype}")
-        traced = any(isinstance(x, jax.core.Tracer) for x in (face, u, v))
+        traced = _is_traced(chart, u, v)
         if not traced:
-            f = np.asarray(face)
+            c = np.asarray(chart)
             uu, vv = np.asarray(u), np.asarray(v)
-            if f.ndim != 1 or uu.shape != f.shape or vv.shape != f.shape:
-                raise InputError(f"face, u, v must be 1-D arrays of equal length, got {f.shape}, {uu.shape}, {vv.shape}")
-            if f.size and not np.issubdtype(f.dtype, np.integer):
-                raise InputError(f"face must hold integer chart indices, got dtype {f.dtype}")
-            bad = np.flatnonzero((f < 0) | (f >= self.n_charts))
+            if c.ndim != 1 or uu.shape != c.shape or vv.shape != c.shape:
+                raise InputError(
+                    f"chart, u, v must be 1-D arrays of equal length, got {c.shape}, {uu.shape}, {vv.shape}"
+                )
+            if c.size and not np.issubdtype(c.dtype, np.integer):
+                raise InputError(f"chart must hold integer chart indices, got dtype {c.dtype}")
+            bad = np.flatnonzero((c < 0) | (c >= n_charts))
             if bad.size:
                 raise InputError(
-                    f"chart index out of range [0, {self.n_charts}) at {bad.size} point(s): "
-                    + list_some([f"point {i}: chart {f[i]}" for i in bad])
+                    f"chart index out of range [0, {n_charts}) at {bad.size} point(s): "
+                    + list_some([f"point {i}: chart {c[i]}" for i in bad])
                 )
-            holes = np.flatnonzero(np.asarray(self.chart_hole)[f]) if self.has_holes else []
-            if len(holes):
-                face_of = self.mesh.ptex_faces()[0]
-                raise InputError(
-                    f"{len(holes)} point(s) on charts of hole faces (no surface there): "
-                    + list_some([f"point {i}: chart {f[i]} (face {face_of[f[i]]})" for i in holes])
-                )
+            if self.has_holes and not _is_traced(self.chart_hole, self.chart_face):
+                holes = np.flatnonzero(np.asarray(self.chart_hole)[c])
+                if len(holes):
+                    face_of = np.asarray(self.chart_face)
+                    raise InputError(
+                        f"{len(holes)} point(s) on charts of hole faces (no surface there): "
+                        + list_some([f"point {i}: chart {c[i]} (face {face_of[c[i]]})" for i in holes])
+                    )
             for name, t in (("u", uu), ("v", vv)):
                 bad = np.flatnonzero(~np.isfinite(t) | (t < 0) | (t > 1))
                 if bad.size:
@@ -494,15 +285,15 @@ class LimitEvaluator(eqx.Module):
                         + list_some([f"point {i}: {name}={t[i]}" for i in bad])
                     )
         dtype = points.dtype
-        face = jnp.clip(jnp.asarray(face).astype(jnp.int32), 0, self.n_charts - 1)
-        if traced and self.has_holes:
-            points = eqx.error_if(points, self.chart_hole[face].any(), "LimitEvaluator: a point lies on a hole face")
-        return points, face, _clamp01(jnp.asarray(u, dtype=dtype)), _clamp01(jnp.asarray(v, dtype=dtype))
+        chart = jnp.clip(jnp.asarray(chart).astype(jnp.int32), 0, n_charts - 1)
+        if self.has_holes and (traced or _is_traced(self.chart_hole)):
+            points = eqx.error_if(points, self.chart_hole[chart].any(), "LimitEvaluator: a point lies on a hole face")
+        return points, chart, _clamp01(jnp.asarray(u, dtype=dtype)), _clamp01(jnp.asarray(v, dtype=dtype))
 
-    def _evaluate(self, table, face, u, v, order):
+    def _evaluate(self, table, chart, u, v, order):
         dtype = table.dtype
         # Cell of the chart's grid and the patch frame.
-        info = self.chart_info[face]
+        info = self.chart_info[chart]
         depth = info & 7
         size = jnp.left_shift(1, depth)
         scale = size.astype(dtype)

@@ -42,6 +42,7 @@ keeps index `i`), which is exact.
 
 import numpy as np
 import scipy.sparse as sp
+from jaxtyping import Float, Int
 
 from .._refinement.refine import refine
 from .._topology.mesh import Mesh
@@ -49,8 +50,13 @@ from .._topology.mesh import Mesh
 __all__ = ["limit_masks", "reject_sharp_tags", "subdominant_eigenvalue"]
 
 
-def subdominant_eigenvalue(valence: np.ndarray) -> np.ndarray:
-    """Catmull-Clark's subdominant eigenvalue at an interior vertex of valence `n` (1/2 for `n = 4`)."""
+def subdominant_eigenvalue(valence: Int[np.ndarray, "*batch"]) -> Float[np.ndarray, "*batch"]:
+    """Catmull-Clark's subdominant eigenvalue at an interior vertex of valence `n` (1/2 for `n = 4`).
+
+    **Arguments:** `valence`, the numbers of faces (or edges) of interior vertices.
+
+    **Returns:** the eigenvalues, float64, shaped like `valence`.
+    """
     n = np.asarray(valence, dtype=np.float64)
     theta = 2.0 * np.pi / np.maximum(n, 1.0)
     return (5.0 + np.cos(theta) + np.cos(theta / 2.0) * np.sqrt(2.0 * (9.0 + np.cos(theta)))) / 16.0
@@ -80,6 +86,8 @@ def _ccw_ring(mesh: Mesh) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 def limit_masks(mesh: Mesh) -> tuple[sp.csr_array, sp.csr_array, sp.csr_array]:
     """Limit position and tangent masks at the vertices of `mesh`.
 
+    **Arguments:** `mesh`, without creases or sharp corners (`NotImplementedError` otherwise).
+
     **Returns:** `(position, tangent1, tangent2)`, each an `(n_vertices, n_vertices)` CSR matrix (float64)
     applied to the vertex positions of `mesh` itself. See the module docstring for the rules.
     """
@@ -92,7 +100,10 @@ def limit_masks(mesh: Mesh) -> tuple[sp.csr_array, sp.csr_array, sp.csr_array]:
 
 
 def reject_sharp_tags(mesh: Mesh, what: str = "limit masks") -> None:
-    """Raises `NotImplementedError` naming the sharp edges and vertices, which `what` cannot handle yet."""
+    """Raises `NotImplementedError` naming the sharp edges and vertices, which `what` cannot handle yet.
+
+    **Arguments:** `mesh`; `what`, the feature named in the message.
+    """
     sharp = np.flatnonzero(mesh.edge_sharpness > 0)
     corners = np.flatnonzero(mesh.vertex_sharpness > 0)
     if sharp.size or corners.size:

@@ -13,14 +13,15 @@ import functools
 import jax
 import jax.numpy as jnp
 from jax.extend.core import Primitive
+from jaxtyping import Array, Float, Int
 from jax.interpreters import ad, batching, mlir
 
-__all__ = ["patch_sum", "bspline_weights"]
+__all__ = ["patch_sum"]
 
 patch_sum_p = Primitive("ccjax_patch_sum")
 
 
-def bspline_weights(t: jax.Array, order: int) -> list:
+def _bspline_weights(t: jax.Array, order: int) -> list:
     """The `order`-th derivative of the four uniform cubic B-spline basis functions (`[1, t, t^2, t^3] B`).
 
     **Returns:** four arrays shaped like `t` (zeros for `order > 3`).
@@ -46,7 +47,7 @@ def bspline_weights(t: jax.Array, order: int) -> list:
 
 def _weights(s, t, h, c, order: tuple[int, int]) -> list:
     """The 17 row weights of channel `order` (16 control points, then the base point)."""
-    ws, wt = bspline_weights(s, order[0]), bspline_weights(t, order[1])
+    ws, wt = _bspline_weights(s, order[0]), _bspline_weights(t, order[1])
     o = order[0] + order[1]
     scale = h if o == 0 else (c if o == 1 else c**o / h ** (o - 1))
     w = [ws[k // 4] * wt[k % 4] * scale for k in range(16)]
@@ -54,18 +55,31 @@ def _weights(s, t, h, c, order: tuple[int, int]) -> list:
     return w
 
 
-def patch_sum(channels: tuple, table: jax.Array, grid: jax.Array, s: jax.Array, t: jax.Array, h: jax.Array,
-              c: jax.Array):
-    """`(n, len(channels), d)`: partial derivatives `channels = ((i, j), ...)` of bicubic patches.
+def patch_sum(
+    channels: tuple[tuple[int, int], ...],
+    table: Float[Array, "n_grids 17 d"],
+    grid: Int[Array, " n"],
+    s: Float[Array, " n"],
+    t: Float[Array, " n"],
+    h: Float[Array, " n"],
+    c: Float[Array, " n"],
+) -> Float[Array, "n channels d"]:
+    """Partial derivatives of bicubic patches at one point each.
 
-    `table (n_grids, 17, d)` holds one patch per grid: `x = base + h B(s', t')`, `B` the uniform bicubic
-    B-spline of the control points `table[g, :16]`, `base = table[g, 16]`; `grid (n,)` picks a patch per
-    point, `(s, t)` are its local parameters `(s', t')`, `h (n,)` its size relative to its cell (`h = 1`
-    for regular patches; `2^-n` for level-`n` sub-patches, stored as offsets from the limit point scaled by
-    `2^n`) and `c (n,)` the number of cells per unit of the parameters the derivatives refer to. Channel
-    `(i, j)` is `h^(1 - o) c^o d^o B / ds'^i dt'^j` (`o = i + j`; plus `base` for `(0, 0)`): the
-    derivative in the outer parameters when `s'` is aligned with them. So the derivative of channel
-    `(i, j)` in `s'` is `h / c` times channel `(i + 1, j)`.
+    **Arguments:**
+
+    - `channels`: the derivative orders `(i, j)` to compute (static).
+    - `table`: `(n_grids, 17, d)`, one patch per grid: `x = base + h B(s', t')`, `B` the uniform bicubic
+      B-spline of the control points `table[g, :16]`, `base = table[g, 16]`.
+    - `grid`: `(n,)`, the patch of each point.
+    - `s`, `t`: `(n,)`, its local parameters `(s', t')`.
+    - `h`: `(n,)`, the patch's size relative to its cell (1 for regular patches; `2^-n` for level-`n`
+      sub-patches, stored as offsets from the limit point scaled by `2^n`).
+    - `c`: `(n,)`, the number of cells per unit of the parameters the derivatives refer to.
+
+    **Returns:** `(n, len(channels), d)`. Channel `(i, j)` is `h^(1 - o) c^o d^o B / ds'^i dt'^j` (`o = i + j`;
+    plus `base` for `(0, 0)`): the derivative in the outer parameters when `s'` is aligned with them. So the
+    derivative of channel `(i, j)` in `s'` is `h / c` times channel `(i + 1, j)`.
     """
     return patch_sum_p.bind(table, grid, s, t, h, c, channels=tuple(channels))
 

@@ -12,6 +12,7 @@ Conventions used throughout:
 """
 
 import numpy as np
+from jaxtyping import Bool, Float, Int
 
 from .._ptex import CORNERS
 from .._topology.mesh import Mesh
@@ -59,11 +60,13 @@ INVERSE_ROTATIONS = np.array(
 )
 
 
-def grid_permutations() -> np.ndarray:
-    """`(4, 16)`: `grid_cell[k] = grid_frame[perm[r, k]]` for a frame rotated by `r` in its cell.
+def grid_permutations() -> Int[np.ndarray, "4 16"]:
+    """Control grid permutations: `grid_cell[k] = grid_frame[perm[r, k]]` for a frame turned by `r` in its cell.
 
     The uniform bicubic B-spline is symmetric, so the patch of a frame's control grid equals the patch of
     the permuted grid parameterised by the cell's `(a, b)`.
+
+    **Returns:** `perm`, `(4, 16)` int64.
     """
     a, b = np.meshgrid(np.arange(-1, 3), np.arange(-1, 3), indexing="ij")
     a, b = a.ravel().astype(np.float64), b.ravel().astype(np.float64)
@@ -77,7 +80,15 @@ def grid_permutations() -> np.ndarray:
 
 
 class Walker:
-    """Half-edge steps on a mesh with -1 propagation (a step off the boundary gives -1)."""
+    """Half-edge steps on a mesh, vectorised, with -1 propagation (a step off the boundary gives -1).
+
+    **Arguments:** `mesh`.
+
+    Every method takes corners `c: Int[np.ndarray, "*batch"]` (-1 allowed) and returns an array of the same
+    shape (corners, vertices or face sizes; -1, -1 or 0 where `c` is -1). A corner is also the *frame* of its
+    quad (the origin of the quad's `(s, t)`, see the module docstring); `right`, `left`, `up` and `down`
+    translate a frame to the neighbouring quads, valid across regular vertices.
+    """
 
     def __init__(self, mesh: Mesh):
         self.mesh = mesh
@@ -87,41 +98,51 @@ class Walker:
         self._vert = np.append(mesh.face_verts, -1)
         self._size = np.append(mesh.face_sizes[mesh.corner_face], 0)
 
-    def next(self, c):
+    def next(self, c: Int[np.ndarray, "*batch"]) -> Int[np.ndarray, "*batch"]:
+        """The next corner of the face."""
         return self._next[c]
 
-    def prev(self, c):
+    def prev(self, c: Int[np.ndarray, "*batch"]) -> Int[np.ndarray, "*batch"]:
+        """The previous corner of the face."""
         return self._prev[c]
 
-    def twin(self, c):
+    def twin(self, c: Int[np.ndarray, "*batch"]) -> Int[np.ndarray, "*batch"]:
+        """The corner across the outgoing half-edge (`mesh.corner_twin`)."""
         return self._twin[c]
 
-    def vert(self, c):
+    def vert(self, c: Int[np.ndarray, "*batch"]) -> Int[np.ndarray, "*batch"]:
+        """The corner's vertex."""
         return self._vert[c]
 
-    def face_size(self, c):
+    def face_size(self, c: Int[np.ndarray, "*batch"]) -> Int[np.ndarray, "*batch"]:
+        """The size of the corner's face (0 for -1)."""
         return self._size[c]
 
-    # Translations of a quad frame to the neighbouring quads (valid across regular vertices).
-    def right(self, c):
+    def right(self, c: Int[np.ndarray, "*batch"]) -> Int[np.ndarray, "*batch"]:
+        """The frame of the quad at grid offset `(1, 0)`."""
         return self.next(self.twin(self.next(c)))
 
-    def left(self, c):
+    def left(self, c: Int[np.ndarray, "*batch"]) -> Int[np.ndarray, "*batch"]:
+        """The frame of the quad at grid offset `(-1, 0)`."""
         return self.prev(self.twin(self.prev(c)))
 
-    def up(self, c):
+    def up(self, c: Int[np.ndarray, "*batch"]) -> Int[np.ndarray, "*batch"]:
+        """The frame of the quad at grid offset `(0, 1)`."""
         return self.twin(self.next(self.next(c)))
 
-    def down(self, c):
+    def down(self, c: Int[np.ndarray, "*batch"]) -> Int[np.ndarray, "*batch"]:
+        """The frame of the quad at grid offset `(0, -1)`."""
         return self.next(self.next(self.twin(c)))
 
-    def quad_verts(self, c) -> np.ndarray:
-        """`(..., 4)` vertices of the frame's quad at grid offsets (0,0), (1,0), (1,1), (0,1)."""
+    def quad_verts(self, c: Int[np.ndarray, "*batch"]) -> Int[np.ndarray, "*batch 4"]:
+        """The vertices of the frame's quad at grid offsets (0,0), (1,0), (1,1), (0,1)."""
         n = self.next(c)
         return np.stack([self.vert(c), self.vert(n), self.vert(self.next(n)), self.vert(self.prev(c))], -1)
 
-    def neighbour_frames(self, c, offsets) -> dict:
-        """Frames of the quads at the given grid offsets from frame `c` (-1 where absent)."""
+    def neighbour_frames(
+        self, c: Int[np.ndarray, "*batch"], offsets: list[tuple[int, int]]
+    ) -> dict[tuple[int, int], Int[np.ndarray, "*batch"]]:
+        """The frames of the quads at the given grid offsets (each in `-1..1`) from frame `c` (-1 where absent)."""
         paths = {
             (0, 0): lambda x: x,
             (1, 0): self.right,
@@ -139,8 +160,10 @@ class Walker:
 # ----------------------------------------------------------------------------------------- vertex kinds
 
 
-def vertex_kinds(mesh: Mesh) -> tuple[np.ndarray, np.ndarray]:
+def vertex_kinds(mesh: Mesh) -> tuple[Int[np.ndarray, " n_vertices"], Bool[np.ndarray, " n_vertices"]]:
     """Classifies vertices for patch building.
+
+    **Arguments:** `mesh`.
 
     **Returns:** `(kind, ring_quads)`: `kind (n_vertices,)` is `REGULAR` (interior with 4 faces, smooth
     boundary with 2 faces, or a corner with 1 face under `boundary="edge_and_corner"`), `EXTRAORDINARY`
@@ -164,8 +187,12 @@ def vertex_kinds(mesh: Mesh) -> tuple[np.ndarray, np.ndarray]:
 _GRID_FACES = [(0, 0), (1, 0), (-1, 0), (0, 1), (0, -1), (1, 1), (1, -1), (-1, 1), (-1, -1)]
 
 
-def regular_grid(walker: Walker, frames: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """The 4x4 B-spline control grid of quads at `frames (p,)`.
+def regular_grid(
+    walker: Walker, frames: Int[np.ndarray, " p"]
+) -> tuple[Int[np.ndarray, "p 16"], Bool[np.ndarray, "p 4"], Bool[np.ndarray, " p"]]:
+    """The 4x4 B-spline control grid of quads.
+
+    **Arguments:** `walker` on the mesh; `frames (p,)`, the quads' frame corners.
 
     **Returns:** `(grid, sides, ok)`: `grid (p, 16)` vertex ids (-1 where a boundary leaves a slot empty),
     `sides (p, 4)` bool whether the quad on the left, right, bottom, top exists, and `ok (p,)` whether the
@@ -218,8 +245,12 @@ def _extrapolation_1d(low_missing: bool, high_missing: bool) -> np.ndarray:
     return e
 
 
-def phantom_matrix(sides: tuple[bool, bool, bool, bool]) -> np.ndarray:
-    """`(16, 16)`: the control grid from its present slots, phantom points where sides are missing.
+def phantom_matrix(sides: tuple[bool, bool, bool, bool]) -> Float[np.ndarray, "16 16"]:
+    """The control grid from its present slots, phantom points where sides are missing.
+
+    **Arguments:** `sides`: whether the quad on the left, right, bottom and top exists (as `regular_grid`).
+
+    **Returns:** `(16, 16)` float64, applied to the grid with zeros in its empty slots.
 
     Linear extrapolation `2 P0 - P1` across a smooth boundary reproduces Catmull-Clark's boundary rules
     exactly (the boundary curve is the cubic B-spline of the boundary points, and corners with one face
@@ -234,16 +265,21 @@ def phantom_matrix(sides: tuple[bool, bool, bool, bool]) -> np.ndarray:
 _EV_EXTRA_FACES = [(1, -1), (1, 0), (1, 1), (0, 1), (-1, 1)]
 
 
-def ev_slots(walker: Walker, frames: np.ndarray, ring_start: np.ndarray, n_faces: int) -> np.ndarray:
+def ev_slots(
+    walker: Walker, frames: Int[np.ndarray, " p"], ring_start: Int[np.ndarray, " p"], n_faces: int
+) -> Int[np.ndarray, "p slots"]:
     """Vertex slots of the neighbourhood of quads whose frame corner is an extraordinary vertex.
 
     The slots list, for each of the `n_faces` faces around the frame's vertex (in `vertex_corners` order
     from `ring_start`), the face's four vertices from that corner, then the four vertices of each of the
     quads at offsets (1,-1), (1,0), (1,1), (0,1), (-1,1) (-1 where a boundary removes them). The union is
     the patch's one-ring neighbourhood (Stam's 2N + 8 points in the interior case); which slots are the
-    same vertex is fixed by the local topology and read off a canonical mesh (see `_stam`).
+    same vertex is fixed by the local topology and read off a canonical mesh (see `stam`).
 
-    **Returns:** `(p, 4 n_faces + 20)` int64.
+    **Arguments:** `walker` on the mesh; `frames (p,)`, frame corners at the extraordinary vertex;
+    `ring_start (p,)`, the rank in `vertex_corners` of the ring's first face; `n_faces`, the vertex's faces.
+
+    **Returns:** `(p, 4 n_faces + 20)` int64 vertex ids (-1 for empty slots).
     """
     mesh = walker.mesh
     v = mesh.face_verts[frames]
@@ -259,8 +295,13 @@ def ev_slots(walker: Walker, frames: np.ndarray, ring_start: np.ndarray, n_faces
     return np.concatenate(parts, axis=1)
 
 
-def corner_rank(mesh: Mesh, corners: np.ndarray) -> np.ndarray:
-    """Position of each corner in its vertex's `vertex_corners` ring."""
+def corner_rank(mesh: Mesh, corners: Int[np.ndarray, "*batch"]) -> Int[np.ndarray, "*batch"]:
+    """Position of each corner in its vertex's `vertex_corners` ring.
+
+    **Arguments:** `mesh`; `corners`, corner ids.
+
+    **Returns:** ranks, shaped like `corners`.
+    """
     pos = np.empty(mesh.n_corners, dtype=np.int64)
     pos[mesh.vertex_corners] = np.arange(mesh.n_corners)
     return pos[corners] - mesh.vertex_corner_offsets[mesh.face_verts[corners]]

@@ -34,13 +34,14 @@ import functools
 
 import numpy as np
 import scipy.sparse as sp
+from jaxtyping import Bool, Float, Int
 
 from .._refinement.refine import refine
 from .._topology.mesh import Mesh
 from .masks import limit_masks
 from .patches import REGULAR, Walker, corner_rank, ev_slots, phantom_matrix, regular_grid, vertex_kinds
 
-__all__ = ["EVTable", "ev_table", "canonical_mesh", "bilinear_control_points"]
+__all__ = ["EVTable", "ev_table"]
 
 _TOLERANCE = 1e-10
 _MIN_LEVELS, _MAX_LEVELS = 8, 64
@@ -62,18 +63,24 @@ class EVTable:
     - `n_max`, `subdominant` (the eigenvalue used to choose `n_max`).
     """
 
-    selection: np.ndarray
-    equal: np.ndarray
-    table: np.ndarray
+    selection: Int[np.ndarray, " w"]
+    equal: Int[np.ndarray, " slots"]
+    table: Float[np.ndarray, "n_sub 17 w"]
     n_max: int
     subdominant: float
 
     @property
     def width(self) -> int:
+        """`W`, the number of vertices of the configuration."""
         return len(self.selection)
 
-    def check(self, slots: np.ndarray) -> np.ndarray:
-        """`(p,)`: whether real slots `(p, S)` have this configuration's topology and distinct vertices."""
+    def check(self, slots: Int[np.ndarray, "p slots"]) -> Bool[np.ndarray, " p"]:
+        """Whether each row of real slots (of `ev_slots`) has this configuration's topology and distinct vertices.
+
+        **Arguments:** `slots`, `(p, S)` vertex ids (-1 for empty slots).
+
+        **Returns:** `(p,)` bool.
+        """
         config = slots[:, self.selection]
         present = self.equal >= 0
         ok = ((slots >= 0) == present[None]).all(axis=1)
@@ -84,7 +91,7 @@ class EVTable:
         return ok
 
 
-def canonical_mesh(boundary: bool, n_faces: int, mode: str, radius: int = 3) -> Mesh:
+def _canonical_mesh(boundary: bool, n_faces: int, mode: str, radius: int = 3) -> Mesh:
     """Quads around vertex 0: `n_faces` sectors of `radius x radius` quads, closed (a disk) or open."""
     r = radius
     ids = np.zeros((n_faces, r + 1, r + 1), dtype=np.int64)
@@ -103,7 +110,7 @@ def canonical_mesh(boundary: bool, n_faces: int, mode: str, radius: int = 3) -> 
     return Mesh(faces.reshape(-1, 4), count, boundary=mode)
 
 
-def bilinear_control_points() -> np.ndarray:
+def _bilinear_control_points() -> np.ndarray:
     """`(16, 4)`: B-spline control grid reproducing the bilinear interpolation of corners 0..3."""
     a = np.repeat(np.arange(-1, 3), 4).astype(np.float64)
     b = np.tile(np.arange(-1, 3), 4).astype(np.float64)
@@ -135,12 +142,18 @@ def _restrict(matrix: sp.csr_array, rows: np.ndarray, cols: np.ndarray, what: st
 
 @functools.lru_cache(maxsize=None)
 def ev_table(boundary: bool, n_faces: int, position: int, mode: str) -> EVTable:
-    """The table of a quad at an extraordinary vertex with `n_faces` faces.
+    """The table of a quad at an extraordinary vertex (cached per configuration).
 
-    `boundary`: whether the vertex is on a smooth boundary; `position`: the quad's rank in the vertex's
-    `vertex_corners` ring (boundary only; 0 for interior vertices); `mode`: the mesh's boundary rule.
+    **Arguments:**
+
+    - `boundary`: whether the vertex is on a smooth boundary.
+    - `n_faces`: the number of faces around the vertex.
+    - `position`: the quad's rank in the vertex's `vertex_corners` ring (boundary only; 0 for interior vertices).
+    - `mode`: the mesh's boundary rule (`Mesh.boundary`).
+
+    **Returns:** an `EVTable`.
     """
-    mesh = canonical_mesh(boundary, n_faces, mode)
+    mesh = _canonical_mesh(boundary, n_faces, mode)
     walker = Walker(mesh)
     ring0 = mesh.vertex_corners[mesh.vertex_corner_offsets[0] : mesh.vertex_corner_offsets[1]]
     c0 = np.array([ring0[position]])
@@ -160,7 +173,8 @@ def ev_table(boundary: bool, n_faces: int, position: int, mode: str) -> EVTable:
     a = _restrict(stencils, cslots[0, selection], config, "local subdivision matrix")
 
     kind, ring_quads = vertex_kinds(child)
-    parent_corners = [c0[0], mesh.corner_next[c0[0]], mesh.corner_next[mesh.corner_next[c0[0]]], mesh.corner_prev[c0[0]]]
+    first, nxt = c0[0], mesh.corner_next
+    parent_corners = [first, nxt[first], nxt[nxt[first]], mesh.corner_prev[first]]
     picks = []
     for k in (1, 2, 3):
         frame = np.array([4 * parent_corners[k] + (4 - k) % 4])
@@ -196,7 +210,7 @@ def ev_table(boundary: bool, n_faces: int, position: int, mode: str) -> EVTable:
         scaled -= np.ones((len(config), 1)) * (limit_row @ scaled)[None]
     corners = limits @ scaled  # 2^n_max (corner limit points - limit point); corner 0 is 0
     corners = _onto_tangent_plane(a, corners, boundary)
-    table[3 * n_max, :16] = bilinear_control_points() @ corners
+    table[3 * n_max, :16] = _bilinear_control_points() @ corners
     return EVTable(selection, equal, table, n_max, subdominant)
 
 

@@ -1,5 +1,6 @@
 """Exact limit surface evaluation (`LimitEvaluator`): dyadic points against limit stencils, B-spline
-reproduction, seams, finite differences, behaviour at extraordinary vertices, autodiff, bad input."""
+reproduction, seams, finite differences, behaviour at extraordinary vertices, autodiff, typed results, one
+compilation for equal topologies, bad input."""
 
 import jax
 import jax.numpy as jnp
@@ -174,15 +175,21 @@ def test_normals_converge_at_extraordinary_vertices(name, x64):
         assert np.abs(n0 - lim_n)[interior].max(initial=0.0) < 1e-9
 
 
-def test_forward_mode_in_u_v_everywhere(x64):
-    mesh, x = shape("pole8")  # valences 3, 8 (interior) and boundary patches
-    x = jnp.asarray(x)
-    ev = LimitEvaluator(mesh)
+def _pole8_queries():
+    """Pole8 (valences 3, 8 in the interior, and boundary patches), its evaluator and 64 random points, the
+    first 8 at `u = v = 0`, and the random generator that drew them: `(ev, x, chart, u, v, rng)`."""
+    mesh, x = shape("pole8")
     rng = np.random.default_rng(1)
     n = 64
     f = jnp.asarray(rng.integers(0, mesh.n_ptex_faces, n))
     u = jnp.asarray(rng.random(n)).at[:8].set(0.0)
-    v = jnp.asarray(rng.random(n)).at[:8].set(0.0).at[8:12].set(1.0)
+    v = jnp.asarray(rng.random(n)).at[:8].set(0.0)
+    return LimitEvaluator(mesh), jnp.asarray(x), f, u, v, rng
+
+
+def test_forward_mode_in_u_v_everywhere(x64):
+    ev, x, f, u, v, _ = _pole8_queries()
+    v = v.at[8:12].set(1.0)
     r = ev.evaluate(x, f, u, v, derivatives=2)
     # Forward mode w.r.t. (u, v), through seams and at u = v = 0 (point i depends on u[i], v[i] only).
     one, zero = jnp.ones_like(u), jnp.zeros_like(u)
@@ -197,14 +204,8 @@ def test_forward_mode_in_u_v_everywhere(x64):
 
 
 def test_linear_in_control_points_under_jvp_grad_and_vmap(x64):
-    mesh, x = shape("pole8")
-    x = jnp.asarray(x)
-    ev = LimitEvaluator(mesh)
-    rng = np.random.default_rng(1)
-    n = 64
-    f = jnp.asarray(rng.integers(0, mesh.n_ptex_faces, n))
-    u = jnp.asarray(rng.random(n)).at[:8].set(0.0)
-    v = jnp.asarray(rng.random(n)).at[:8].set(0.0)
+    ev, x, f, u, v, rng = _pole8_queries()
+    n = len(f)
     r = ev.evaluate(x, f, u, v, derivatives=1)
     # Linear in the control points: jvp, vjp and vmap over control point sets.
     t = jnp.asarray(rng.normal(size=x.shape))
@@ -274,6 +275,37 @@ def test_bad_input_is_rejected_with_clear_errors():
     clamped = jitted(ev, x, jnp.array([0, 9]), jnp.array([1.5, -2.0]), jnp.array([0.5, 0.5]))
     expected = ev(x, np.array([0, 5]), np.array([1.0, 0.0]), np.array([0.5, 0.5]))
     np.testing.assert_allclose(clamped, expected, atol=1e-6)
+
+
+def test_typed_results_and_one_compilation_for_equal_meshes():
+    """Evaluators of two separately built, equal meshes have one pytree structure, so one compilation serves
+    both; `evaluate` returns the exported result types; a point on a hole face raises inside `jit` too."""
+    (first, x), (second, _) = shape("cube"), shape("cube")
+    assert first is not second
+    evaluators = [LimitEvaluator(m) for m in (first, second)]
+    assert jax.tree.structure(evaluators[0]) == jax.tree.structure(evaluators[1])
+    x = jnp.asarray(x, jnp.float32)
+    chart, u, v = jnp.array([0, 3, 5]), jnp.array([0.1, 0.5, 1.0]), jnp.array([0.0, 0.7, 0.2])
+    first_derivatives = jax.jit(lambda e, p, c, a, b: e.evaluate(p, c, a, b, derivatives=1))
+    results = [first_derivatives(e, x, chart, u, v) for e in evaluators]
+    assert first_derivatives._cache_size() == 1
+    assert all(type(r) is ccjax.LimitFirstDerivatives and r.du.shape == (3, 3) for r in results)
+    np.testing.assert_array_equal(results[0].du, results[1].du)
+    # Another topology (a hole) is another structure: the counter counts.
+    holed = LimitEvaluator(first.with_tags(holes=[1]))
+    np.testing.assert_array_equal(first_derivatives(holed, x, chart, u, v).position, results[0].position)
+    assert first_derivatives._cache_size() == 2
+    with pytest.raises(Exception, match="hole face"):
+        jax.block_until_ready(first_derivatives(holed, x, jnp.array([0, 1, 5]), u, v))
+    with pytest.raises(InputError, match=r"1 point\(s\) on charts of hole faces.*point 1: chart 1 \(face 1\)"):
+        holed(x, np.array([0, 1, 5]), np.asarray(u), np.asarray(v))
+    ev = evaluators[0]
+    position = ev.evaluate(x, chart, u, v, derivatives=0)
+    second_derivatives = ev.evaluate(x, chart, u, v, derivatives=2)
+    assert type(position) is ccjax.LimitPosition and type(second_derivatives) is ccjax.LimitSecondDerivatives
+    assert second_derivatives._fields == ("position", "du", "dv", "duu", "duv", "dvv")
+    np.testing.assert_array_equal(position.position, ev(x, chart, u, v))
+    np.testing.assert_allclose(second_derivatives.du, results[0].du, atol=1e-6)
 
 
 def test_unsupported_features_raise_not_implemented():

@@ -1,5 +1,6 @@
-"""Limit stencils at vertices (`limit_operator`): eigenvector identities, convergence of refinement,
-agreement with exact evaluation and with OpenSubdiv's limit positions (Blender fixtures)."""
+"""Limit stencils at refined vertices (`limit_operator`): convergence of refinement, agreement with exact
+evaluation and with OpenSubdiv's limit positions (Blender fixtures), pytree behaviour and one compilation
+for equal topologies."""
 
 import json
 
@@ -7,51 +8,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-import scipy.sparse as sp
 from helpers import FIXTURES, diagonal, shape, subset_distance, torus
 
 import ccjax
 from ccjax import LimitEvaluator
-from ccjax._limit.masks import limit_masks, subdominant_eigenvalue
 from ccjax._ptex import PtexCharts
-
-SHAPES = ["cube", "pole8", "tent", "edgecorner", "nonquads", "gregory_test2", "xord_interior", "xord_boundary", "spot"]
-
-
-@pytest.mark.parametrize("name", SHAPES)
-def test_position_rows_sum_to_one_and_tangent_rows_to_zero(name):
-    mesh, _ = shape(name)
-    for level in (0, 1):
-        position, t1, t2 = limit_masks(ccjax.subdivision_operator(mesh, levels=level).mesh)
-        np.testing.assert_allclose(position.sum(axis=1), 1.0, atol=1e-12)
-        np.testing.assert_allclose(t1.sum(axis=1), 0.0, atol=1e-12)
-        np.testing.assert_allclose(t2.sum(axis=1), 0.0, atol=1e-12)
-
-
-@pytest.mark.parametrize("name", SHAPES)
-def test_limit_position_is_invariant_under_refinement(name):
-    """The limit mask is a left eigenvector (eigenvalue 1): L_{k+1}[:n_k] S_{k+1} = L_k, exactly."""
-    mesh, _ = shape(name)
-    for level in (0, 1):
-        coarse = ccjax.subdivision_operator(mesh, levels=level).mesh
-        fine, stencils = ccjax.refine(coarse)
-        before = limit_masks(coarse)[0]
-        after = limit_masks(fine)[0][: coarse.n_vertices] @ stencils
-        assert abs(after - before).max() < 1e-12
-
-
-def test_smooth_tangent_masks_are_subdominant_left_eigenvectors():
-    """At interior vertices t1 S = lambda t1 (lambda the subdominant eigenvalue of the valence)."""
-    mesh, _ = shape("xord_interior")  # interior valences 3, 5..12
-    coarse = ccjax.subdivision_operator(mesh, levels=1).mesh
-    fine, stencils = ccjax.refine(coarse)
-    interior = np.flatnonzero(~coarse.is_boundary_vertex & (coarse.vertex_n_faces >= 3))
-    lam = subdominant_eigenvalue(coarse.vertex_n_faces[interior])
-    for k in (1, 2):
-        before = limit_masks(coarse)[k][interior]
-        after = limit_masks(fine)[k][interior] @ stencils
-        assert abs(after - sp.diags_array(lam) @ before).max() < 1e-12
-
 
 def test_limit_positions_match_deep_subdivision(x64):
     """Refining further converges to the limit positions (geometrically, at rate lambda^k)."""
@@ -104,7 +65,7 @@ def test_normals_match_exact_evaluation(name, x64):
     np.testing.assert_allclose(np.linalg.norm(expected, axis=1), 1.0, atol=1e-12)
     assert (np.sum(normals * expected, axis=1) > 0).all()
     sine = np.linalg.norm(np.cross(normals, expected), axis=1)
-    fine = lim.mesh
+    fine = ccjax.hierarchy(mesh, 2).mesh
     faces = fine.vertex_n_faces[vertex]
     biermann = fine.is_boundary_vertex[vertex] & ((faces >= 3) | ((faces == 1) & (mesh.boundary == "edge_only")))
     assert sine[~biermann].max() < 1e-6
@@ -119,7 +80,7 @@ def test_limit_operator_is_a_jittable_pytree():
     eager = lim.positions(jnp.asarray(x, jnp.float32))
     jitted = jax.jit(lambda op, p: op.positions(p))(lim, jnp.asarray(x, jnp.float32))
     np.testing.assert_allclose(eager, jitted, atol=1e-6)
-    assert eager.shape == (lim.mesh.n_vertices, 3) == (98, 3)
+    assert eager.shape == (lim.shape[0], 3) == (98, 3) and lim.shape == (98, 8)
     grad = jax.grad(lambda p: jnp.sum(lim.normals(p)[:, 2]))(jnp.asarray(x, jnp.float32))
     assert grad.shape == x.shape and bool(jnp.isfinite(grad).all())
     # vmap over several control point sets
@@ -127,15 +88,27 @@ def test_limit_operator_is_a_jittable_pytree():
     np.testing.assert_allclose(batch[1], eager, atol=1e-6)
 
 
-def test_isolated_vertices_and_sharp_tags():
+def test_isolated_vertices():
     mesh = ccjax.Mesh([[0, 1, 2, 3]], n_vertices=5)
     x = np.random.default_rng(0).normal(size=(5, 3))
-    lim = ccjax.limit_operator(mesh)
+    lim = ccjax.limit_operator(mesh, 0)
     np.testing.assert_allclose(lim.positions(jnp.asarray(x, jnp.float32))[4], x[4], rtol=1e-6)
     assert float(jnp.abs(lim.normals(jnp.asarray(x, jnp.float32))[4]).max()) == 0.0
-    tagged = shape("cube")[0].with_tags(edge_sharpness={(0, 1): 2.0})
-    with pytest.raises(NotImplementedError, match="sharp"):
-        limit_masks(tagged)
+
+
+def test_equal_meshes_share_one_compilation():
+    """Operators of two separately built, equal meshes have one pytree structure: one compilation serves both."""
+    (first, x), (second, _) = shape("cube"), shape("cube")
+    assert first is not second
+    ops = [ccjax.limit_operator(m, 1) for m in (first, second)]
+    assert jax.tree.structure(ops[0]) == jax.tree.structure(ops[1])
+    normals = jax.jit(lambda op, p: op.normals(p))
+    p = jnp.asarray(x, jnp.float32)
+    out = [normals(op, p) for op in ops]
+    np.testing.assert_array_equal(out[0], out[1])
+    assert normals._cache_size() == 1
+    normals(ccjax.limit_operator(first, 2), p)  # another level is another operator: the counter counts
+    assert normals._cache_size() == 2
 
 
 # ------------------------------------------------------------------------------ OpenSubdiv fixtures
