@@ -31,19 +31,14 @@ from jaxtyping import Float, Int
 from ._refinement.refine import refine
 from ._topology.mesh import Mesh
 
-__all__ = ["CORNERS", "Frames", "PtexCharts", "rotate"]
+__all__ = ["CORNERS", "Frames", "PtexCharts"]
 
 # Corner k of the unit square (a chart's or a quad's corner order).
 CORNERS = np.array([[0, 0], [1, 0], [1, 1], [0, 1]], dtype=np.int64)
 
 
-def rotate(vec: Float[np.ndarray, "*batch 2"], r: Int[np.ndarray, "*batch"] | int) -> Float[np.ndarray, "*batch 2"]:
-    """Rotates 2-vectors by `r` quarter turns counter-clockwise (exactly: only signs and swaps).
-
-    **Arguments:** `vec (..., 2)`; `r`, broadcastable to `vec.shape[:-1]`.
-
-    **Returns:** `(..., 2)`, of `vec`'s dtype.
-    """
+def _rotate(vec, r):
+    """Rotates 2-vectors `vec (..., 2)` by `r` (broadcastable) quarter turns counter-clockwise, exactly."""
     x, y = vec[..., 0], vec[..., 1]
     r = np.asarray(r) % 4
     out_x = np.select([r == 0, r == 1, r == 2, r == 3], [x, -y, -x, y])
@@ -72,23 +67,23 @@ class Frames:
     def to_chart(self, quad: Int[np.ndarray, " n"], st: Float[np.ndarray, "n 2"]) -> Float[np.ndarray, "n 2"]:
         """Chart coordinates of local coordinates `st (n, 2)` in faces `quad (n,)`."""
         h = 0.5 ** self.depth[quad]
-        return self.origin[quad] + h[:, None] * rotate(st, self.rot[quad])
+        return self.origin[quad] + h[:, None] * _rotate(st, self.rot[quad])
 
     def to_local(self, quad: Int[np.ndarray, " n"], uv: Float[np.ndarray, "n 2"]) -> Float[np.ndarray, "n 2"]:
         """Local coordinates in faces `quad (n,)` of chart coordinates `uv (n, 2)` (the inverse of `to_chart`)."""
         scale = 2.0 ** self.depth[quad]
-        return scale[:, None] * rotate(uv - self.origin[quad], -self.rot[quad])
+        return scale[:, None] * _rotate(uv - self.origin[quad], -self.rot[quad])
 
     def corners(self) -> Float[np.ndarray, "n_faces 4 2"]:
         """Chart coordinates of each face's four corners (in the face's corner order)."""
         h = 0.5**self.depth
-        corners = rotate(CORNERS[None, :, :].astype(np.float64), self.rot[:, None])
+        corners = _rotate(CORNERS[None, :, :].astype(np.float64), self.rot[:, None])
         return self.origin[:, None, :] + h[:, None, None] * corners
 
     def cells(self) -> Int[np.ndarray, "n_faces 2"]:
         """Each face's cell `(i, j)` in its chart's `2^depth x 2^depth` grid (`i` along `u`)."""
         h = 0.5**self.depth
-        centre = self.origin + h[:, None] * rotate(np.full((len(h), 2), 0.5), self.rot)
+        centre = self.origin + h[:, None] * _rotate(np.full((len(h), 2), 0.5), self.rot)
         return np.floor(centre / h[:, None]).astype(np.int64)
 
 
@@ -102,7 +97,7 @@ def _base_frames(mesh: Mesh) -> Frames:
 def _child_frames(frames: Frames, face, local, quad_parent, ptex_first) -> Frames:
     """Frames of the child quads of parent corners (of faces `face`, local index `local`)."""
     h = 0.5 ** frames.depth[face]
-    offset = rotate(CORNERS[np.minimum(local, 3)].astype(np.float64), frames.rot[face])
+    offset = _rotate(CORNERS[np.minimum(local, 3)].astype(np.float64), frames.rot[face])
     origin = frames.origin[face] + h[:, None] * offset
     chart = np.where(quad_parent, frames.chart[face], ptex_first + local)
     origin = np.where(quad_parent[:, None], origin, 0.0)

@@ -12,7 +12,6 @@ from helpers import bspline_basis, diagonal, shape, torus
 import ccjax
 from ccjax import InputError, LimitEvaluator
 from ccjax._ptex import PtexCharts
-from ccjax._refinement.hierarchy import hierarchy
 
 # (shape, levels): valences 3 (cube), 4 (torus), 3-7 (Spot, Blub, Bob), 8 and 64 (poles, at a boundary),
 # 3 and 5..12 (xord_interior), boundary extraordinary vertices (xord_boundary, tent corners), non-quads.
@@ -79,7 +78,7 @@ def test_regular_faces_reproduce_the_bspline_formula(x64):
 def _chart_seams(mesh):
     """Pairs of level-1 quads on either side of a level-1 edge that separates two charts, with the
     edge's end points in both charts' coordinates: `(chart_a, uv_a (k, 2, 2), chart_b, uv_b (k, 2, 2))`."""
-    meshes, _ = hierarchy(mesh, 1)
+    meshes, _ = ccjax.hierarchy(mesh, 1)
     frames = PtexCharts(mesh).frames(1)
     fine = meshes[1]
     coords = frames.corners().reshape(-1, 2)  # per level-1 corner
@@ -154,7 +153,7 @@ def test_normals_converge_at_extraordinary_vertices(name, x64):
     x = jnp.asarray(x)
     ev = LimitEvaluator(mesh)
     vertex, chart, u, v = PtexCharts(mesh).vertex_charts(0)
-    fine = ccjax.subdivision_operator(mesh, levels=1).mesh
+    fine = ccjax.hierarchy(mesh, 1).mesh
     # Corners of charts at base vertices (u, v in {0, 1}) that are extraordinary.
     kind_ev = fine.vertex_n_faces[vertex] != np.where(fine.is_boundary_vertex[vertex], 2, 4)
     kind_ev &= ~(fine.is_boundary_vertex[vertex] & (fine.vertex_n_faces[vertex] == 1) & (mesh.boundary == "edge_and_corner"))
@@ -299,13 +298,13 @@ def test_typed_results_and_one_compilation_for_equal_meshes():
         jax.block_until_ready(first_derivatives(holed, x, jnp.array([0, 1, 5]), u, v))
     with pytest.raises(InputError, match=r"1 point\(s\) on charts of hole faces.*point 1: chart 1 \(face 1\)"):
         holed(x, np.array([0, 1, 5]), np.asarray(u), np.asarray(v))
+    # The other result types (traced only: no more compilations).
     ev = evaluators[0]
-    position = ev.evaluate(x, chart, u, v, derivatives=0)
-    second_derivatives = ev.evaluate(x, chart, u, v, derivatives=2)
-    assert type(position) is ccjax.LimitPosition and type(second_derivatives) is ccjax.LimitSecondDerivatives
-    assert second_derivatives._fields == ("position", "du", "dv", "duu", "duv", "dvv")
-    np.testing.assert_array_equal(position.position, ev(x, chart, u, v))
-    np.testing.assert_allclose(second_derivatives.du, results[0].du, atol=1e-6)
+    position, second = (jax.eval_shape(lambda k=k: ev.evaluate(x, chart, u, v, derivatives=k)) for k in (0, 2))
+    assert type(position) is ccjax.LimitPosition and position.position.shape == (3, 3)
+    assert type(second) is ccjax.LimitSecondDerivatives
+    assert second._fields == ("position", "du", "dv", "duu", "duv", "dvv")
+    assert jax.eval_shape(lambda: ev(x, chart, u, v)).shape == (3, 3)
 
 
 def test_unsupported_features_raise_not_implemented():

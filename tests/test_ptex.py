@@ -45,9 +45,8 @@ def test_nearest_vertex_at_dyadic_points_is_the_vertex_there(name):
     charts = PtexCharts(mesh)
     for level in (1, 2):
         vertex, chart, u, v = charts.vertex_charts(level)
-        assert set(vertex) == set(range(ccjax.hierarchy(mesh, level).mesh.n_vertices)) - set(
-            np.flatnonzero(ccjax.hierarchy(mesh, level).mesh.vertex_n_faces == 0)
-        )
+        fine = ccjax.hierarchy(mesh, level).mesh
+        np.testing.assert_array_equal(np.unique(vertex), np.flatnonzero(fine.vertex_n_faces > 0))
         np.testing.assert_array_equal(charts.nearest_vertex(chart, np.stack([u, v], axis=1), level), vertex)
 
 

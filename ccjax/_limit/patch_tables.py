@@ -41,9 +41,9 @@ from .patches import (
 )
 from .stam import ev_table
 
-__all__ = ["MAX_LEVEL", "PatchTables", "patch_tables"]
+__all__ = ["PatchTables", "patch_tables"]
 
-MAX_LEVEL = 4  # deepest adaptive refinement of a chart
+_MAX_LEVEL = 4  # deepest adaptive refinement of a chart
 
 _PERMS = grid_permutations()
 
@@ -89,7 +89,7 @@ def patch_tables(mesh: Mesh) -> PatchTables:
     **Returns:** a `PatchTables`.
 
     Raises `NotImplementedError` for creases and sharp corners, and for charts that no refinement up to
-    `MAX_LEVEL` tiles with exact patches, naming them.
+    level 4 tiles with exact patches, naming them.
     """
     reject_sharp_tags(mesh, "LimitEvaluator: exact evaluation")
     meshes, accepted, matrices, chart_level = _build_patches(mesh)
@@ -275,7 +275,7 @@ def _classify(mesh: Mesh, frames: Frames, faces: np.ndarray) -> tuple[np.ndarray
     return valid, info
 
 
-def _build_patches(mesh: Mesh, max_level: int = MAX_LEVEL):
+def _build_patches(mesh: Mesh, max_level: int = _MAX_LEVEL):
     """Refines charts until each is tiled by exact patches.
 
     **Returns:** `(meshes, patches, matrices, chart_level)`: the meshes of levels `0..l`, the accepted `_Patches`
