@@ -1,0 +1,500 @@
+"""Starting cages from scans: a quad cage whose shape, genus and boundaries follow a scan (host only).
+
+The pipeline (measured against the alternatives in `docs/cages.md`, `benchmarks/bench_cages.py`):
+
+1. **Surface.** A scan mesh is cleaned: duplicate vertices merged, degenerate and repeated faces and the faces
+   on non-manifold edges (shared by three or more faces) dropped, only the largest connected component (by
+   area) kept, faces oriented consistently (outward when closed). A bare point cloud is first turned into a
+   surface: normals by PCA of the 16 nearest neighbours, oriented consistently along a minimum spanning tree
+   (Hoppe et al. 1992), screened Poisson reconstruction (Kazhdan and Hoppe 2013, through `gpytoolbox`), and
+   the Poisson faces farther than a few point spacings from every point are cut away, so that an open scan
+   gives an open surface and missing data gives holes.
+2. **Holes.** With `close_holes=True` every boundary loop whose filling is small (its fan from the loop's
+   centroid has at most `max_hole` of the surface's area) is closed with that fan; larger loops are the
+   outline of an open scan (a range image, a bust cut at the neck) and stay open. `close_holes=False` keeps
+   every boundary.
+3. **Quads.** Field-aligned quad remeshing (Instant Meshes, Jakob et al. 2015, through `pynanoinstantmeshes`):
+   a quad-dominant mesh of about `n_faces / 4` faces, split once into pure quads (every `k`-gon into `k`
+   quads), so the cage is all quads with few extraordinary vertices. Its connectivity is cleaned and checked:
+   one component, manifold, consistently oriented (`Mesh` validates it), with the genus and number of
+   boundary loops of the surface from step 2; otherwise the remesher is retried at other sizes, and if none
+   works an `InputError` names what is wrong.
+4. **Limit placement.** Catmull-Clark shrinks a cage, so cage vertices lying on the scan put the limit
+   surface inside it. A few Gauss-Newton (ICP) steps move the cage so that its *limit* surface lies on the
+   scan: `limit_masks(level-2 mesh) @ refinement @ P` is fitted by sparse least squares to the closest
+   points of the scan (surface -> scan) and to area samples of the scan (scan -> surface), with a small
+   damping toward the previous step.
+"""
+
+import os
+import sys
+import warnings
+
+import numpy as np
+import scipy.sparse as sp
+import scipy.sparse.csgraph as csgraph
+import scipy.sparse.linalg as spla
+from jaxtyping import Float
+from scipy.spatial import cKDTree
+
+from .._errors import InputError, TopologyError, TopologyErrorCode, list_some
+from .._inputs import check_points
+from .._limit.masks import limit_masks
+from .._refinement.hierarchy import hierarchy
+from .._topology.mesh import Mesh
+
+__all__ = [
+    "CAGE_METHODS",
+    "boundary_loops",
+    "build_cage",
+    "clean_surface",
+    "cage_topology",
+    "fill_holes",
+    "fit_limit_to_surface",
+    "quad_remesh",
+    "reconstruct_surface",
+]
+
+CAGE_METHODS = ("quads", "qem-quads", "qem")
+"""`"quads"`: Instant Meshes (default); `"qem-quads"`: quadric decimation to `n_faces / 6` triangles' worth of
+vertices, then one Catmull-Clark split (every triangle becomes 3 quads); `"qem"`: a triangle cage from quadric
+decimation (`fast-simplification`), the common baseline."""
+
+MIN_FACES = 8
+_INSTALL = "pip install 'ccjax[points]'"
+
+
+def build_cage(
+    points,
+    surface=None,
+    n_faces: int = 1000,
+    *,
+    close_holes: bool = True,
+    max_hole: float = 0.25,
+    method: str = "quads",
+    fit_limit: bool = True,
+) -> tuple[Mesh, Float[np.ndarray, "n_vertices 3"]]:
+    """A starting cage for `points` (and the scan's triangle mesh `surface`, if any); see the module docs.
+
+    **Arguments:** `points (n, 3)`, `surface` (a `trimesh.Trimesh` or `None` for a point cloud), the face
+    budget `n_faces`, `close_holes`, `max_hole` (largest hole closed, as a fraction of the surface's area),
+    `method` (one of `CAGE_METHODS`), `fit_limit` (place the cage so that its limit surface is on the scan).
+
+    **Returns:** `(mesh, positions (n_vertices, 3))`.
+    """
+    if isinstance(n_faces, bool) or not isinstance(n_faces, (int, np.integer)) or n_faces < MIN_FACES:
+        raise InputError(f"n_faces must be an integer >= {MIN_FACES}, got {n_faces!r}")
+    if method not in CAGE_METHODS:
+        raise InputError(f"method must be one of {CAGE_METHODS}, got {method!r}")
+    if not (isinstance(max_hole, (int, float)) and 0.0 <= max_hole <= 1.0):
+        raise InputError(f"max_hole must be a fraction in [0, 1], got {max_hole!r}")
+    points = check_points(points, name="scan")
+    if surface is None or len(getattr(surface, "faces", ())) == 0:
+        surface = reconstruct_surface(points)
+    surface = clean_surface(surface)
+    if close_holes:
+        surface = fill_holes(surface, max_hole)
+    expected = cage_topology(Mesh(np.asarray(surface.faces), len(surface.vertices)))
+    if method == "quads":
+        mesh, positions = quad_remesh(surface, n_faces, expected)
+    else:
+        mesh, positions = _qem_cage(surface, n_faces, expected, quads=method == "qem-quads")
+    if fit_limit:
+        positions = fit_limit_to_surface(mesh, positions, surface)
+    return mesh, positions
+
+
+# ----------------------------------------------------------------------------------------------- surfaces
+
+
+def clean_surface(surface):
+    """A cleaned copy of a triangle mesh: see step 1 of the module docs. Raises `InputError` if nothing is left."""
+    import trimesh
+
+    vertices = np.asarray(surface.vertices, dtype=np.float64).reshape(-1, 3)
+    faces = np.asarray(surface.faces, dtype=np.int64).reshape(-1, 3)
+    bad = np.flatnonzero(~np.isfinite(vertices).all(axis=1))
+    if bad.size:
+        raise InputError(f"scan mesh has {bad.size} vertex/vertices with NaN or Inf coordinates: {list_some(bad)}")
+    if faces.size and (faces.min() < 0 or faces.max() >= len(vertices)):
+        raise InputError("scan mesh has face indices out of range")
+    tm = trimesh.Trimesh(vertices, faces, process=True, validate=True)
+    tm.update_faces(tm.unique_faces())
+    # Faces on edges shared by three or more faces: drop them all (the gap is filled like a hole).
+    edges = tm.edges_sorted
+    _, inverse, counts = np.unique(edges, axis=0, return_inverse=True, return_counts=True)
+    on_bad_edge = (counts[inverse.reshape(-1)] > 2).reshape(-1, 3).any(axis=1)
+    if on_bad_edge.any():
+        tm.update_faces(~on_bad_edge)
+    tm.remove_unreferenced_vertices()
+    _drop_bowties(tm)
+    if len(tm.faces) == 0:
+        raise InputError("the scan mesh has no usable faces (all degenerate, repeated or non-manifold)")
+    labels = trimesh.graph.connected_component_labels(tm.face_adjacency, node_count=len(tm.faces))
+    area = np.bincount(labels, weights=tm.area_faces)
+    if len(area) > 1:
+        keep = int(np.argmax(area))
+        dropped = 1 - area[keep] / area.sum()
+        if dropped > 0.01:
+            warnings.warn(
+                f"the scan has {len(area)} connected components; keeping the largest, dropping "
+                f"{100 * dropped:.1f}% of its area", stacklevel=3,
+            )
+        tm.update_faces(labels == keep)
+        tm.remove_unreferenced_vertices()
+    trimesh.repair.fix_winding(tm)
+    if tm.is_watertight and tm.volume < 0:
+        tm.invert()
+    _drop_bowties(tm)
+    return tm
+
+
+def _drop_bowties(tm, max_rounds: int = 8) -> None:
+    """Removes (in place) the faces around vertices where separate fans of faces meet, until there are none."""
+    for _ in range(max_rounds):
+        if len(tm.faces) == 0:
+            return
+        try:
+            Mesh(np.asarray(tm.faces), len(tm.vertices))
+            return
+        except TopologyError as error:
+            if error.code != TopologyErrorCode.NON_MANIFOLD_VERTEX:
+                raise InputError(f"the scan mesh cannot be repaired: {error}") from None
+            bad = np.zeros(len(tm.vertices), dtype=bool)
+            bad[error.indices] = True
+            tm.update_faces(~bad[tm.faces].any(axis=1))
+            tm.remove_unreferenced_vertices()
+    raise InputError("the scan mesh keeps non-manifold vertices after repair")
+
+
+def reconstruct_surface(points: Float[np.ndarray, "n 3"], *, k: int = 16, depth: int | None = None):
+    """A triangle mesh through a point cloud: see step 1 of the module docs (needs `gpytoolbox`)."""
+    import trimesh
+
+    try:
+        import gpytoolbox
+    except ImportError:
+        raise ImportError(f"reconstructing a surface from a point cloud needs gpytoolbox: {_INSTALL}") from None
+    points = check_points(points, name="scan")
+    points = np.unique(points, axis=0)
+    if len(points) < 4 * k:
+        raise InputError(f"a point cloud needs at least {4 * k} distinct points to reconstruct a surface, got {len(points)}")
+    extent = np.ptp(points, axis=0)
+    if np.sort(extent)[1] <= 1e-9 * extent.max():
+        raise InputError("the scan's points are collinear: no surface to reconstruct")
+    normals, spacing = _oriented_normals(points, k)
+    if depth is None:
+        depth = int(np.clip(np.round(np.log2(np.sqrt(len(points)))) + 1, 6, 9))
+    with _quiet():
+        vertices, faces = gpytoolbox.point_cloud_to_mesh(points, normals, psr_depth=depth, psr_screening_weight=10.0)
+    tm = trimesh.Trimesh(np.asarray(vertices, np.float64), np.asarray(faces, np.int64), process=True)
+    # Cut away what no point supports: faces farther than a few spacings from the nearest point.
+    distance, _ = cKDTree(points).query(tm.triangles_center, workers=-1)
+    tm.update_faces(distance <= 3.0 * spacing)
+    tm.remove_unreferenced_vertices()
+    if len(tm.faces) == 0:
+        raise InputError("surface reconstruction of the point cloud produced no surface near the points")
+    return tm
+
+
+def _oriented_normals(points: np.ndarray, k: int) -> tuple[np.ndarray, float]:
+    """Unit normals by local PCA, oriented consistently along a minimum spanning tree of the k-NN graph, outward
+    on the whole (positive flux through the points' centroid); and the median distance to the 8th neighbour."""
+    tree = cKDTree(points)
+    distance, neighbours = tree.query(points, k=k + 1, workers=-1)
+    local = points[neighbours] - points[neighbours].mean(axis=1, keepdims=True)
+    _, eigenvectors = np.linalg.eigh(np.einsum("nki,nkj->nij", local, local))
+    normals = eigenvectors[:, :, 0]
+    n = len(points)
+    rows = np.repeat(np.arange(n), k)
+    cols = neighbours[:, 1:].ravel()
+    cost = 1.0 + 1e-6 - np.abs(np.einsum("ij,ij->i", normals[rows], normals[cols]))
+    graph = sp.coo_array((cost, (rows, cols)), shape=(n, n)).tocsr()
+    graph = graph.maximum(graph.T)
+    tree_graph = csgraph.minimum_spanning_tree(graph)
+    tree_graph = tree_graph + tree_graph.T
+    n_parts, part = csgraph.connected_components(tree_graph, directed=False)
+    parent = np.arange(n)
+    for root in np.unique(part, return_index=True)[1]:  # one search per component (few)
+        order, predecessors = csgraph.breadth_first_order(tree_graph, int(root), directed=False)
+        parent[order[1:]] = predecessors[order[1:]]
+    # Flip relative to the parent where the normals disagree; compose the flips to the root by pointer jumping.
+    sign = np.where(np.einsum("ij,ij->i", normals, normals[parent]) < 0, -1.0, 1.0)
+    sign[parent == np.arange(n)] = 1.0
+    pointer = parent.copy()
+    for _ in range(int(np.ceil(np.log2(max(n, 2)))) + 1):
+        sign = sign * sign[pointer]
+        pointer = pointer[pointer]
+    normals = normals * sign[:, None]
+    # Each component outward on the whole.
+    flux = np.bincount(part, weights=np.einsum("ij,ij->i", normals, points - points.mean(axis=0)), minlength=n_parts)
+    normals = normals * np.where(flux[part] < 0, -1.0, 1.0)[:, None]
+    return normals, float(np.median(distance[:, min(8, k)]))
+
+
+def boundary_loops(faces: np.ndarray, n_vertices: int) -> tuple[np.ndarray, np.ndarray]:
+    """The boundary half-edges of a triangle (or any polygon) mesh and their loops.
+
+    **Returns:** `(half_edges (b, 2), loop (b,))`: each boundary half-edge `(from, to)` in its face's order,
+    and the index of its loop (connected components of the boundary edges).
+    """
+    faces = np.asarray(faces, dtype=np.int64)
+    directed = np.stack([faces, np.roll(faces, -1, axis=1)], axis=-1).reshape(-1, 2)
+    key = np.sort(directed, axis=1)
+    _, inverse, counts = np.unique(key, axis=0, return_inverse=True, return_counts=True)
+    half_edges = directed[counts[inverse.reshape(-1)] == 1]
+    if len(half_edges) == 0:
+        return half_edges, np.zeros(0, dtype=np.int64)
+    graph = sp.coo_array((np.ones(len(half_edges)), (half_edges[:, 0], half_edges[:, 1])), shape=(n_vertices,) * 2)
+    _, label = csgraph.connected_components(graph, directed=False)
+    _, loop = np.unique(label[half_edges[:, 0]], return_inverse=True)
+    return half_edges, loop.reshape(-1)
+
+
+def fill_holes(surface, max_hole: float = 0.25):
+    """Closes each boundary loop whose fan from its centroid has at most `max_hole` of the surface's area.
+
+    **Returns:** a new `trimesh.Trimesh` (the input if nothing is filled).
+    """
+    import trimesh
+
+    vertices = np.asarray(surface.vertices, dtype=np.float64)
+    faces = np.asarray(surface.faces, dtype=np.int64)
+    half_edges, loop = boundary_loops(faces, len(vertices))
+    if len(half_edges) == 0:
+        return surface
+    n_loops = int(loop.max()) + 1
+    centroid = np.stack([np.bincount(loop, weights=vertices[half_edges[:, 0], i]) for i in range(3)], 1)
+    centroid /= np.bincount(loop)[:, None]
+    a, b, c = vertices[half_edges[:, 1]], vertices[half_edges[:, 0]], centroid[loop]
+    fan_area = np.bincount(loop, weights=0.5 * np.linalg.norm(np.cross(b - a, c - a), axis=1), minlength=n_loops)
+    holes = fan_area <= max_hole * float(surface.area)
+    if not holes.any():
+        return surface
+    new_index = len(vertices) + np.cumsum(holes) - 1
+    fill = holes[loop]
+    # The fan runs against the boundary half-edges, so it keeps the surface's orientation.
+    triangles = np.stack([half_edges[fill, 1], half_edges[fill, 0], new_index[loop[fill]]], axis=1)
+    return trimesh.Trimesh(
+        np.concatenate([vertices, centroid[holes]]), np.concatenate([faces, triangles]), process=False
+    )
+
+
+# -------------------------------------------------------------------------------------------------- cages
+
+
+def cage_topology(mesh: Mesh) -> dict:
+    """`{"components", "boundary_loops", "genus"}` of a mesh (genus per component from Euler's formula)."""
+    used = np.bincount(mesh.face_verts, minlength=mesh.n_vertices) > 0
+    edges = mesh.edges
+    graph = sp.coo_array((np.ones(len(edges)), (edges[:, 0], edges[:, 1])), shape=(mesh.n_vertices,) * 2)
+    _, label = csgraph.connected_components(graph, directed=False)
+    components = len(np.unique(label[used]))
+    boundary = edges[mesh.is_boundary_edge]
+    loops = 0
+    if len(boundary):
+        bgraph = sp.coo_array((np.ones(len(boundary)), (boundary[:, 0], boundary[:, 1])), shape=graph.shape)
+        _, blabel = csgraph.connected_components(bgraph, directed=False)
+        loops = len(np.unique(blabel[boundary.ravel()]))
+    chi = int(used.sum()) - mesh.n_edges + mesh.n_faces
+    return {"components": components, "boundary_loops": loops, "genus": (2 * components - chi - loops) // 2}
+
+
+def quad_remesh(surface, n_faces: int, expected: dict | None = None) -> tuple[Mesh, np.ndarray]:
+    """A pure-quad cage of about `n_faces` faces over `surface` (Instant Meshes): step 3 of the module docs.
+
+    `expected`: the `cage_topology` the cage must have (default: that of `surface`).
+    """
+    try:
+        import pynanoinstantmeshes
+    except ImportError:
+        raise ImportError("quad remeshing needs pynanoinstantmeshes: pip install pynanoinstantmeshes") from None
+    vertices = np.ascontiguousarray(surface.vertices, dtype=np.float32)
+    faces = np.ascontiguousarray(surface.faces, dtype=np.uint32)
+    if expected is None:
+        expected = cage_topology(Mesh(np.asarray(surface.faces), len(surface.vertices)))
+    if expected["genus"] > 0 and n_faces < 9 * expected["genus"]:
+        raise InputError(
+            f"n_faces={n_faces} is too small for a scan of genus {expected['genus']}: a quad cage of genus g needs "
+            f"at least 9 g faces (here {9 * expected['genus']})"
+        )
+    problems, fallback = [], None
+    for scale in (1.0, 1.1, 0.9, 0.8):
+        target = max(int(round(scale * n_faces / 4)), 2)
+        with _quiet():
+            out_vertices, out_faces = pynanoinstantmeshes.remesh(vertices, faces, target, deterministic=True)
+        result = _clean_cage(np.asarray(out_vertices, np.float64), np.asarray(out_faces, np.int64))
+        if isinstance(result, str):
+            problems.append(f"{4 * target} faces: {result}")
+            continue
+        mesh, positions = result
+        found = cage_topology(mesh)
+        if found == expected:
+            return _orient_like(mesh, positions, surface), positions
+        problems.append(f"{mesh.n_faces} faces: {_describe(found)}")
+        lost_handles = {**found, "genus": expected["genus"]} == expected and found["genus"] < expected["genus"]
+        if lost_handles and (fallback is None or found["genus"] > fallback[2]["genus"]):
+            fallback = (mesh, positions, found)
+    if fallback is not None:
+        mesh, positions, found = fallback
+        warnings.warn(
+            f"the cage has genus {found['genus']}, the scan {expected['genus']}: handles smaller than the cage's faces "
+            f"were closed (a larger n_faces keeps them)", stacklevel=3,
+        )
+        return _orient_like(mesh, positions, surface), positions
+    raise InputError(
+        f"could not build a valid quad cage of about {n_faces} faces for a scan with {_describe(expected)}; "
+        f"the quad remesher gave: {'; '.join(problems)}"
+    )
+
+
+def _describe(topology: dict) -> str:
+    return (f"{topology['components']} component(s), genus {topology['genus']}, "
+            f"{topology['boundary_loops']} boundary loop(s)")
+
+
+def _clean_cage(vertices: np.ndarray, faces: np.ndarray):
+    """Drops repeated corners, degenerate and duplicate faces and all but the largest component, then validates.
+
+    **Returns:** `(Mesh, positions)`, or a string saying why the result is not a valid cage.
+    """
+    if len(faces) == 0:
+        return "no faces"
+    faces = faces.reshape(len(faces), -1)
+    width = faces.shape[1]
+    # A corner equal to the next one is dropped (a triangle stored as a degenerate quad becomes a triangle).
+    repeated = faces == np.roll(faces, -1, axis=1)
+    sizes = width - repeated.sum(axis=1)
+    keep = sizes >= 3
+    face_verts, sizes = faces[keep][~repeated[keep]], sizes[keep]
+    owner = np.repeat(np.arange(len(sizes)), sizes)
+    # Duplicate faces (the same vertex set): keep the first of each.
+    order = np.lexsort((face_verts, owner))
+    rank = np.arange(len(face_verts)) - np.repeat(np.cumsum(sizes) - sizes, sizes)
+    padded = np.full((len(sizes), width), -1, dtype=np.int64)
+    padded[owner, rank] = face_verts[order]
+    _, first = np.unique(padded, axis=0, return_index=True)
+    unique = np.zeros(len(sizes), dtype=bool)
+    unique[first] = True
+    # The largest connected component (by faces), through the face-vertex incidence graph.
+    incidence = sp.coo_array((np.ones(len(face_verts)), (owner, face_verts)), shape=(len(sizes), len(vertices)))
+    _, label = csgraph.connected_components(sp.bmat([[None, incidence], [incidence.T, None]]), directed=False)
+    face_label = label[: len(sizes)]
+    keep_face = unique & (face_label == np.argmax(np.bincount(face_label[unique])))
+    face_verts, sizes = face_verts[keep_face[owner]], sizes[keep_face]
+    used, face_verts = np.unique(face_verts, return_inverse=True)
+    try:
+        mesh = Mesh.from_arrays(face_verts.reshape(-1), sizes, len(used))
+    except TopologyError as error:
+        return str(error)
+    positions = vertices[used]
+    area = _face_areas(mesh, positions)
+    flat = np.flatnonzero(area <= 1e-12 * area.max())
+    if flat.size:
+        return f"{flat.size} face(s) of zero area"
+    return mesh, positions
+
+
+def _face_areas(mesh: Mesh, positions: np.ndarray) -> np.ndarray:
+    """`(n_faces,)` area of each face (of its triangle fan)."""
+    corners = positions[mesh.triangles()]
+    normal = np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0])
+    owner = np.repeat(np.arange(mesh.n_faces), mesh.face_sizes - 2)
+    return np.bincount(owner, weights=0.5 * np.linalg.norm(normal, axis=1), minlength=mesh.n_faces)
+
+
+def _orient_like(mesh: Mesh, positions: np.ndarray, surface) -> Mesh:
+    """`mesh`, its faces reversed if on the whole they face against the normals of `surface` nearby."""
+    corners = positions[mesh.triangles()]
+    normal = np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0])
+    _, nearest = cKDTree(np.asarray(surface.vertices)).query(corners.mean(axis=1), workers=-1)
+    agreement = np.einsum("ij,ij->", normal, np.asarray(surface.vertex_normals)[nearest])
+    if agreement >= 0:
+        return mesh
+    reverse = mesh.face_offsets[mesh.corner_face] + mesh.face_sizes[mesh.corner_face] - 1 - mesh.corner_local
+    return Mesh.from_arrays(mesh.face_verts[reverse], mesh.face_sizes, mesh.n_vertices)
+
+
+def _qem_cage(surface, n_faces: int, expected: dict, *, quads: bool) -> tuple[Mesh, np.ndarray]:
+    """Quadric decimation (`fast-simplification`), optionally followed by one Catmull-Clark split into quads."""
+    try:
+        import fast_simplification
+    except ImportError:
+        raise ImportError("QEM cages need fast-simplification: pip install fast-simplification") from None
+    from .._refinement.hierarchy import subdivide
+
+    triangles = n_faces // 3 if quads else n_faces
+    vertices, faces = fast_simplification.simplify(
+        np.asarray(surface.vertices, np.float64), np.asarray(surface.faces, np.int32), target_count=max(triangles, 4)
+    )
+    result = _clean_cage(np.asarray(vertices, np.float64), np.asarray(faces, np.int64))
+    if isinstance(result, str):
+        raise InputError(f"quadric decimation to {triangles} triangles gave no valid cage: {result}")
+    mesh, positions = result
+    if quads:
+        mesh, positions = subdivide(mesh, positions, 1)
+    found = cage_topology(mesh)
+    if found != expected:
+        raise InputError(f"quadric decimation to {triangles} triangles changed the topology: {_describe(found)} "
+                         f"instead of {_describe(expected)}")
+    return mesh, positions
+
+
+# ---------------------------------------------------------------------------------------- limit placement
+
+
+def fit_limit_to_surface(
+    mesh: Mesh, positions, surface, *, iterations: int = 4, levels: int = 2, damping: float = 1e-3,
+    n_samples: int = 20000, seed: int = 0,
+) -> Float[np.ndarray, "n_vertices 3"]:
+    """Moves the cage so that its limit surface lies on `surface`: step 4 of the module docs.
+
+    Each iteration solves `min |S P - C|^2 / m + |S_j P - Q|^2 / s + damping |P - P_prev|^2 / n` for the cage
+    `P`, with `S` the limit positions of the level-`levels` vertices as a sparse matrix of the cage, `C` their
+    closest points on the scan, `Q` `s` area samples of the scan and `S_j` the rows of their nearest limit
+    vertices.
+    """
+    import trimesh
+
+    positions = np.asarray(positions, dtype=np.float64)
+    levels_mesh = hierarchy(mesh, levels)
+    limit = sp.csr_array(limit_masks(levels_mesh.mesh)[0] @ levels_mesh.composite())
+    samples, _ = trimesh.sample.sample_surface(surface, int(n_samples), seed=seed)
+    samples = np.asarray(samples, np.float64)
+    vertices = np.asarray(surface.vertices, np.float64)
+    normals = np.asarray(surface.vertex_normals, np.float64)
+    surface_tree = cKDTree(vertices)
+    n = mesh.n_vertices
+    for _ in range(iterations):
+        x = limit @ positions
+        _, nearest = surface_tree.query(x, workers=-1)
+        offset = np.einsum("ij,ij->i", x - vertices[nearest], normals[nearest])
+        closest = x - offset[:, None] * normals[nearest]
+        _, owner = cKDTree(x).query(samples, workers=-1)
+        rows = limit[owner]
+        lhs = (limit.T @ limit) / len(x) + (rows.T @ rows) / len(samples) + damping * sp.identity(n) / n
+        rhs = (limit.T @ closest) / len(x) + (rows.T @ samples) / len(samples) + damping * positions / n
+        positions = spla.spsolve(sp.csc_matrix(lhs), rhs)
+    return positions
+
+
+class _quiet:
+    """Silences C/C++ output written to the process's stdout and stderr (the remesher prints its progress)."""
+
+    def __enter__(self):
+        sys.stdout.flush()
+        sys.stderr.flush()
+        self._saved = [os.dup(1), os.dup(2)]
+        self._null = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(self._null, 1)
+        os.dup2(self._null, 2)
+        return self
+
+    def __exit__(self, *exc):
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os.dup2(self._saved[0], 1)
+        os.dup2(self._saved[1], 2)
+        for fd in self._saved + [self._null]:
+            os.close(fd)
+        return False
