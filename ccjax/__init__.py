@@ -28,6 +28,7 @@ from .io import BUNDLED_SCANS as BUNDLED_SCANS
 from .io import ObjParseError as ObjParseError
 from .io import bundled_cage as bundled_cage
 from .io import bundled_scan as bundled_scan
+from .io import cage_from_scan as cage_from_scan
 from .io import from_trimesh as from_trimesh
 from .io import load_obj as load_obj
 from .io import load_scan as load_scan

@@ -49,6 +49,7 @@ __all__ = [
     "build_cage",
     "clean_surface",
     "cage_topology",
+    "clean_cage",
     "fill_holes",
     "fit_limit_to_surface",
     "quad_remesh",
@@ -107,8 +108,9 @@ def build_cage(
 # ----------------------------------------------------------------------------------------------- surfaces
 
 
-def clean_surface(surface):
-    """A cleaned copy of a triangle mesh: see step 1 of the module docs. Raises `InputError` if nothing is left."""
+def clean_surface(surface, min_component: float = 0.02):
+    """A cleaned copy of a triangle mesh: see step 1 of the module docs (components with less than
+    `min_component` of the area are dropped, the largest is always kept). Raises `InputError` if nothing is left."""
     import trimesh
 
     vertices = np.asarray(surface.vertices, dtype=np.float64).reshape(-1, 3)
@@ -133,14 +135,14 @@ def clean_surface(surface):
     labels = trimesh.graph.connected_component_labels(tm.face_adjacency, node_count=len(tm.faces))
     area = np.bincount(labels, weights=tm.area_faces)
     if len(area) > 1:
-        keep = int(np.argmax(area))
-        dropped = 1 - area[keep] / area.sum()
+        keep = (area >= min_component * area.sum()) | (area == area.max())
+        dropped = 1 - area[keep].sum() / area.sum()
         if dropped > 0.01:
             warnings.warn(
-                f"the scan has {len(area)} connected components; keeping the largest, dropping "
-                f"{100 * dropped:.1f}% of its area", stacklevel=3,
+                f"the scan has {len(area)} connected components; keeping the {int(keep.sum())} with at least "
+                f"{100 * min_component:g}% of its area, dropping {100 * dropped:.1f}% of its area", stacklevel=4,
             )
-        tm.update_faces(labels == keep)
+        tm.update_faces(keep[labels])
         tm.remove_unreferenced_vertices()
     trimesh.repair.fix_winding(tm)
     if tm.is_watertight and tm.volume < 0:
@@ -252,7 +254,8 @@ def boundary_loops(faces: np.ndarray, n_vertices: int) -> tuple[np.ndarray, np.n
 
 
 def fill_holes(surface, max_hole: float = 0.25):
-    """Closes each boundary loop whose fan from its centroid has at most `max_hole` of the surface's area.
+    """Closes each boundary loop whose fan from its centroid has at most `max_hole` of the area of its
+    connected component.
 
     **Returns:** a new `trimesh.Trimesh` (the input if nothing is filled).
     """
@@ -268,7 +271,14 @@ def fill_holes(surface, max_hole: float = 0.25):
     centroid /= np.bincount(loop)[:, None]
     a, b, c = vertices[half_edges[:, 1]], vertices[half_edges[:, 0]], centroid[loop]
     fan_area = np.bincount(loop, weights=0.5 * np.linalg.norm(np.cross(b - a, c - a), axis=1), minlength=n_loops)
-    holes = fan_area <= max_hole * float(surface.area)
+    # Compare each fan with the area of its own connected component (a small open part keeps its outline).
+    edges = np.asarray(surface.edges_unique)
+    graph = sp.coo_array((np.ones(len(edges)), (edges[:, 0], edges[:, 1])), shape=(len(vertices),) * 2)
+    _, part = csgraph.connected_components(graph, directed=False)
+    part_area = np.bincount(part[faces[:, 0]], weights=np.asarray(surface.area_faces), minlength=len(vertices))
+    loop_area = np.zeros(n_loops)
+    loop_area[loop] = part_area[part[half_edges[:, 0]]]
+    holes = fan_area <= max_hole * loop_area
     if not holes.any():
         return surface
     new_index = len(vertices) + np.cumsum(holes) - 1
@@ -332,14 +342,16 @@ def quad_remesh(surface, n_faces: int, expected: dict | None = None) -> tuple[Me
         if found == expected:
             return _orient_like(mesh, positions, surface), positions
         problems.append(f"{mesh.n_faces} faces: {_describe(found)}")
-        lost_handles = {**found, "genus": expected["genus"]} == expected and found["genus"] < expected["genus"]
-        if lost_handles and (fallback is None or found["genus"] > fallback[2]["genus"]):
+        # Handles and holes smaller than the cage's faces may close; nothing else may change.
+        smaller = (1 <= found["components"] <= expected["components"] and found["genus"] <= expected["genus"]
+                   and found["boundary_loops"] <= expected["boundary_loops"])
+        if smaller and (fallback is None or _size(found) > _size(fallback[2])):
             fallback = (mesh, positions, found)
     if fallback is not None:
         mesh, positions, found = fallback
         warnings.warn(
-            f"the cage has genus {found['genus']}, the scan {expected['genus']}: handles smaller than the cage's faces "
-            f"were closed (a larger n_faces keeps them)", stacklevel=3,
+            f"the cage has {_describe(found)}, the scan {_describe(expected)}: handles or holes smaller than the "
+            f"cage's faces were closed (a larger n_faces keeps them)", stacklevel=4,
         )
         return _orient_like(mesh, positions, surface), positions
     raise InputError(
@@ -348,12 +360,25 @@ def quad_remesh(surface, n_faces: int, expected: dict | None = None) -> tuple[Me
     )
 
 
+def _size(topology: dict) -> int:
+    return 100 * topology["components"] + topology["genus"] + topology["boundary_loops"]
+
+
 def _describe(topology: dict) -> str:
     return (f"{topology['components']} component(s), genus {topology['genus']}, "
             f"{topology['boundary_loops']} boundary loop(s)")
 
 
-def _clean_cage(vertices: np.ndarray, faces: np.ndarray):
+def clean_cage(vertices, faces, surface) -> tuple[Mesh, np.ndarray]:
+    """A validated cage from a remesher's `vertices (n, 3)` and `faces (m, k)` (see `_clean_cage`), oriented like
+    `surface`. Raises `InputError` saying why when no valid cage is left."""
+    result = _clean_cage(np.asarray(vertices, np.float64), np.asarray(faces, np.int64))
+    if isinstance(result, str):
+        raise InputError(f"the remeshed cage is not valid: {result}")
+    return _orient_like(result[0], result[1], surface), result[1]
+
+
+def _clean_cage(vertices: np.ndarray, faces: np.ndarray, retries: int = 3):
     """Drops repeated corners, degenerate and duplicate faces and all but the largest component, then validates.
 
     **Returns:** `(Mesh, positions)`, or a string saying why the result is not a valid cage.
@@ -380,13 +405,28 @@ def _clean_cage(vertices: np.ndarray, faces: np.ndarray):
     incidence = sp.coo_array((np.ones(len(face_verts)), (owner, face_verts)), shape=(len(sizes), len(vertices)))
     _, label = csgraph.connected_components(sp.bmat([[None, incidence], [incidence.T, None]]), directed=False)
     face_label = label[: len(sizes)]
-    keep_face = unique & (face_label == np.argmax(np.bincount(face_label[unique])))
+    # Components of a few faces are remesher debris; real parts of the scan are far larger.
+    count = np.bincount(face_label[unique], minlength=int(face_label.max()) + 1)
+    keep_face = unique & (count[face_label] >= max(8, 0.01 * count.sum()))
     face_verts, sizes = face_verts[keep_face[owner]], sizes[keep_face]
     used, face_verts = np.unique(face_verts, return_inverse=True)
     try:
         mesh = Mesh.from_arrays(face_verts.reshape(-1), sizes, len(used))
     except TopologyError as error:
-        return str(error)
+        if error.code != TopologyErrorCode.NON_MANIFOLD_VERTEX or retries == 0:
+            return str(error)
+        # Separate fans meeting at a vertex (usually on a boundary): drop the faces there and clean again.
+        at_bad = np.isin(face_verts.reshape(-1), error.indices)
+        keep = ~np.bincount(np.repeat(np.arange(len(sizes)), sizes), weights=at_bad, minlength=len(sizes)).astype(bool)
+        owner = np.repeat(np.arange(len(sizes)), sizes)
+        padded = np.full((len(sizes), width), -1, dtype=np.int64)
+        rank = np.arange(len(face_verts)) - np.repeat(np.cumsum(sizes) - sizes, sizes)
+        padded[owner, rank] = used[face_verts.reshape(-1)]
+        padded = padded[keep]
+        # Pad shorter faces by repeating their last corner (dropped again as a repeated corner).
+        last = padded[np.arange(len(padded)), sizes[keep] - 1]
+        padded = np.where(padded < 0, last[:, None], padded)
+        return _clean_cage(vertices, padded, retries - 1)
     positions = vertices[used]
     area = _face_areas(mesh, positions)
     flat = np.flatnonzero(area <= 1e-12 * area.max())
@@ -427,10 +467,7 @@ def _qem_cage(surface, n_faces: int, expected: dict, *, quads: bool) -> tuple[Me
     vertices, faces = fast_simplification.simplify(
         np.asarray(surface.vertices, np.float64), np.asarray(surface.faces, np.int32), target_count=max(triangles, 4)
     )
-    result = _clean_cage(np.asarray(vertices, np.float64), np.asarray(faces, np.int64))
-    if isinstance(result, str):
-        raise InputError(f"quadric decimation to {triangles} triangles gave no valid cage: {result}")
-    mesh, positions = result
+    mesh, positions = clean_cage(vertices, faces, surface)
     if quads:
         mesh, positions = subdivide(mesh, positions, 1)
     found = cage_topology(mesh)

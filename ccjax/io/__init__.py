@@ -13,5 +13,6 @@ from ._scan import BUNDLED_SCANS as BUNDLED_SCANS
 from ._scan import bundled_scan as bundled_scan
 from ._scan import load_scan as load_scan
 from ._scan import sample_surface as sample_surface
+from ._scan_cage import cage_from_scan as cage_from_scan
 from ._trimesh import from_trimesh as from_trimesh
 from ._trimesh import to_trimesh as to_trimesh

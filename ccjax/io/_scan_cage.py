@@ -1,0 +1,81 @@
+"""`cage_from_scan`: a starting cage from a scan given as a file, a trimesh or points (host only).
+
+The geometry lives in the fitting layer (`ccjax/_fit/cage_from_scan.py`); this layer only turns the many
+forms of a scan into points and, when there is one, the scan's triangle mesh (files through `load_scan`).
+"""
+
+import os
+
+import numpy as np
+from jaxtyping import Float
+
+from .._fit.cage_from_scan import build_cage
+from .._topology.mesh import Mesh
+from ._scan import load_scan
+
+__all__ = ["cage_from_scan"]
+
+
+def cage_from_scan(
+    scan,
+    n_faces: int = 1000,
+    *,
+    close_holes: bool = True,
+    max_hole: float = 0.25,
+    method: str = "quads",
+    fit_limit: bool = True,
+) -> tuple[Mesh, Float[np.ndarray, "n_vertices 3"]]:
+    """A quad control cage whose shape, genus and boundaries follow a scan: a starting cage for `fit_cage`.
+
+    The scan's surface (a point cloud is reconstructed first: screened Poisson, cut back to the points) is
+    cleaned, its holes closed, remeshed into about `n_faces` quads by Instant Meshes, and the cage is moved so
+    that its Catmull-Clark *limit* surface, not the cage, lies on the scan. `docs/cages.md` has the
+    measurements behind these choices.
+
+    **Arguments:**
+
+    - `scan`: a path (any format of `load_scan`: a mesh, or a point cloud such as a PLY/XYZ without faces),
+      a `trimesh.Trimesh`, an `(n, 3)` array of points, or a `(points, trimesh or None)` pair as returned by
+      `load_scan`.
+    - `n_faces`: the number of cage faces wanted (the cage has about that many, within about 10%; a closed
+      quad cage has about as many vertices as faces). At least 8, and at least `9 g` for a scan of genus `g`.
+    - `close_holes`: `True` closes the scan's holes: each boundary loop whose filling (a fan from the loop's
+      centroid) has at most `max_hole` of the scan's area; larger loops are the outline of an open scan (a
+      range image, a bust cut off at the neck) and stay open. `False` keeps every boundary, so the cage's
+      boundaries follow the scan's.
+    - `max_hole`: see `close_holes` (a fraction of the scan's area, in `[0, 1]`).
+    - `method`: `"quads"` (Instant Meshes, the default), `"qem-quads"` (quadric decimation then one
+      Catmull-Clark split: all quads) or `"qem"` (a triangle cage by quadric decimation, with `n_faces`
+      triangles; needs `fast-simplification`).
+    - `fit_limit`: move the cage so that its limit surface lies on the scan (default); `False` leaves the
+      cage's vertices on the scan, whose limit surface then lies inside it.
+
+    **Returns:** `(mesh, positions (n_vertices, 3))`: one connected, manifold, consistently oriented cage
+    (outward for closed scans), validated by `Mesh`.
+
+    **Behaviour on bad input:** `InputError` for no points, NaN or Inf coordinates, too few points (64) or
+    collinear points for a point cloud, a mesh with no usable faces, `n_faces` too small, or no valid cage.
+    A scan of several connected components keeps only the largest (by area; a `UserWarning` says how much
+    was dropped when it is more than 1%). Faces on non-manifold edges and around non-manifold vertices of
+    the scan are dropped and the gaps closed like holes. Handles too small for the cage (smaller than its
+    faces) are closed with a `UserWarning`.
+    """
+    points, surface = _scan_points_and_surface(scan)
+    return build_cage(
+        points, surface, n_faces, close_holes=close_holes, max_hole=max_hole, method=method, fit_limit=fit_limit
+    )
+
+
+def _scan_points_and_surface(scan):
+    import trimesh
+
+    if isinstance(scan, (str, os.PathLike)):
+        return load_scan(scan)
+    if isinstance(scan, trimesh.Trimesh):
+        has_faces = len(scan.faces) > 0
+        return np.asarray(scan.vertices, dtype=np.float64), scan if has_faces else None
+    if isinstance(scan, trimesh.PointCloud):
+        return np.asarray(scan.vertices, dtype=np.float64), None
+    if isinstance(scan, tuple) and len(scan) == 2 and (scan[1] is None or isinstance(scan[1], trimesh.Trimesh)):
+        return scan
+    return scan, None
