@@ -181,8 +181,8 @@ def reconstruct_surface(points: Float[np.ndarray, "n 3"], *, k: int = 16, depth:
     points = np.unique(points, axis=0)
     if len(points) < 4 * k:
         raise InputError(f"a point cloud needs at least {4 * k} distinct points to reconstruct a surface, got {len(points)}")
-    extent = np.ptp(points, axis=0)
-    if np.sort(extent)[1] <= 1e-9 * extent.max():
+    spread = np.linalg.svd(points - points.mean(axis=0), compute_uv=False)
+    if spread[1] <= 1e-9 * spread[0]:
         raise InputError("the scan's points are collinear: no surface to reconstruct")
     normals, spacing = _oriented_normals(points, k)
     if depth is None:
@@ -339,6 +339,9 @@ def quad_remesh(surface, n_faces: int, expected: dict | None = None) -> tuple[Me
             continue
         mesh, positions = result
         found = cage_topology(mesh)
+        if found["boundary_loops"] > expected["boundary_loops"]:
+            mesh, positions = _close_cage_holes(mesh, positions, surface)
+            found = cage_topology(mesh)
         if found == expected:
             return _orient_like(mesh, positions, surface), positions
         problems.append(f"{mesh.n_faces} faces: {_describe(found)}")
@@ -358,6 +361,68 @@ def quad_remesh(surface, n_faces: int, expected: dict | None = None) -> tuple[Me
         f"could not build a valid quad cage of about {n_faces} faces for a scan with {_describe(expected)}; "
         f"the quad remesher gave: {'; '.join(problems)}"
     )
+
+
+def _close_cage_holes(mesh: Mesh, positions: np.ndarray, surface) -> tuple[Mesh, np.ndarray]:
+    """Closes the cage's boundary loops that are not near a boundary of `surface` (holes the remesher left
+    where it could not extract faces) with a fan of quads around a new vertex at the loop's centroid (one
+    triangle for a loop of odd length)."""
+    corners = np.flatnonzero(mesh.corner_twin < 0)
+    if corners.size == 0:
+        return mesh, positions
+    start, end = mesh.face_verts[corners], mesh.face_verts[mesh.corner_next[corners]]
+    # Order each loop: the next half-edge starts where this one ends; ranks by pointer jumping.
+    following = np.full(mesh.n_vertices, -1, dtype=np.int64)
+    following[start] = np.arange(len(corners))
+    nxt = following[end]
+    if (nxt < 0).any():
+        return mesh, positions
+    graph = sp.coo_array((np.ones(len(nxt)), (np.arange(len(nxt)), nxt)), shape=(len(nxt),) * 2)
+    _, loop = csgraph.connected_components(graph, directed=False)
+    anchor = np.full(loop.max() + 1, len(nxt))
+    np.minimum.at(anchor, loop, np.arange(len(nxt)))
+    # Distance from each half-edge back to its loop's anchor, walking `prev` (the anchor stops the walk).
+    prev = np.empty_like(nxt)
+    prev[nxt] = np.arange(len(nxt))
+    is_anchor = anchor[loop] == np.arange(len(nxt))
+    pointer = np.where(is_anchor, np.arange(len(nxt)), prev)
+    rank = (~is_anchor).astype(np.int64)
+    for _ in range(int(np.ceil(np.log2(max(len(nxt), 2)))) + 1):
+        rank = rank + rank[pointer]
+        pointer = pointer[pointer]
+    length = np.bincount(loop)
+    # Loops along the scan's own boundary stay open.
+    half_edges, _ = boundary_loops(np.asarray(surface.faces), len(surface.vertices))
+    spacing = np.median(np.linalg.norm(positions[mesh.edges[:, 0]] - positions[mesh.edges[:, 1]], axis=1))
+    if len(half_edges):
+        near, _ = cKDTree(np.asarray(surface.vertices)[np.unique(half_edges)]).query(positions[start], workers=-1)
+        near_boundary = np.bincount(loop, weights=near < 2.0 * spacing) / length
+    else:
+        near_boundary = np.zeros(len(length))
+    spurious = (near_boundary < 0.5) & (length >= 3)
+    if not spurious.any():
+        return mesh, positions
+    offset = np.concatenate([[0], np.cumsum(length)])
+    ordered = np.empty(len(nxt), dtype=np.int64)
+    ordered[offset[loop] + rank] = start
+    centre_index = mesh.n_vertices + np.cumsum(spurious) - 1
+    centres = np.stack([np.bincount(loop, weights=positions[start, i]) for i in range(3)], 1) / length[:, None]
+
+    def at(step):
+        return ordered[offset[loop] + (rank + step) % length[loop]]
+
+    k = length[loop]
+    quad = spurious[loop] & (rank % 2 == 0) & (rank + 2 <= k)
+    triangle = spurious[loop] & (k % 2 == 1) & (rank == k - 1)
+    quads = np.stack([centre_index[loop], at(2), at(1), at(0)], 1)[quad]
+    triangles = np.stack([centre_index[loop], at(1), at(0)], 1)[triangle]
+    face_verts = np.concatenate([mesh.face_verts, quads.ravel(), triangles.ravel()])
+    sizes = np.concatenate([mesh.face_sizes, np.full(len(quads), 4), np.full(len(triangles), 3)])
+    try:
+        closed = Mesh.from_arrays(face_verts, sizes, mesh.n_vertices + int(spurious.sum()))
+    except TopologyError:
+        return mesh, positions
+    return closed, np.concatenate([positions, centres[spurious]])
 
 
 def _size(topology: dict) -> int:

@@ -1,0 +1,180 @@
+"""`cage_from_scan`: quad cages whose genus, boundaries and limit surface follow a scan; bad input."""
+
+import warnings
+
+import numpy as np
+import pytest
+import trimesh
+
+import ccjax
+from ccjax._fit.cage_from_scan import cage_topology, fill_holes
+
+
+def torus():
+    return trimesh.creation.torus(major_radius=1.0, minor_radius=0.4, major_sections=48, minor_sections=24)
+
+
+def open_cylinder(height=4.0):
+    """A cylinder of radius 1 without its caps: two boundary loops."""
+    tm = trimesh.creation.cylinder(radius=1.0, height=height, sections=48)
+    tm = trimesh.Trimesh(tm.vertices, tm.faces, process=True)
+    tm = trimesh.remesh.subdivide_to_size(tm.vertices, tm.faces, max_edge=0.2)
+    tm = trimesh.Trimesh(*tm, process=True)
+    side = np.abs(tm.face_normals[:, 2]) < 0.5
+    tm.update_faces(side)
+    tm.remove_unreferenced_vertices()
+    return tm
+
+
+def height_field(n=40):
+    """An open, gently curved square sheet (like a single range image): one boundary loop."""
+    t = np.linspace(-1.0, 1.0, n)
+    x, y = np.meshgrid(t, t, indexing="ij")
+    z = 0.2 * np.sin(2 * x) * np.cos(2 * y)
+    index = np.arange(n * n).reshape(n, n)
+    a, b, c, d = index[:-1, :-1], index[1:, :-1], index[1:, 1:], index[:-1, 1:]
+    faces = np.concatenate([np.stack([a, b, c], -1).reshape(-1, 3), np.stack([a, c, d], -1).reshape(-1, 3)])
+    return trimesh.Trimesh(np.stack([x.ravel(), y.ravel(), z.ravel()], 1), faces, process=True)
+
+
+def limit_error(mesh, positions, scan, points=None):
+    """Symmetric RMS and max of the limit surface to the scan, relative to the diagonal."""
+    points = np.asarray(scan.vertices) if points is None else points
+    return ccjax.surface_distance(mesh, positions, points, scan, levels=3, n_samples=5000).relative()
+
+
+def assert_quad_cage(mesh, positions):
+    assert isinstance(mesh, ccjax.Mesh)
+    assert positions.shape == (mesh.n_vertices, 3) and np.isfinite(positions).all()
+    assert np.mean(mesh.face_sizes == 4) == 1.0
+    ccjax.Mesh(mesh.faces_list(), mesh.n_vertices)  # revalidates: manifold, oriented, no repeated corners
+
+
+def test_torus_gives_a_closed_genus_one_quad_cage_whose_limit_lies_on_it():
+    scan = torus()
+    mesh, positions = ccjax.cage_from_scan(scan, 300)
+    assert_quad_cage(mesh, positions)
+    assert cage_topology(mesh) == {"components": 1, "boundary_loops": 0, "genus": 1}
+    assert 240 <= mesh.n_faces <= 360
+    error = limit_error(mesh, positions, scan)
+    assert error["rms"] < 0.002 and error["max"] < 0.01
+
+
+def test_limit_placement_brings_the_limit_surface_onto_the_scan():
+    scan = trimesh.creation.icosphere(subdivisions=4)
+    on_scan = ccjax.cage_from_scan(scan, 200, fit_limit=False)
+    placed = ccjax.cage_from_scan(scan, 200)
+    before, after = limit_error(*on_scan, scan), limit_error(*placed, scan)
+    assert after["rms"] < 0.25 * before["rms"]
+    # Closed cages face outward, like the scan.
+    assert ccjax.to_trimesh(*placed).volume > 0
+
+
+def test_open_cylinder_keeps_or_closes_its_boundaries():
+    scan = open_cylinder()
+    mesh, positions = ccjax.cage_from_scan(scan, 300, close_holes=False)
+    assert_quad_cage(mesh, positions)
+    assert cage_topology(mesh) == {"components": 1, "boundary_loops": 2, "genus": 0}
+    error = limit_error(mesh, positions, scan)
+    assert error["rms"] < 0.004
+    # Each cap's fan is 1/8 of the side's area: a hole by default, not with max_hole below that.
+    closed, _ = ccjax.cage_from_scan(scan, 300)
+    assert cage_topology(closed) == {"components": 1, "boundary_loops": 0, "genus": 0}
+    still_open, _ = ccjax.cage_from_scan(scan, 300, max_hole=0.05)
+    assert cage_topology(still_open)["boundary_loops"] == 2
+
+
+def test_an_open_sheet_stays_open_even_with_close_holes():
+    scan = height_field()
+    mesh, positions = ccjax.cage_from_scan(scan, 200)
+    assert_quad_cage(mesh, positions)
+    assert cage_topology(mesh) == {"components": 1, "boundary_loops": 1, "genus": 0}
+    assert limit_error(mesh, positions, scan)["rms"] < 0.004
+
+
+def test_fill_holes_keeps_the_orientation():
+    scan = open_cylinder()
+    filled = fill_holes(scan, 0.25)
+    assert filled.is_watertight and filled.is_winding_consistent
+    assert len(filled.vertices) == len(scan.vertices) + 2
+
+
+def test_point_cloud_of_a_torus_gives_a_genus_one_cage(tmp_path):
+    pytest.importorskip("gpytoolbox", reason="point clouds need the 'points' extra (gpytoolbox)")
+    scan = torus()
+    points = ccjax.sample_surface(scan, 4000, seed=1)
+    path = tmp_path / "torus.xyz"
+    np.savetxt(path, points)
+    mesh, positions = ccjax.cage_from_scan(path, 300)  # a file without faces
+    assert_quad_cage(mesh, positions)
+    assert cage_topology(mesh) == {"components": 1, "boundary_loops": 0, "genus": 1}
+    from_mesh = limit_error(*ccjax.cage_from_scan(scan, 300), scan, points)
+    from_points = limit_error(mesh, positions, scan, points)
+    assert from_points["rms"] < 1.5 * from_mesh["rms"] + 1e-3
+
+
+def test_other_methods():
+    scan = trimesh.creation.icosphere(subdivisions=3)
+    mesh, positions = ccjax.cage_from_scan(scan, 200, method="qem-quads")
+    assert_quad_cage(mesh, positions)
+    triangles, _ = ccjax.cage_from_scan(scan, 200, method="qem")
+    assert np.all(triangles.face_sizes == 3) and cage_topology(triangles)["genus"] == 0
+
+
+def test_several_components_keep_the_large_ones_and_drop_specks():
+    big = trimesh.creation.icosphere(subdivisions=3)
+    other = trimesh.creation.icosphere(subdivisions=3, radius=0.7)
+    other.apply_translation([3.0, 0, 0])
+    speck = trimesh.creation.icosphere(subdivisions=1, radius=0.15)  # 1.5% of the area
+    speck.apply_translation([0, 3.0, 0])
+    scan = trimesh.util.concatenate([big, other, speck])
+    with pytest.warns(UserWarning, match="connected components"):
+        mesh, _ = ccjax.cage_from_scan(scan, 300)
+    assert cage_topology(mesh) == {"components": 2, "boundary_loops": 0, "genus": 0}
+
+
+def test_non_manifold_scan_is_repaired():
+    scan = trimesh.creation.icosphere(subdivisions=3)
+    a, b = scan.edges_unique[0]
+    flap = len(scan.vertices)
+    vertices = np.concatenate([scan.vertices, [scan.vertices[a] * 1.3]])
+    faces = np.concatenate([scan.faces, [[a, b, flap]]])  # a third face on edge (a, b)
+    broken = trimesh.Trimesh(vertices, faces, process=False)
+    with pytest.raises(ccjax.TopologyError):
+        ccjax.Mesh(broken.faces, len(broken.vertices))
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        mesh, positions = ccjax.cage_from_scan(broken, 200)
+    assert_quad_cage(mesh, positions)
+    assert cage_topology(mesh) == {"components": 1, "boundary_loops": 0, "genus": 0}
+
+
+@pytest.mark.parametrize(
+    "scan, options, message",
+    [
+        (np.zeros((0, 3)), {}, "no points"),
+        (np.full((100, 3), np.nan), {}, "NaN"),
+        (np.random.default_rng(0).normal(size=(10, 3)), {}, "at least"),
+        (np.outer(np.linspace(0, 1, 200), [1.0, 2.0, 3.0]), {}, "collinear"),
+        (trimesh.creation.icosphere(subdivisions=2), {"n_faces": 4}, "n_faces"),
+        (trimesh.creation.icosphere(subdivisions=2), {"max_hole": 2.0}, "max_hole"),
+        (trimesh.creation.icosphere(subdivisions=2), {"method": "voronoi"}, "method"),
+    ],
+)
+def test_bad_input_gets_an_input_error(scan, options, message):
+    pytest.importorskip("gpytoolbox", reason="point clouds need the 'points' extra (gpytoolbox)")
+    with pytest.raises(ccjax.InputError, match=message):
+        ccjax.cage_from_scan(scan, **options)
+
+
+def test_nan_in_a_scan_mesh_is_named():
+    scan = trimesh.creation.icosphere(subdivisions=2)
+    vertices = np.array(scan.vertices)
+    vertices[7] = np.nan
+    with pytest.raises(ccjax.InputError, match="NaN"):
+        ccjax.cage_from_scan(trimesh.Trimesh(vertices, scan.faces, process=False), 100)
+
+
+def test_a_budget_below_the_genus_is_an_error():
+    with pytest.raises(ccjax.InputError, match="too small for a scan of genus 1"):
+        ccjax.cage_from_scan(torus(), 8)
