@@ -1,5 +1,6 @@
 """`cage_from_scan`: quad cages whose genus, boundaries and limit surface follow a scan; bad input."""
 
+import sys
 import warnings
 
 import numpy as np
@@ -162,7 +163,6 @@ def test_non_manifold_scan_is_repaired():
     ],
 )
 def test_bad_input_gets_an_input_error(scan, options, message):
-    pytest.importorskip("gpytoolbox", reason="point clouds need the 'points' extra (gpytoolbox)")
     with pytest.raises(ccjax.InputError, match=message):
         ccjax.cage_from_scan(scan, **options)
 
@@ -178,3 +178,10 @@ def test_nan_in_a_scan_mesh_is_named():
 def test_a_budget_below_the_genus_is_an_error():
     with pytest.raises(ccjax.InputError, match="too small for a scan of genus 1"):
         ccjax.cage_from_scan(torus(), 8)
+
+
+def test_a_point_cloud_without_the_points_extra_names_it(monkeypatch):
+    monkeypatch.setitem(sys.modules, "gpytoolbox", None)  # import fails as if not installed
+    points = ccjax.sample_surface(trimesh.creation.icosphere(subdivisions=2), 500)
+    with pytest.raises(ImportError, match=r"ccjax\[points\]"):
+        ccjax.cage_from_scan(points, 100)

@@ -173,10 +173,6 @@ def reconstruct_surface(points: Float[np.ndarray, "n 3"], *, k: int = 16, depth:
     """A triangle mesh through a point cloud: see step 1 of the module docs (needs `gpytoolbox`)."""
     import trimesh
 
-    try:
-        import gpytoolbox
-    except ImportError:
-        raise ImportError(f"reconstructing a surface from a point cloud needs gpytoolbox: {_INSTALL}") from None
     points = check_points(points, name="scan")
     points = np.unique(points, axis=0)
     if len(points) < 4 * k:
@@ -184,6 +180,10 @@ def reconstruct_surface(points: Float[np.ndarray, "n 3"], *, k: int = 16, depth:
     spread = np.linalg.svd(points - points.mean(axis=0), compute_uv=False)
     if spread[1] <= 1e-9 * spread[0]:
         raise InputError("the scan's points are collinear: no surface to reconstruct")
+    try:
+        import gpytoolbox
+    except ImportError:
+        raise ImportError(f"reconstructing a surface from a point cloud needs gpytoolbox: {_INSTALL}") from None
     normals, spacing = _oriented_normals(points, k)
     if depth is None:
         depth = int(np.clip(np.round(np.log2(np.sqrt(len(points)))) + 1, 6, 9))
@@ -525,7 +525,7 @@ def _qem_cage(surface, n_faces: int, expected: dict, *, quads: bool) -> tuple[Me
     try:
         import fast_simplification
     except ImportError:
-        raise ImportError("QEM cages need fast-simplification: pip install fast-simplification") from None
+        raise ImportError("QEM cages need fast-simplification: pip install 'ccjax[qem]'") from None
     from .._refinement.hierarchy import subdivide
 
     triangles = n_faces // 3 if quads else n_faces
