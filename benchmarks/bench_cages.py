@@ -18,7 +18,9 @@ the bunny's ears, shows as a large surface -> scan max). Candidates:
 - `points`: the scan's vertices as a bare point cloud (Poisson reconstruction through `gpytoolbox`), then
   `im+limit`; distances to the true scan.
 
-A second table times QEM decimation alone: `fast-simplification` against `pyfqmr` and trimesh's own.
+A second table times QEM decimation alone: `fast-simplification` against `pyfqmr` and trimesh's own. A third
+runs the whole `cage_from_scan` on open scans (Demosthenes as a mesh and as points, the range image
+`bun000.ply`), with and without `close_holes`.
 
     python benchmarks/bench_cages.py                       # all scans, 500 / 1,000 / 2,000 vertices
     python benchmarks/bench_cages.py --scans bunny --sizes 1000
@@ -37,6 +39,8 @@ import numpy as np
 import scipy
 import trimesh
 
+from _common import print_table
+
 import ccjax
 from ccjax._fit import cage_from_scan as cages
 
@@ -48,16 +52,6 @@ SCANS = {
     "demosthenes": "demosthenes/demosthenes-low-res.obj",
 }
 RANGE_IMAGE = "stanford_bunny/range_scans/bun000.ply"
-
-
-def print_table(title, header, rows):
-    cells = [header] + [[f"{c:.3g}" if isinstance(c, float) else str(c) for c in row] for row in rows]
-    widths = [max(len(row[i]) for row in cells) for i in range(len(header))]
-    print(f"\n{title}")
-    for k, row in enumerate(cells):
-        print(" | ".join(cell.rjust(w) for cell, w in zip(row, widths)))
-        if k == 0:
-            print("-+-".join("-" * w for w in widths))
 
 
 def versions() -> str:
@@ -183,19 +177,28 @@ def main():
     print_table("Cages (distances of the limit surface, % of the bounding-box diagonal)", header, rows)
     print_table("QEM decimation to 2 n triangles: seconds", ["scan", "n", "fast-simplification", "pyfqmr", "trimesh"],
                 times)
-    range_rows = []
+    open_rows = []
+    demosthenes = trimesh.load(SHARED / SCANS["demosthenes"], process=True)
     range_points = np.asarray(trimesh.load(SHARED / RANGE_IMAGE).vertices, np.float64)
-    for close in (True, False):
-        t = time.perf_counter()
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")
-            mesh, positions = ccjax.cage_from_scan(range_points, 1000, close_holes=close)
-        seconds = time.perf_counter() - t
-        d = ccjax.surface_distance(mesh, positions, range_points, n_samples=30_000).relative()
-        range_rows.append([f"close_holes={close}", f"{seconds:.2f}", mesh.n_vertices, mesh.n_faces,
-                           str(cages.cage_topology(mesh)), 100 * d["to_surface_rms"], 100 * d["to_target_rms"]])
-    print_table(f"Range image {RANGE_IMAGE} ({len(range_points)} points, open), 1,000 faces",
-                ["options", "time s", "V", "F", "topology", "scan->surf RMS %", "surf->points RMS %"], range_rows)
+    cases = [("demosthenes mesh", demosthenes, np.asarray(demosthenes.vertices), demosthenes),
+             ("demosthenes points", np.asarray(demosthenes.vertices), np.asarray(demosthenes.vertices), demosthenes),
+             ("bun000 points", range_points, range_points, None)]
+    for label, scan, points, target in cases:
+        for close in (True, False):
+            t = time.perf_counter()
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")
+                mesh, positions = ccjax.cage_from_scan(scan, 1000, close_holes=close)
+            seconds = time.perf_counter() - t
+            d = ccjax.surface_distance(mesh, positions, points, target, n_samples=30_000).relative()
+            topology = cages.cage_topology(mesh)
+            open_rows.append([label, f"close_holes={close}", f"{seconds:.2f}", mesh.n_vertices, mesh.n_faces,
+                              f"{topology['components']}/{topology['genus']}/{topology['boundary_loops']}",
+                              100 * d["to_surface_rms"], 100 * d["to_surface_max"], 100 * d["to_target_rms"]])
+    print_table(f"Open scans, 1,000 faces, whole cage_from_scan (Demosthenes open at the neck; {RANGE_IMAGE}: "
+                f"{len(range_points)} points; surface -> scan: to the unfilled mesh, or to the points)",
+                ["scan", "options", "time s", "V", "F", "comp/genus/loops", "scan->surf RMS %", "max %",
+                 "surf->scan RMS %"], open_rows)
     print(f"\nload average at end (1, 5, 15 min): {os.getloadavg()}")
 
 

@@ -7,7 +7,7 @@ The pipeline (measured against the alternatives in `docs/cages.md`, `benchmarks/
    area) kept, faces oriented consistently (outward when closed). A bare point cloud is first turned into a
    surface: normals by PCA of the 16 nearest neighbours, oriented consistently along a minimum spanning tree
    (Hoppe et al. 1992), screened Poisson reconstruction (Kazhdan and Hoppe 2013, through `gpytoolbox`), and
-   the Poisson faces farther than a few point spacings from every point are cut away, so that an open scan
+   the Poisson faces farther than 1.5 point spacings from every point are cut away, so that an open scan
    gives an open surface and missing data gives holes.
 2. **Holes.** With `close_holes=True` every boundary loop whose filling is small (its fan from the loop's
    centroid has at most `max_hole` of the surface's area) is closed with that fan; larger loops are the
@@ -15,7 +15,8 @@ The pipeline (measured against the alternatives in `docs/cages.md`, `benchmarks/
    every boundary.
 3. **Quads.** Field-aligned quad remeshing (Instant Meshes, Jakob et al. 2015, through `pynanoinstantmeshes`):
    a quad-dominant mesh of about `n_faces / 4` faces, split once into pure quads (every `k`-gon into `k`
-   quads), so the cage is all quads with few extraordinary vertices. Its connectivity is cleaned and checked:
+   quads), so the cage is all quads with few extraordinary vertices; the field is aligned to the surface's
+   boundaries when it has some. Its connectivity is cleaned and checked:
    one component, manifold, consistently oriented (`Mesh` validates it), with the genus and number of
    boundary loops of the surface from step 2; otherwise the remesher is retried at other sizes, and if none
    works an `InputError` names what is wrong.
@@ -186,13 +187,14 @@ def reconstruct_surface(points: Float[np.ndarray, "n 3"], *, k: int = 16, depth:
         raise ImportError(f"reconstructing a surface from a point cloud needs gpytoolbox: {_INSTALL}") from None
     normals, spacing = _oriented_normals(points, k)
     if depth is None:
-        depth = int(np.clip(np.round(np.log2(np.sqrt(len(points)))) + 1, 6, 9))
+        # Depth 9 for 10^4 to 10^5 points, less for fewer: deeper or shallower trees give spurious handles.
+        depth = int(np.clip(np.round(np.log2(len(points)) / 2) + 2, 7, 9))
     with _quiet():
         vertices, faces = gpytoolbox.point_cloud_to_mesh(points, normals, psr_depth=depth, psr_screening_weight=10.0)
     tm = trimesh.Trimesh(np.asarray(vertices, np.float64), np.asarray(faces, np.int64), process=True)
-    # Cut away what no point supports: faces farther than a few spacings from the nearest point.
+    # Cut away what no point supports: faces farther than 1.5 spacings (8th-neighbour distances) from every point.
     distance, _ = cKDTree(points).query(tm.triangles_center, workers=-1)
-    tm.update_faces(distance <= 3.0 * spacing)
+    tm.update_faces(distance <= 1.5 * spacing)
     tm.remove_unreferenced_vertices()
     if len(tm.faces) == 0:
         raise InputError("surface reconstruction of the point cloud produced no surface near the points")
@@ -332,7 +334,9 @@ def quad_remesh(surface, n_faces: int, expected: dict | None = None) -> tuple[Me
     for scale in (1.0, 1.1, 0.9, 0.8):
         target = max(int(round(scale * n_faces / 4)), 2)
         with _quiet():
-            out_vertices, out_faces = pynanoinstantmeshes.remesh(vertices, faces, target, deterministic=True)
+            out_vertices, out_faces = pynanoinstantmeshes.remesh(
+                vertices, faces, target, deterministic=True, align_to_boundaries=expected["boundary_loops"] > 0
+            )
         result = _clean_cage(np.asarray(out_vertices, np.float64), np.asarray(out_faces, np.int64))
         if isinstance(result, str):
             problems.append(f"{4 * target} faces: {result}")
