@@ -3,14 +3,14 @@
 The pipeline (measured against the alternatives in `docs/cages.md`, `benchmarks/bench_cages.py`):
 
 1. **Surface.** A scan mesh is cleaned: duplicate vertices merged, degenerate and repeated faces and the faces
-   on non-manifold edges (shared by three or more faces) dropped, only the largest connected component (by
-   area) kept, faces oriented consistently (outward when closed). A bare point cloud is first turned into a
+   on non-manifold edges (shared by three or more faces) and around non-manifold vertices dropped, connected
+   components under 2% of the area dropped, faces oriented consistently (outward when closed). A bare point cloud is first turned into a
    surface: normals by PCA of the 16 nearest neighbours, oriented consistently along a minimum spanning tree
    (Hoppe et al. 1992), screened Poisson reconstruction (Kazhdan and Hoppe 2013, through `gpytoolbox`), and
    the Poisson faces farther than 1.5 point spacings from every point are cut away, so that an open scan
    gives an open surface and missing data gives holes.
 2. **Holes.** With `close_holes=True` every boundary loop whose filling is small (its fan from the loop's
-   centroid has at most `max_hole` of the surface's area) is closed with that fan; larger loops are the
+   centroid has at most `max_hole` of the area of its connected component) is closed with that fan; larger loops are the
    outline of an open scan (a range image, a bust cut at the neck) and stay open. `close_holes=False` keeps
    every boundary.
 3. **Quads.** Field-aligned quad remeshing (Instant Meshes, Jakob et al. 2015, through `pynanoinstantmeshes`):
@@ -58,8 +58,8 @@ __all__ = [
 ]
 
 CAGE_METHODS = ("quads", "qem-quads", "qem")
-"""`"quads"`: Instant Meshes (default); `"qem-quads"`: quadric decimation to `n_faces / 6` triangles' worth of
-vertices, then one Catmull-Clark split (every triangle becomes 3 quads); `"qem"`: a triangle cage from quadric
+"""`"quads"`: Instant Meshes (default); `"qem-quads"`: quadric decimation to `n_faces / 3` triangles, then one
+Catmull-Clark split (every triangle becomes 3 quads); `"qem"`: a triangle cage of `n_faces` triangles from quadric
 decimation (`fast-simplification`), the common baseline."""
 
 MIN_FACES = 8
@@ -79,7 +79,7 @@ def build_cage(
     """A starting cage for `points` (and the scan's triangle mesh `surface`, if any); see the module docs.
 
     **Arguments:** `points (n, 3)`, `surface` (a `trimesh.Trimesh` or `None` for a point cloud), the face
-    budget `n_faces`, `close_holes`, `max_hole` (largest hole closed, as a fraction of the surface's area),
+    budget `n_faces`, `close_holes`, `max_hole` (largest hole closed, as a fraction of its component's area),
     `method` (one of `CAGE_METHODS`), `fit_limit` (place the cage so that its limit surface is on the scan).
 
     **Returns:** `(mesh, positions (n_vertices, 3))`.

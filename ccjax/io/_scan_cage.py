@@ -40,25 +40,27 @@ def cage_from_scan(
     - `n_faces`: the number of cage faces wanted (the cage has about that many, within about 10%; a closed
       quad cage has about as many vertices as faces). At least 8, and at least `9 g` for a scan of genus `g`.
     - `close_holes`: `True` closes the scan's holes: each boundary loop whose filling (a fan from the loop's
-      centroid) has at most `max_hole` of the scan's area; larger loops are the outline of an open scan (a
+      centroid) has at most `max_hole` of the area of its connected component; larger loops are the outline of an open scan (a
       range image, a bust cut off at the neck) and stay open. `False` keeps every boundary, so the cage's
       boundaries follow the scan's.
-    - `max_hole`: see `close_holes` (a fraction of the scan's area, in `[0, 1]`).
+    - `max_hole`: see `close_holes` (a fraction in `[0, 1]`).
     - `method`: `"quads"` (Instant Meshes, the default), `"qem-quads"` (quadric decimation then one
       Catmull-Clark split: all quads) or `"qem"` (a triangle cage by quadric decimation, with `n_faces`
-      triangles; needs `fast-simplification`).
+      triangles; needs `pip install 'ccjax[qem]'`).
     - `fit_limit`: move the cage so that its limit surface lies on the scan (default); `False` leaves the
       cage's vertices on the scan, whose limit surface then lies inside it.
 
-    **Returns:** `(mesh, positions (n_vertices, 3))`: one connected, manifold, consistently oriented cage
-    (outward for closed scans), validated by `Mesh`.
+    **Returns:** `(mesh, positions (n_vertices, 3))`: a manifold, consistently oriented cage (outward for
+    closed scans) with the scan's components, genus and boundary loops, validated by `Mesh`.
 
     **Behaviour on bad input:** `InputError` for no points, NaN or Inf coordinates, too few points (64) or
-    collinear points for a point cloud, a mesh with no usable faces, `n_faces` too small, or no valid cage.
-    A scan of several connected components keeps only the largest (by area; a `UserWarning` says how much
-    was dropped when it is more than 1%). Faces on non-manifold edges and around non-manifold vertices of
+    collinear points for a point cloud, a mesh with no usable faces, `n_faces` too small (below 8, or below
+    `9 g` for genus `g`), or no valid cage (the message lists what each remeshing try gave). A point cloud
+    needs `pip install 'ccjax[points]'` (an `ImportError` says so).
+    A scan of several connected components keeps those with at least 2% of its area (a `UserWarning` says
+    how much was dropped when it is more than 1%); the cage then has as many components. Faces on non-manifold edges and around non-manifold vertices of
     the scan are dropped and the gaps closed like holes. Handles too small for the cage (smaller than its
-    faces) are closed with a `UserWarning`.
+    faces) are closed with a `UserWarning`, and so are holes too small for it when `close_holes=False`.
     """
     points, surface = _scan_points_and_surface(scan)
     return build_cage(
