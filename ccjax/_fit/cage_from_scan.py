@@ -1,0 +1,606 @@
+"""Starting cages from scans: a quad cage whose shape, genus and boundaries follow a scan (host only).
+
+The pipeline (measured against the alternatives in `docs/cages.md`, `benchmarks/bench_cages.py`):
+
+1. **Surface.** A scan mesh is cleaned: duplicate vertices merged, degenerate and repeated faces and the faces
+   on non-manifold edges (shared by three or more faces) and around non-manifold vertices dropped, connected
+   components under 2% of the area dropped, faces oriented consistently (outward when closed). A bare point cloud is first turned into a
+   surface: normals by PCA of the 16 nearest neighbours, oriented consistently along a minimum spanning tree
+   (Hoppe et al. 1992), screened Poisson reconstruction (Kazhdan and Hoppe 2013, through `gpytoolbox`), and
+   the Poisson faces farther than 1.5 point spacings from every point are cut away, so that an open scan
+   gives an open surface and missing data gives holes.
+2. **Holes.** With `close_holes=True` every boundary loop whose filling is small (its fan from the loop's
+   centroid has at most `max_hole` of the area of its connected component) is closed with that fan; larger loops are the
+   outline of an open scan (a range image, a bust cut at the neck) and stay open. `close_holes=False` keeps
+   every boundary.
+3. **Quads.** Field-aligned quad remeshing (Instant Meshes, Jakob et al. 2015, through `pynanoinstantmeshes`):
+   a quad-dominant mesh of about `n_faces / 4` faces, split once into pure quads (every `k`-gon into `k`
+   quads), so the cage is all quads with few extraordinary vertices; the field is aligned to the surface's
+   boundaries when it has some. Its connectivity is cleaned and checked:
+   one component, manifold, consistently oriented (`Mesh` validates it), with the genus and number of
+   boundary loops of the surface from step 2; otherwise the remesher is retried at other sizes, and if none
+   works an `InputError` names what is wrong.
+4. **Limit placement.** Catmull-Clark shrinks a cage, so cage vertices lying on the scan put the limit
+   surface inside it. A few Gauss-Newton (ICP) steps move the cage so that its *limit* surface lies on the
+   scan: `limit_masks(level-2 mesh) @ refinement @ P` is fitted by sparse least squares to the closest
+   points of the scan (surface -> scan) and to area samples of the scan (scan -> surface), with a small
+   damping toward the previous step.
+"""
+
+import os
+import sys
+import warnings
+
+import numpy as np
+import scipy.sparse as sp
+import scipy.sparse.csgraph as csgraph
+import scipy.sparse.linalg as spla
+from jaxtyping import Float
+from scipy.spatial import cKDTree
+
+from .._errors import InputError, TopologyError, TopologyErrorCode, list_some
+from .._inputs import check_points
+from .._limit.masks import limit_masks
+from .._refinement.hierarchy import hierarchy
+from .._topology.mesh import Mesh
+
+__all__ = [
+    "CAGE_METHODS",
+    "boundary_loops",
+    "build_cage",
+    "clean_surface",
+    "cage_topology",
+    "clean_cage",
+    "fill_holes",
+    "fit_limit_to_surface",
+    "quad_remesh",
+    "reconstruct_surface",
+]
+
+CAGE_METHODS = ("quads", "qem-quads", "qem")
+"""`"quads"`: Instant Meshes (default); `"qem-quads"`: quadric decimation to `n_faces / 3` triangles, then one
+Catmull-Clark split (every triangle becomes 3 quads); `"qem"`: a triangle cage of `n_faces` triangles from quadric
+decimation (`fast-simplification`), the common baseline."""
+
+MIN_FACES = 8
+_INSTALL = "pip install 'ccjax[points]'"
+
+
+def build_cage(
+    points,
+    surface=None,
+    n_faces: int = 1000,
+    *,
+    close_holes: bool = True,
+    max_hole: float = 0.25,
+    method: str = "quads",
+    fit_limit: bool = True,
+) -> tuple[Mesh, Float[np.ndarray, "n_vertices 3"]]:
+    """A starting cage for `points` (and the scan's triangle mesh `surface`, if any); see the module docs.
+
+    **Arguments:** `points (n, 3)`, `surface` (a `trimesh.Trimesh` or `None` for a point cloud), the face
+    budget `n_faces`, `close_holes`, `max_hole` (largest hole closed, as a fraction of its component's area),
+    `method` (one of `CAGE_METHODS`), `fit_limit` (place the cage so that its limit surface is on the scan).
+
+    **Returns:** `(mesh, positions (n_vertices, 3))`.
+    """
+    if isinstance(n_faces, bool) or not isinstance(n_faces, (int, np.integer)) or n_faces < MIN_FACES:
+        raise InputError(f"n_faces must be an integer >= {MIN_FACES}, got {n_faces!r}")
+    if method not in CAGE_METHODS:
+        raise InputError(f"method must be one of {CAGE_METHODS}, got {method!r}")
+    if not (isinstance(max_hole, (int, float)) and 0.0 <= max_hole <= 1.0):
+        raise InputError(f"max_hole must be a fraction in [0, 1], got {max_hole!r}")
+    points = check_points(points, name="scan")
+    if surface is None or len(getattr(surface, "faces", ())) == 0:
+        surface = reconstruct_surface(points)
+    surface = clean_surface(surface)
+    if close_holes:
+        surface = fill_holes(surface, max_hole)
+    expected = cage_topology(Mesh(np.asarray(surface.faces), len(surface.vertices)))
+    if method == "quads":
+        mesh, positions = quad_remesh(surface, n_faces, expected)
+    else:
+        mesh, positions = _qem_cage(surface, n_faces, expected, quads=method == "qem-quads")
+    if fit_limit:
+        positions = fit_limit_to_surface(mesh, positions, surface)
+    return mesh, positions
+
+
+# ----------------------------------------------------------------------------------------------- surfaces
+
+
+def clean_surface(surface, min_component: float = 0.02):
+    """A cleaned copy of a triangle mesh: see step 1 of the module docs (components with less than
+    `min_component` of the area are dropped, the largest is always kept). Raises `InputError` if nothing is left."""
+    import trimesh
+
+    vertices = np.asarray(surface.vertices, dtype=np.float64).reshape(-1, 3)
+    faces = np.asarray(surface.faces, dtype=np.int64).reshape(-1, 3)
+    bad = np.flatnonzero(~np.isfinite(vertices).all(axis=1))
+    if bad.size:
+        raise InputError(f"scan mesh has {bad.size} vertex/vertices with NaN or Inf coordinates: {list_some(bad)}")
+    if faces.size and (faces.min() < 0 or faces.max() >= len(vertices)):
+        raise InputError("scan mesh has face indices out of range")
+    tm = trimesh.Trimesh(vertices, faces, process=True, validate=True)
+    tm.update_faces(tm.unique_faces())
+    # Faces on edges shared by three or more faces: drop them all (the gap is filled like a hole).
+    edges = tm.edges_sorted
+    _, inverse, counts = np.unique(edges, axis=0, return_inverse=True, return_counts=True)
+    on_bad_edge = (counts[inverse.reshape(-1)] > 2).reshape(-1, 3).any(axis=1)
+    if on_bad_edge.any():
+        tm.update_faces(~on_bad_edge)
+    tm.remove_unreferenced_vertices()
+    _drop_bowties(tm)
+    if len(tm.faces) == 0:
+        raise InputError("the scan mesh has no usable faces (all degenerate, repeated or non-manifold)")
+    labels = trimesh.graph.connected_component_labels(tm.face_adjacency, node_count=len(tm.faces))
+    area = np.bincount(labels, weights=tm.area_faces)
+    if len(area) > 1:
+        keep = (area >= min_component * area.sum()) | (area == area.max())
+        dropped = 1 - area[keep].sum() / area.sum()
+        if dropped > 0.01:
+            warnings.warn(
+                f"the scan has {len(area)} connected components; keeping the {int(keep.sum())} with at least "
+                f"{100 * min_component:g}% of its area, dropping {100 * dropped:.1f}% of its area", stacklevel=4,
+            )
+        tm.update_faces(keep[labels])
+        tm.remove_unreferenced_vertices()
+    trimesh.repair.fix_winding(tm)
+    if tm.is_watertight and tm.volume < 0:
+        tm.invert()
+    _drop_bowties(tm)
+    return tm
+
+
+def _drop_bowties(tm, max_rounds: int = 8) -> None:
+    """Removes (in place) the faces around vertices where separate fans of faces meet, until there are none."""
+    for _ in range(max_rounds):
+        if len(tm.faces) == 0:
+            return
+        try:
+            Mesh(np.asarray(tm.faces), len(tm.vertices))
+            return
+        except TopologyError as error:
+            if error.code != TopologyErrorCode.NON_MANIFOLD_VERTEX:
+                raise InputError(f"the scan mesh cannot be repaired: {error}") from None
+            bad = np.zeros(len(tm.vertices), dtype=bool)
+            bad[error.indices] = True
+            tm.update_faces(~bad[tm.faces].any(axis=1))
+            tm.remove_unreferenced_vertices()
+    raise InputError("the scan mesh keeps non-manifold vertices after repair")
+
+
+def reconstruct_surface(points: Float[np.ndarray, "n 3"], *, k: int = 16, depth: int | None = None):
+    """A triangle mesh through a point cloud: see step 1 of the module docs (needs `gpytoolbox`)."""
+    import trimesh
+
+    points = check_points(points, name="scan")
+    points = np.unique(points, axis=0)
+    if len(points) < 4 * k:
+        raise InputError(f"a point cloud needs at least {4 * k} distinct points to reconstruct a surface, got {len(points)}")
+    spread = np.linalg.svd(points - points.mean(axis=0), compute_uv=False)
+    if spread[1] <= 1e-9 * spread[0]:
+        raise InputError("the scan's points are collinear: no surface to reconstruct")
+    try:
+        import gpytoolbox
+    except ImportError:
+        raise ImportError(f"reconstructing a surface from a point cloud needs gpytoolbox: {_INSTALL}") from None
+    normals, spacing = _oriented_normals(points, k)
+    if depth is None:
+        # Depth 9 for 10^4 to 10^5 points, less for fewer: deeper or shallower trees give spurious handles.
+        depth = int(np.clip(np.round(np.log2(len(points)) / 2) + 2, 7, 9))
+    with _quiet():
+        vertices, faces = gpytoolbox.point_cloud_to_mesh(points, normals, psr_depth=depth, psr_screening_weight=10.0)
+    tm = trimesh.Trimesh(np.asarray(vertices, np.float64), np.asarray(faces, np.int64), process=True)
+    # Cut away what no point supports: faces farther than 1.5 spacings (8th-neighbour distances) from every point.
+    distance, _ = cKDTree(points).query(tm.triangles_center, workers=-1)
+    tm.update_faces(distance <= 1.5 * spacing)
+    tm.remove_unreferenced_vertices()
+    if len(tm.faces) == 0:
+        raise InputError("surface reconstruction of the point cloud produced no surface near the points")
+    return tm
+
+
+def _oriented_normals(points: np.ndarray, k: int) -> tuple[np.ndarray, float]:
+    """Unit normals by local PCA, oriented consistently along a minimum spanning tree of the k-NN graph, outward
+    on the whole (positive flux through the points' centroid); and the median distance to the 8th neighbour."""
+    tree = cKDTree(points)
+    distance, neighbours = tree.query(points, k=k + 1, workers=-1)
+    local = points[neighbours] - points[neighbours].mean(axis=1, keepdims=True)
+    _, eigenvectors = np.linalg.eigh(np.einsum("nki,nkj->nij", local, local))
+    normals = eigenvectors[:, :, 0]
+    n = len(points)
+    rows = np.repeat(np.arange(n), k)
+    cols = neighbours[:, 1:].ravel()
+    cost = 1.0 + 1e-6 - np.abs(np.einsum("ij,ij->i", normals[rows], normals[cols]))
+    graph = sp.coo_array((cost, (rows, cols)), shape=(n, n)).tocsr()
+    graph = graph.maximum(graph.T)
+    tree_graph = csgraph.minimum_spanning_tree(graph)
+    tree_graph = tree_graph + tree_graph.T
+    n_parts, part = csgraph.connected_components(tree_graph, directed=False)
+    parent = np.arange(n)
+    for root in np.unique(part, return_index=True)[1]:  # one search per component (few)
+        order, predecessors = csgraph.breadth_first_order(tree_graph, int(root), directed=False)
+        parent[order[1:]] = predecessors[order[1:]]
+    # Flip relative to the parent where the normals disagree; compose the flips to the root by pointer jumping.
+    sign = np.where(np.einsum("ij,ij->i", normals, normals[parent]) < 0, -1.0, 1.0)
+    sign[parent == np.arange(n)] = 1.0
+    pointer = parent.copy()
+    for _ in range(int(np.ceil(np.log2(max(n, 2)))) + 1):
+        sign = sign * sign[pointer]
+        pointer = pointer[pointer]
+    normals = normals * sign[:, None]
+    # Each component outward on the whole.
+    flux = np.bincount(part, weights=np.einsum("ij,ij->i", normals, points - points.mean(axis=0)), minlength=n_parts)
+    normals = normals * np.where(flux[part] < 0, -1.0, 1.0)[:, None]
+    return normals, float(np.median(distance[:, min(8, k)]))
+
+
+def boundary_loops(faces: np.ndarray, n_vertices: int) -> tuple[np.ndarray, np.ndarray]:
+    """The boundary half-edges of a triangle (or any polygon) mesh and their loops.
+
+    **Returns:** `(half_edges (b, 2), loop (b,))`: each boundary half-edge `(from, to)` in its face's order,
+    and the index of its loop (connected components of the boundary edges).
+    """
+    faces = np.asarray(faces, dtype=np.int64)
+    directed = np.stack([faces, np.roll(faces, -1, axis=1)], axis=-1).reshape(-1, 2)
+    key = np.sort(directed, axis=1)
+    _, inverse, counts = np.unique(key, axis=0, return_inverse=True, return_counts=True)
+    half_edges = directed[counts[inverse.reshape(-1)] == 1]
+    if len(half_edges) == 0:
+        return half_edges, np.zeros(0, dtype=np.int64)
+    graph = sp.coo_array((np.ones(len(half_edges)), (half_edges[:, 0], half_edges[:, 1])), shape=(n_vertices,) * 2)
+    _, label = csgraph.connected_components(graph, directed=False)
+    _, loop = np.unique(label[half_edges[:, 0]], return_inverse=True)
+    return half_edges, loop.reshape(-1)
+
+
+def fill_holes(surface, max_hole: float = 0.25):
+    """Closes each boundary loop whose fan from its centroid has at most `max_hole` of the area of its
+    connected component.
+
+    **Returns:** a new `trimesh.Trimesh` (the input if nothing is filled).
+    """
+    import trimesh
+
+    vertices = np.asarray(surface.vertices, dtype=np.float64)
+    faces = np.asarray(surface.faces, dtype=np.int64)
+    half_edges, loop = boundary_loops(faces, len(vertices))
+    if len(half_edges) == 0:
+        return surface
+    n_loops = int(loop.max()) + 1
+    centroid = np.stack([np.bincount(loop, weights=vertices[half_edges[:, 0], i]) for i in range(3)], 1)
+    centroid /= np.bincount(loop)[:, None]
+    a, b, c = vertices[half_edges[:, 1]], vertices[half_edges[:, 0]], centroid[loop]
+    fan_area = np.bincount(loop, weights=0.5 * np.linalg.norm(np.cross(b - a, c - a), axis=1), minlength=n_loops)
+    # Compare each fan with the area of its own connected component (a small open part keeps its outline).
+    edges = np.asarray(surface.edges_unique)
+    graph = sp.coo_array((np.ones(len(edges)), (edges[:, 0], edges[:, 1])), shape=(len(vertices),) * 2)
+    _, part = csgraph.connected_components(graph, directed=False)
+    part_area = np.bincount(part[faces[:, 0]], weights=np.asarray(surface.area_faces), minlength=len(vertices))
+    loop_area = np.zeros(n_loops)
+    loop_area[loop] = part_area[part[half_edges[:, 0]]]
+    holes = fan_area <= max_hole * loop_area
+    if not holes.any():
+        return surface
+    new_index = len(vertices) + np.cumsum(holes) - 1
+    fill = holes[loop]
+    # The fan runs against the boundary half-edges, so it keeps the surface's orientation.
+    triangles = np.stack([half_edges[fill, 1], half_edges[fill, 0], new_index[loop[fill]]], axis=1)
+    return trimesh.Trimesh(
+        np.concatenate([vertices, centroid[holes]]), np.concatenate([faces, triangles]), process=False
+    )
+
+
+# -------------------------------------------------------------------------------------------------- cages
+
+
+def cage_topology(mesh: Mesh) -> dict:
+    """`{"components", "boundary_loops", "genus"}` of a mesh (genus per component from Euler's formula)."""
+    used = np.bincount(mesh.face_verts, minlength=mesh.n_vertices) > 0
+    edges = mesh.edges
+    graph = sp.coo_array((np.ones(len(edges)), (edges[:, 0], edges[:, 1])), shape=(mesh.n_vertices,) * 2)
+    _, label = csgraph.connected_components(graph, directed=False)
+    components = len(np.unique(label[used]))
+    boundary = edges[mesh.is_boundary_edge]
+    loops = 0
+    if len(boundary):
+        bgraph = sp.coo_array((np.ones(len(boundary)), (boundary[:, 0], boundary[:, 1])), shape=graph.shape)
+        _, blabel = csgraph.connected_components(bgraph, directed=False)
+        loops = len(np.unique(blabel[boundary.ravel()]))
+    chi = int(used.sum()) - mesh.n_edges + mesh.n_faces
+    return {"components": components, "boundary_loops": loops, "genus": (2 * components - chi - loops) // 2}
+
+
+def quad_remesh(surface, n_faces: int, expected: dict | None = None) -> tuple[Mesh, np.ndarray]:
+    """A pure-quad cage of about `n_faces` faces over `surface` (Instant Meshes): step 3 of the module docs.
+
+    `expected`: the `cage_topology` the cage must have (default: that of `surface`).
+    """
+    try:
+        import pynanoinstantmeshes
+    except ImportError:
+        raise ImportError("quad remeshing needs pynanoinstantmeshes: pip install pynanoinstantmeshes") from None
+    vertices = np.ascontiguousarray(surface.vertices, dtype=np.float32)
+    faces = np.ascontiguousarray(surface.faces, dtype=np.uint32)
+    if expected is None:
+        expected = cage_topology(Mesh(np.asarray(surface.faces), len(surface.vertices)))
+    if expected["genus"] > 0 and n_faces < 9 * expected["genus"]:
+        raise InputError(
+            f"n_faces={n_faces} is too small for a scan of genus {expected['genus']}: a quad cage of genus g needs "
+            f"at least 9 g faces (here {9 * expected['genus']})"
+        )
+    problems, fallback = [], None
+    for scale in (1.0, 1.1, 0.9, 0.8):
+        target = max(int(round(scale * n_faces / 4)), 2)
+        with _quiet():
+            out_vertices, out_faces = pynanoinstantmeshes.remesh(
+                vertices, faces, target, deterministic=True, align_to_boundaries=expected["boundary_loops"] > 0
+            )
+        result = _clean_cage(np.asarray(out_vertices, np.float64), np.asarray(out_faces, np.int64))
+        if isinstance(result, str):
+            problems.append(f"{4 * target} faces: {result}")
+            continue
+        mesh, positions = result
+        found = cage_topology(mesh)
+        if found["boundary_loops"] > expected["boundary_loops"]:
+            mesh, positions = _close_cage_holes(mesh, positions, surface)
+            found = cage_topology(mesh)
+        if found == expected:
+            return _orient_like(mesh, positions, surface), positions
+        problems.append(f"{mesh.n_faces} faces: {_describe(found)}")
+        # Handles and holes smaller than the cage's faces may close; nothing else may change.
+        smaller = (1 <= found["components"] <= expected["components"] and found["genus"] <= expected["genus"]
+                   and found["boundary_loops"] <= expected["boundary_loops"])
+        if smaller and (fallback is None or _size(found) > _size(fallback[2])):
+            fallback = (mesh, positions, found)
+    if fallback is not None:
+        mesh, positions, found = fallback
+        warnings.warn(
+            f"the cage has {_describe(found)}, the scan {_describe(expected)}: handles or holes smaller than the "
+            f"cage's faces were closed (a larger n_faces keeps them)", stacklevel=4,
+        )
+        return _orient_like(mesh, positions, surface), positions
+    raise InputError(
+        f"could not build a valid quad cage of about {n_faces} faces for a scan with {_describe(expected)}; "
+        f"the quad remesher gave: {'; '.join(problems)}"
+    )
+
+
+def _close_cage_holes(mesh: Mesh, positions: np.ndarray, surface) -> tuple[Mesh, np.ndarray]:
+    """Closes the cage's boundary loops that are not near a boundary of `surface` (holes the remesher left
+    where it could not extract faces) with a fan of quads around a new vertex at the loop's centroid (one
+    triangle for a loop of odd length)."""
+    corners = np.flatnonzero(mesh.corner_twin < 0)
+    if corners.size == 0:
+        return mesh, positions
+    start, end = mesh.face_verts[corners], mesh.face_verts[mesh.corner_next[corners]]
+    # Order each loop: the next half-edge starts where this one ends; ranks by pointer jumping.
+    following = np.full(mesh.n_vertices, -1, dtype=np.int64)
+    following[start] = np.arange(len(corners))
+    nxt = following[end]
+    if (nxt < 0).any():
+        return mesh, positions
+    graph = sp.coo_array((np.ones(len(nxt)), (np.arange(len(nxt)), nxt)), shape=(len(nxt),) * 2)
+    _, loop = csgraph.connected_components(graph, directed=False)
+    anchor = np.full(loop.max() + 1, len(nxt))
+    np.minimum.at(anchor, loop, np.arange(len(nxt)))
+    # Distance from each half-edge back to its loop's anchor, walking `prev` (the anchor stops the walk).
+    prev = np.empty_like(nxt)
+    prev[nxt] = np.arange(len(nxt))
+    is_anchor = anchor[loop] == np.arange(len(nxt))
+    pointer = np.where(is_anchor, np.arange(len(nxt)), prev)
+    rank = (~is_anchor).astype(np.int64)
+    for _ in range(int(np.ceil(np.log2(max(len(nxt), 2)))) + 1):
+        rank = rank + rank[pointer]
+        pointer = pointer[pointer]
+    length = np.bincount(loop)
+    # Loops along the scan's own boundary stay open.
+    half_edges, _ = boundary_loops(np.asarray(surface.faces), len(surface.vertices))
+    spacing = np.median(np.linalg.norm(positions[mesh.edges[:, 0]] - positions[mesh.edges[:, 1]], axis=1))
+    if len(half_edges):
+        near, _ = cKDTree(np.asarray(surface.vertices)[np.unique(half_edges)]).query(positions[start], workers=-1)
+        near_boundary = np.bincount(loop, weights=near < 2.0 * spacing) / length
+    else:
+        near_boundary = np.zeros(len(length))
+    spurious = (near_boundary < 0.5) & (length >= 3)
+    if not spurious.any():
+        return mesh, positions
+    offset = np.concatenate([[0], np.cumsum(length)])
+    ordered = np.empty(len(nxt), dtype=np.int64)
+    ordered[offset[loop] + rank] = start
+    centre_index = mesh.n_vertices + np.cumsum(spurious) - 1
+    centres = np.stack([np.bincount(loop, weights=positions[start, i]) for i in range(3)], 1) / length[:, None]
+
+    def at(step):
+        return ordered[offset[loop] + (rank + step) % length[loop]]
+
+    k = length[loop]
+    quad = spurious[loop] & (rank % 2 == 0) & (rank + 2 <= k)
+    triangle = spurious[loop] & (k % 2 == 1) & (rank == k - 1)
+    quads = np.stack([centre_index[loop], at(2), at(1), at(0)], 1)[quad]
+    triangles = np.stack([centre_index[loop], at(1), at(0)], 1)[triangle]
+    face_verts = np.concatenate([mesh.face_verts, quads.ravel(), triangles.ravel()])
+    sizes = np.concatenate([mesh.face_sizes, np.full(len(quads), 4), np.full(len(triangles), 3)])
+    try:
+        closed = Mesh.from_arrays(face_verts, sizes, mesh.n_vertices + int(spurious.sum()))
+    except TopologyError:
+        return mesh, positions
+    return closed, np.concatenate([positions, centres[spurious]])
+
+
+def _size(topology: dict) -> int:
+    return 100 * topology["components"] + topology["genus"] + topology["boundary_loops"]
+
+
+def _describe(topology: dict) -> str:
+    return (f"{topology['components']} component(s), genus {topology['genus']}, "
+            f"{topology['boundary_loops']} boundary loop(s)")
+
+
+def clean_cage(vertices, faces, surface) -> tuple[Mesh, np.ndarray]:
+    """A validated cage from a remesher's `vertices (n, 3)` and `faces (m, k)` (see `_clean_cage`), oriented like
+    `surface`. Raises `InputError` saying why when no valid cage is left."""
+    result = _clean_cage(np.asarray(vertices, np.float64), np.asarray(faces, np.int64))
+    if isinstance(result, str):
+        raise InputError(f"the remeshed cage is not valid: {result}")
+    return _orient_like(result[0], result[1], surface), result[1]
+
+
+def _clean_cage(vertices: np.ndarray, faces: np.ndarray, retries: int = 3):
+    """Drops repeated corners, degenerate and duplicate faces and all but the largest component, then validates.
+
+    **Returns:** `(Mesh, positions)`, or a string saying why the result is not a valid cage.
+    """
+    if len(faces) == 0:
+        return "no faces"
+    faces = faces.reshape(len(faces), -1)
+    width = faces.shape[1]
+    # A corner equal to the next one is dropped (a triangle stored as a degenerate quad becomes a triangle).
+    repeated = faces == np.roll(faces, -1, axis=1)
+    sizes = width - repeated.sum(axis=1)
+    keep = sizes >= 3
+    face_verts, sizes = faces[keep][~repeated[keep]], sizes[keep]
+    owner = np.repeat(np.arange(len(sizes)), sizes)
+    # Duplicate faces (the same vertex set): keep the first of each.
+    order = np.lexsort((face_verts, owner))
+    rank = np.arange(len(face_verts)) - np.repeat(np.cumsum(sizes) - sizes, sizes)
+    padded = np.full((len(sizes), width), -1, dtype=np.int64)
+    padded[owner, rank] = face_verts[order]
+    _, first = np.unique(padded, axis=0, return_index=True)
+    unique = np.zeros(len(sizes), dtype=bool)
+    unique[first] = True
+    # The largest connected component (by faces), through the face-vertex incidence graph.
+    incidence = sp.coo_array((np.ones(len(face_verts)), (owner, face_verts)), shape=(len(sizes), len(vertices)))
+    _, label = csgraph.connected_components(sp.bmat([[None, incidence], [incidence.T, None]]), directed=False)
+    face_label = label[: len(sizes)]
+    # Components of a few faces are remesher debris; real parts of the scan are far larger.
+    count = np.bincount(face_label[unique], minlength=int(face_label.max()) + 1)
+    keep_face = unique & (count[face_label] >= max(8, 0.01 * count.sum()))
+    face_verts, sizes = face_verts[keep_face[owner]], sizes[keep_face]
+    used, face_verts = np.unique(face_verts, return_inverse=True)
+    try:
+        mesh = Mesh.from_arrays(face_verts.reshape(-1), sizes, len(used))
+    except TopologyError as error:
+        if error.code != TopologyErrorCode.NON_MANIFOLD_VERTEX or retries == 0:
+            return str(error)
+        # Separate fans meeting at a vertex (usually on a boundary): drop the faces there and clean again.
+        at_bad = np.isin(face_verts.reshape(-1), error.indices)
+        keep = ~np.bincount(np.repeat(np.arange(len(sizes)), sizes), weights=at_bad, minlength=len(sizes)).astype(bool)
+        owner = np.repeat(np.arange(len(sizes)), sizes)
+        padded = np.full((len(sizes), width), -1, dtype=np.int64)
+        rank = np.arange(len(face_verts)) - np.repeat(np.cumsum(sizes) - sizes, sizes)
+        padded[owner, rank] = used[face_verts.reshape(-1)]
+        padded = padded[keep]
+        # Pad shorter faces by repeating their last corner (dropped again as a repeated corner).
+        last = padded[np.arange(len(padded)), sizes[keep] - 1]
+        padded = np.where(padded < 0, last[:, None], padded)
+        return _clean_cage(vertices, padded, retries - 1)
+    positions = vertices[used]
+    area = _face_areas(mesh, positions)
+    flat = np.flatnonzero(area <= 1e-12 * area.max())
+    if flat.size:
+        return f"{flat.size} face(s) of zero area"
+    return mesh, positions
+
+
+def _face_areas(mesh: Mesh, positions: np.ndarray) -> np.ndarray:
+    """`(n_faces,)` area of each face (of its triangle fan)."""
+    corners = positions[mesh.triangles()]
+    normal = np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0])
+    owner = np.repeat(np.arange(mesh.n_faces), mesh.face_sizes - 2)
+    return np.bincount(owner, weights=0.5 * np.linalg.norm(normal, axis=1), minlength=mesh.n_faces)
+
+
+def _orient_like(mesh: Mesh, positions: np.ndarray, surface) -> Mesh:
+    """`mesh`, its faces reversed if on the whole they face against the normals of `surface` nearby."""
+    corners = positions[mesh.triangles()]
+    normal = np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0])
+    _, nearest = cKDTree(np.asarray(surface.vertices)).query(corners.mean(axis=1), workers=-1)
+    agreement = np.einsum("ij,ij->", normal, np.asarray(surface.vertex_normals)[nearest])
+    if agreement >= 0:
+        return mesh
+    reverse = mesh.face_offsets[mesh.corner_face] + mesh.face_sizes[mesh.corner_face] - 1 - mesh.corner_local
+    return Mesh.from_arrays(mesh.face_verts[reverse], mesh.face_sizes, mesh.n_vertices)
+
+
+def _qem_cage(surface, n_faces: int, expected: dict, *, quads: bool) -> tuple[Mesh, np.ndarray]:
+    """Quadric decimation (`fast-simplification`), optionally followed by one Catmull-Clark split into quads."""
+    try:
+        import fast_simplification
+    except ImportError:
+        raise ImportError("QEM cages need fast-simplification: pip install 'ccjax[qem]'") from None
+    from .._refinement.hierarchy import subdivide
+
+    triangles = n_faces // 3 if quads else n_faces
+    vertices, faces = fast_simplification.simplify(
+        np.asarray(surface.vertices, np.float64), np.asarray(surface.faces, np.int32), target_count=max(triangles, 4)
+    )
+    mesh, positions = clean_cage(vertices, faces, surface)
+    if quads:
+        mesh, positions = subdivide(mesh, positions, 1)
+    found = cage_topology(mesh)
+    if found != expected:
+        raise InputError(f"quadric decimation to {triangles} triangles changed the topology: {_describe(found)} "
+                         f"instead of {_describe(expected)}")
+    return mesh, positions
+
+
+# ---------------------------------------------------------------------------------------- limit placement
+
+
+def fit_limit_to_surface(
+    mesh: Mesh, positions, surface, *, iterations: int = 4, levels: int = 2, damping: float = 1e-3,
+    n_samples: int = 20000, seed: int = 0,
+) -> Float[np.ndarray, "n_vertices 3"]:
+    """Moves the cage so that its limit surface lies on `surface`: step 4 of the module docs.
+
+    Each iteration solves `min |S P - C|^2 / m + |S_j P - Q|^2 / s + damping |P - P_prev|^2 / n` for the cage
+    `P`, with `S` the limit positions of the level-`levels` vertices as a sparse matrix of the cage, `C` their
+    closest points on the scan, `Q` `s` area samples of the scan and `S_j` the rows of their nearest limit
+    vertices.
+    """
+    import trimesh
+
+    positions = np.asarray(positions, dtype=np.float64)
+    levels_mesh = hierarchy(mesh, levels)
+    limit = sp.csr_array(limit_masks(levels_mesh.mesh)[0] @ levels_mesh.composite())
+    samples, _ = trimesh.sample.sample_surface(surface, int(n_samples), seed=seed)
+    samples = np.asarray(samples, np.float64)
+    vertices = np.asarray(surface.vertices, np.float64)
+    normals = np.asarray(surface.vertex_normals, np.float64)
+    surface_tree = cKDTree(vertices)
+    n = mesh.n_vertices
+    for _ in range(iterations):
+        x = limit @ positions
+        _, nearest = surface_tree.query(x, workers=-1)
+        offset = np.einsum("ij,ij->i", x - vertices[nearest], normals[nearest])
+        closest = x - offset[:, None] * normals[nearest]
+        _, owner = cKDTree(x).query(samples, workers=-1)
+        rows = limit[owner]
+        lhs = (limit.T @ limit) / len(x) + (rows.T @ rows) / len(samples) + damping * sp.identity(n) / n
+        rhs = (limit.T @ closest) / len(x) + (rows.T @ samples) / len(samples) + damping * positions / n
+        positions = spla.spsolve(sp.csc_matrix(lhs), rhs)
+    return positions
+
+
+class _quiet:
+    """Silences C/C++ output written to the process's stdout and stderr (the remesher prints its progress)."""
+
+    def __enter__(self):
+        sys.stdout.flush()
+        sys.stderr.flush()
+        self._saved = [os.dup(1), os.dup(2)]
+        self._null = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(self._null, 1)
+        os.dup2(self._null, 2)
+        return self
+
+    def __exit__(self, *exc):
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os.dup2(self._saved[0], 1)
+        os.dup2(self._saved[1], 2)
+        for fd in self._saved + [self._null]:
+            os.close(fd)
+        return False
