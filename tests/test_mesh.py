@@ -139,3 +139,15 @@ def test_with_tags_keeps_topology_and_changes_tags():
 def test_triangles_fan_every_face():
     mesh = Mesh([[0, 1, 2, 3, 4], [0, 4, 5]])
     np.testing.assert_array_equal(mesh.triangles(), [[0, 1, 2], [0, 2, 3], [0, 3, 4], [0, 4, 5]])
+
+
+def test_from_flat_validates_like_the_constructor():
+    mesh = Mesh(CUBE, edge_sharpness={(0, 1): 2.0})
+    flat = Mesh.from_flat(mesh.face_verts, mesh.face_sizes, edge_sharpness={(0, 1): 2.0})
+    assert flat == mesh
+    with pytest.raises(ValueError, match="sum to len"):
+        Mesh.from_flat(mesh.face_verts, mesh.face_sizes[:-1])
+    with pytest.raises(TopologyError, match="NON_MANIFOLD_EDGE"):
+        Mesh.from_flat([0, 1, 2, 1, 0, 3, 0, 1, 4], [3, 3, 3])
+    with pytest.raises(TypeError, match="unexpected tag keywords"):
+        Mesh.from_flat(mesh.face_verts, mesh.face_sizes, sharpness=1.0)

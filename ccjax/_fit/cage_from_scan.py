@@ -423,7 +423,7 @@ def _close_cage_holes(mesh: Mesh, positions: np.ndarray, surface) -> tuple[Mesh,
     face_verts = np.concatenate([mesh.face_verts, quads.ravel(), triangles.ravel()])
     sizes = np.concatenate([mesh.face_sizes, np.full(len(quads), 4), np.full(len(triangles), 3)])
     try:
-        closed = Mesh.from_arrays(face_verts, sizes, mesh.n_vertices + int(spurious.sum()))
+        closed = Mesh.from_flat(face_verts, sizes, mesh.n_vertices + int(spurious.sum()))
     except TopologyError:
         return mesh, positions
     return closed, np.concatenate([positions, centres[spurious]])
@@ -480,7 +480,7 @@ def _clean_cage(vertices: np.ndarray, faces: np.ndarray, retries: int = 3):
     face_verts, sizes = face_verts[keep_face[owner]], sizes[keep_face]
     used, face_verts = np.unique(face_verts, return_inverse=True)
     try:
-        mesh = Mesh.from_arrays(face_verts.reshape(-1), sizes, len(used))
+        mesh = Mesh.from_flat(face_verts.reshape(-1), sizes, len(used))
     except TopologyError as error:
         if error.code != TopologyErrorCode.NON_MANIFOLD_VERTEX or retries == 0:
             return str(error)
@@ -521,7 +521,7 @@ def _orient_like(mesh: Mesh, positions: np.ndarray, surface) -> Mesh:
     if agreement >= 0:
         return mesh
     reverse = mesh.face_offsets[mesh.corner_face] + mesh.face_sizes[mesh.corner_face] - 1 - mesh.corner_local
-    return Mesh.from_arrays(mesh.face_verts[reverse], mesh.face_sizes, mesh.n_vertices)
+    return Mesh.from_flat(mesh.face_verts[reverse], mesh.face_sizes, mesh.n_vertices)
 
 
 def _qem_cage(surface, n_faces: int, expected: dict, *, quads: bool) -> tuple[Mesh, np.ndarray]:

@@ -22,6 +22,7 @@ from collections.abc import Callable, Mapping
 import numpy as np
 from jaxtyping import Bool, Float, Int
 
+from .._errors import TopologyErrorCode
 from .tags import (
     BOUNDARY_MODES,
     CREASE_METHODS,
@@ -30,6 +31,7 @@ from .tags import (
     check_option,
     edge_sharpness,
     hole_mask,
+    index_array,
     vertex_sharpness,
 )
 from .validate import check_topology, flat_faces, vertex_count
@@ -103,10 +105,42 @@ class Mesh:
         triangle_rule: str = "catmark",
     ):
         face_verts, face_sizes = flat_faces(faces)
+        tags = dict(edge_sharpness=edge_sharpness, vertex_sharpness=vertex_sharpness, holes=holes, boundary=boundary,
+                    crease_method=crease_method, triangle_rule=triangle_rule)
+        self._construct(face_verts, face_sizes, n_vertices, tags)
+
+    def _construct(self, face_verts, face_sizes, n_vertices, tags: dict) -> None:
+        unknown = set(tags) - {"edge_sharpness", "vertex_sharpness", "holes", "boundary", "crease_method",
+                               "triangle_rule"}
+        if unknown:
+            raise TypeError(f"unexpected tag keywords {sorted(unknown)}")
         n_vertices = vertex_count(face_verts, len(face_verts), n_vertices)
-        self._set_arrays(face_verts, face_sizes, n_vertices, boundary, crease_method, triangle_rule, None)
+        options = [tags.get("boundary", "edge_only"), tags.get("crease_method", "uniform"),
+                   tags.get("triangle_rule", "catmark")]
+        self._set_arrays(face_verts, face_sizes, n_vertices, *options, None)
         check_topology(self)
-        self._set_tags(edge_sharpness, vertex_sharpness, holes)
+        self._set_tags(tags.get("edge_sharpness"), tags.get("vertex_sharpness"), tags.get("holes"))
+
+    @classmethod
+    def from_flat(
+        cls,
+        face_verts: Int[np.ndarray, " n_corners"],
+        face_sizes: Int[np.ndarray, " n_faces"],
+        n_vertices: int | None = None,
+        **tags,
+    ) -> "Mesh":
+        """A validated mesh from flat `face_verts (n_corners,)` and `face_sizes (n_faces,)` (face `f` is the next
+        `face_sizes[f]` entries), without building a Python list per face; `tags` as for the constructor."""
+        face_verts = index_array(face_verts, "face vertex indices", code=TopologyErrorCode.INDEX_OUT_OF_RANGE)
+        face_sizes = index_array(face_sizes, "face sizes", code=TopologyErrorCode.DEGENERATE_FACE).reshape(-1)
+        if face_sizes.size and (face_sizes.min() < 0 or face_sizes.sum() != face_verts.size):
+            raise ValueError(
+                f"face_sizes must be non-negative and sum to len(face_verts) = {face_verts.size}, "
+                f"got sizes summing to {int(face_sizes.sum())}"
+            )
+        mesh = cls.__new__(cls)
+        mesh._construct(face_verts.reshape(-1), face_sizes, n_vertices, tags)
+        return mesh
 
     @classmethod
     def unchecked(
