@@ -28,6 +28,7 @@ import numpy as np
 import ccjax
 
 THRESHOLDS = (0.01, 0.003, 0.001, 0.0005)
+METHODS = {"lifted": ccjax.Lifted(), "closest_point": ccjax.ClosestPoint()}
 
 
 def perturbed_start(mesh, positions, diagonal, *, noise=0.02, seed=0):
@@ -44,7 +45,7 @@ def perturbed_start(mesh, positions, diagonal, *, noise=0.02, seed=0):
 def run_ccjax(mesh, start, points, method, max_steps):
     """`[(seconds since start, cage)]` per iteration (compiled beforehand by a warm-up run)."""
     t = time.perf_counter()
-    ccjax.fit_cage(mesh, start, points, method=method, max_steps=1, progress=False)
+    ccjax.fit_cage(mesh, start, points, METHODS[method], max_steps=1, progress=False)
     compile_time = time.perf_counter() - t
     trace = [(0.0, start.copy())]
     t0 = time.perf_counter()
@@ -52,7 +53,7 @@ def run_ccjax(mesh, start, points, method, max_steps):
     def record(iteration, positions, history):
         trace.append((time.perf_counter() - t0, positions.copy()))
 
-    result = ccjax.fit_cage(mesh, start, points, method=method, max_steps=max_steps, progress=False,
+    result = ccjax.fit_cage(mesh, start, points, METHODS[method], max_steps=max_steps, progress=False,
                             callback=record)
     return trace, compile_time, result
 
@@ -139,7 +140,7 @@ def accuracy_table(args):
           f"{ccjax.surface_distance(mesh, start, points, surface)}", flush=True)
 
     rows = {}
-    for method in ("lifted", "closest_point"):
+    for method in METHODS:
         trace, compile_time, result = run_ccjax(mesh, start, points, method, args.max_steps)
         rows[method] = (trace, compile_time, f"{result.n_iterations} iterations, {result.message.split(':')[0]}")
         print(f"  {method}: {rows[method][2]} in {trace[-1][0]:.1f} s (+{compile_time:.1f} s compile)", flush=True)
@@ -183,7 +184,7 @@ def scale_child(n_points, n, method, steps):
     target_cage = sphere * (1 + 0.15 * np.sin(3 * x) * np.cos(2 * y) + 0.1 * z**2)[:, None]
     points = ccjax.sample_surface(ccjax.limit_surface_mesh(mesh, target_cage, levels=3), n_points, seed=0)
     t = time.perf_counter()
-    result = ccjax.fit_cage(mesh, sphere, points, method=method, max_steps=steps, progress=False)
+    result = ccjax.fit_cage(mesh, sphere, points, METHODS[method], max_steps=steps, progress=False)
     elapsed = time.perf_counter() - t
     peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     print(json.dumps({"method": method, "vertices": mesh.n_vertices, "points": len(points), "seconds": elapsed,
@@ -195,7 +196,7 @@ def scale_child(n_points, n, method, steps):
 def scale_table(args):
     print(f"Scale: {args.scale_points:,} points, quad-sphere cage n={args.scale_n} "
           f"({6 * args.scale_n**2 + 2} vertices), {args.scale_steps} iterations, each method in its own process")
-    for method in ("lifted", "closest_point"):
+    for method in METHODS:
         out = subprocess.run(
             [sys.executable, __file__, "--scale-child", method, str(args.scale_points), str(args.scale_n),
              str(args.scale_steps)], capture_output=True, text=True, env=dict(os.environ), check=False,

@@ -39,14 +39,16 @@ from .io import save_obj as save_obj
 from .io import to_trimesh as to_trimesh
 
 if TYPE_CHECKING:
-    from ._fit.linear import CGLS as CGLS
-    from ._fit.linear import SchurCG as SchurCG
-    from ._fit.results import RESULTS as FIT_RESULTS
+    from ._fit.cgls import CGLS as CGLS
+    from ._fit.closest_point import ClosestPoint as ClosestPoint
+    from ._fit.fit import fit_cage as fit_cage
+    from ._fit.lifted import Lifted as Lifted
+    from ._fit.results import RESULTS as RESULTS
     from ._fit.results import Correspondences as Correspondences
     from ._fit.results import FitError as FitError
     from ._fit.results import FitHistory as FitHistory
     from ._fit.results import FitResult as FitResult
-    from ._fit.solve import fit_cage as fit_cage
+    from ._fit.schur import SchurCG as SchurCG
     from ._limit.evaluator import LimitEvaluator as LimitEvaluator
     from ._limit.evaluator import LimitFirstDerivatives as LimitFirstDerivatives
     from ._limit.evaluator import LimitPosition as LimitPosition
@@ -68,14 +70,16 @@ _DEVICE_NAMES = {
     "LimitSecondDerivatives": ("._limit.evaluator", "LimitSecondDerivatives"),
     "LimitOperator": ("._limit.limit_operator", "LimitOperator"),
     "limit_operator": ("._limit.limit_operator", "limit_operator"),
-    "fit_cage": ("._fit.solve", "fit_cage"),
+    "fit_cage": ("._fit.fit", "fit_cage"),
+    "Lifted": ("._fit.lifted", "Lifted"),
+    "ClosestPoint": ("._fit.closest_point", "ClosestPoint"),
     "FitResult": ("._fit.results", "FitResult"),
     "FitHistory": ("._fit.results", "FitHistory"),
     "FitError": ("._fit.results", "FitError"),
     "Correspondences": ("._fit.results", "Correspondences"),
-    "FIT_RESULTS": ("._fit.results", "RESULTS"),
-    "CGLS": ("._fit.linear", "CGLS"),
-    "SchurCG": ("._fit.linear", "SchurCG"),
+    "RESULTS": ("._fit.results", "RESULTS"),
+    "CGLS": ("._fit.cgls", "CGLS"),
+    "SchurCG": ("._fit.schur", "SchurCG"),
 }
 
 

@@ -133,10 +133,10 @@ def cmd_fit(args) -> int:
         flush=True,
     )
     try:
+        method = (ccjax.Lifted if args.method == "lifted" else ccjax.ClosestPoint)(robust=robust, coverage=args.coverage)
         result = ccjax.fit_cage(
-            mesh, positions, points, method=args.method, levels=args.levels, regularization=regularization,
-            robust=robust, coverage=args.coverage, max_steps=args.max_steps, tol=args.tol,
-            progress=not args.no_progress,
+            mesh, positions, points, method, levels=args.levels, regularization=regularization,
+            max_steps=args.max_steps, tol=args.tol, progress=not args.no_progress,
         )
     except ccjax.FitError as error:
         return _fail(str(error))
@@ -190,7 +190,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("-o", "--output", required=True, help="where to write the fitted cage (OBJ)")
     p.add_argument("--method", choices=["lifted", "closest_point"], default="lifted")
     p.add_argument("--levels", type=int, default=2, help="refinement level of the KD-tree / smoothness surface")
-    p.add_argument("--max-steps", type=int, default=None, help="most outer iterations (default 40)")
+    p.add_argument("--max-steps", type=int, default=40, help="most outer iterations (default 40)")
     p.add_argument("--tol", type=float, default=1e-4, help="convergence tolerance relative to the scan's diagonal")
     p.add_argument("--robust", choices=["none", "huber", "cauchy"], default="none", help="robust loss for outliers")
     p.add_argument("--smoothness", type=float, default=None,

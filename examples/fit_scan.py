@@ -67,7 +67,8 @@ def main(argv=None):
     print(f"start: {ccjax.surface_distance(mesh, start, points, surface)}")
 
     t0 = time.perf_counter()
-    result = ccjax.fit_cage(mesh, start, points, method=args.method, robust=args.robust, coverage=args.coverage)
+    method = (ccjax.Lifted if args.method == "lifted" else ccjax.ClosestPoint)(robust=args.robust, coverage=args.coverage)
+    result = ccjax.fit_cage(mesh, start, points, method)
     elapsed = time.perf_counter() - t0
     print(result.summary())
     distance = ccjax.surface_distance(mesh, result.positions, points, surface)

@@ -66,3 +66,48 @@ def bspline_basis(t):
     B = np.array([[1, 4, 1, 0], [-3, 0, 3, 0], [3, -6, 3, 0], [-1, 3, -3, 1]]) / 6.0
     t = np.asarray(t, np.float64)
     return np.stack([np.ones_like(t), t, t**2, t**3], axis=-1) @ B
+
+
+def perturbed(mesh, positions, diag: float, noise: float = 0.02, seed: int = 0):
+    """A poor start: `positions` smoothed by 3 umbrella steps of 1/2, plus Gaussian noise of RMS `noise x diag`."""
+    from ccjax._fit.regularizers import umbrella_laplacian
+
+    laplacian = umbrella_laplacian(mesh)
+    start = positions.copy()
+    for _ in range(3):
+        start = start - 0.5 * (laplacian @ start)
+    rng = np.random.default_rng(seed)
+    return start + noise * diag * rng.standard_normal(start.shape) / np.sqrt(3)
+
+
+class CompileCounter:
+    """Counts XLA backend compiles while active (`with CompileCounter() as compiles: ...; compiles.count`)."""
+
+    EVENT = "/jax/core/compile/backend_compile_duration"
+
+    def __init__(self):
+        self.count = 0
+
+    def _listen(self, event, duration, **kwargs):
+        if event == self.EVENT:
+            self.count += 1
+
+    def __enter__(self):
+        import jax.monitoring
+
+        jax.monitoring.register_event_duration_secs_listener(self._listen)
+        return self
+
+    def __exit__(self, *exc):
+        import jax.monitoring
+
+        jax.monitoring.unregister_event_duration_listener(self._listen)
+        return False
+
+
+def ridge(matrix, vector, damping: float, weights=None):
+    """Dense reference: `argmin |A x - b|^2 + damping sum_j weights_j x_j^2` (weights default to 1)."""
+    matrix, vector = np.asarray(matrix), np.asarray(vector)
+    weights = np.ones(matrix.shape[1]) if weights is None else np.asarray(weights)
+    augmented = np.vstack([matrix, np.diag(np.sqrt(damping * weights))])
+    return np.linalg.lstsq(augmented, np.concatenate([vector, np.zeros(matrix.shape[1])]), rcond=None)[0]

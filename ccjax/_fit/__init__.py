@@ -1,3 +1,9 @@
-"""Layer 6: fitting control cages to scans with optimistix (`solve.fit_cage`), and the host-side pieces it
-uses: starting cages, correspondences, regularisers, metrics.
+"""Layer 6: fitting control cages to scans with optimistix.
+
+`fit.fit_cage` is the driver; `problem.FitProblem` holds the data of one fit; each method is a Module in its
+own file (`lifted.Lifted`, `closest_point.ClosestPoint`, both `method.AbstractFitMethod`s). The solver pieces:
+`levenberg_marquardt` (the solver), `descent` (damped step), `trust_region` (carried step size), and the linear
+solvers `linear` (interface, `Truncated`), `cgls`, `schur`. Host-side pieces: `cages` (starting cages),
+`correspondence` (foot points, on the Ptex charts of `ccjax._ptex`), `regularizers`, `residuals`, `results`,
+`metrics`, `progress`.
 """

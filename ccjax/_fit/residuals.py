@@ -1,4 +1,4 @@
-"""Residuals of cage fits and robust (IRLS) weights.
+"""Residuals of cage fits (device) and robust (IRLS) weights (host).
 
 Surface points are evaluated with the exact limit evaluator at `uv` clamped to the chart, extended to the
 first order outside it: `S(uv) ~ S(uv0) + S_u(uv0) (u - u0) + S_v(uv0) (v - v0)`, `uv0 = clamp(uv)` held
@@ -6,18 +6,91 @@ constant. Inside the chart that is the exact value with exact first derivatives 
 the tangent-plane extension, defined everywhere (the solver may step past a chart edge before the points
 are walked into the neighbouring chart). Holding `uv0` constant (a stop-gradient) keeps forward mode first
 order: no second derivatives of the evaluator are traced.
+
+Both methods share the cage-only residuals of one outer iteration (`cage_residuals`): the smoothness term, the
+pull toward the start and the optional coverage term, from a `Round` (the device data of that iteration) and
+the fit's `FitConstants`.
 """
 
+from typing import NamedTuple
+
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jaxtyping import Array, Float, Int
 
-__all__ = ["ROBUST_LOSSES", "robust_objective", "robust_scale", "robust_weights", "surface_points"]
+from .._limit.evaluator import LimitEvaluator
+from .._operators.stencil import StencilOperator
+
+__all__ = [
+    "ROBUST_LOSSES",
+    "TANGENT_WEIGHT",
+    "Coverage",
+    "FitConstants",
+    "Round",
+    "cage_residuals",
+    "plane",
+    "robust_objective",
+    "robust_scale",
+    "robust_weights",
+    "surface_points",
+]
 
 ROBUST_LOSSES = (None, "huber", "cauchy")
+TANGENT_WEIGHT = 0.05  # point-to-plane keeps 5% of the tangential error, so the cage cannot slide freely
 
 
-def surface_points(evaluator, points, chart, uv):
+class FitConstants(eqx.Module):
+    """The device data that stay fixed during a fit (a pytree: passed to the jitted solves as an argument).
+
+    **Arguments:**
+
+    - `evaluator`: the cage's `LimitEvaluator` (or a Module with the same `__call__` / `evaluate`).
+    - `thin_plate`: the smoothness residual map of the cage, `(n_refined, V)` (`regularizers.py`).
+    - `targets`: `(n, 3)` normalised target points.
+    - `cage`: `(V, 3)` normalised starting cage (the pull's anchor).
+    """
+
+    evaluator: LimitEvaluator
+    thin_plate: StencilOperator
+    targets: Float[Array, "n 3"]
+    cage: Float[Array, "V 3"]
+
+
+class Coverage(NamedTuple):
+    """Surface -> scan residual data at fixed sites: `m` sites `(chart, uv)`, the nearest target of each,
+    the surface normal there and the square root of each site's weight."""
+
+    chart: Int[Array, " m"]
+    uv: Float[Array, "m 2"]
+    nearest: Float[Array, "m 3"]
+    normal: Float[Array, "m 3"]
+    sqrt_weight: Float[Array, " m"]
+
+
+class Round(NamedTuple):
+    """The device data of one outer iteration, shared by both methods.
+
+    `positions (V, 3)` is the cage at the start of the iteration (the solves step from it, in variables scaled
+    by `scales (V,)`), `chart (n,)` and `uv (n, 2)` the current foot points, `sqrt_weight (n,)` the square
+    roots of the robust weights, `sqrt_smoothness` and `sqrt_pull` those of the regularisation weights, and
+    `coverage` the surface -> scan term (`None` without one).
+    """
+
+    positions: Float[Array, "V 3"]
+    chart: Int[Array, " n"]
+    uv: Float[Array, "n 2"]
+    sqrt_weight: Float[Array, " n"]
+    sqrt_smoothness: Float[Array, ""]
+    sqrt_pull: Float[Array, ""]
+    scales: Float[Array, " V"]
+    coverage: Coverage | None
+
+
+def surface_points(
+    evaluator: LimitEvaluator, points: Float[Array, "V 3"], chart: Int[Array, " n"], uv: Float[Array, "n 2"]
+) -> Float[Array, "n 3"]:
     """`(n, 3)` limit positions at `(chart, uv)`, differentiable in `points` and `uv` (see the module docs).
 
     **Arguments:** `evaluator` (a `ccjax.LimitEvaluator`), control `points (V, 3)`, `chart (n,)` int,
@@ -34,7 +107,30 @@ def surface_points(evaluator, points, chart, uv):
     return position + du * offset[:, :1] + dv * offset[:, 1:]
 
 
-def robust_weights(distances: np.ndarray, loss: str | None, scale: float) -> np.ndarray:
+def plane(
+    d: Float[Array, "n 3"], normal: Float[Array, "n 3"], sqrt_tangent: Float[Array, ""]
+) -> Float[Array, "n 3"]:
+    """Point-to-plane residual of offsets `d` with a share `sqrt_tangent^2` of the tangential error kept."""
+    along = jnp.sum(d * normal, axis=1, keepdims=True) * normal
+    return along + sqrt_tangent * (d - along)
+
+
+def cage_residuals(
+    constants: FitConstants, data: Round, positions: Float[Array, "V 3"]
+) -> tuple[Float[Array, "n_refined 3"], Float[Array, "V 3"], Float[Array, "m 3"] | None]:
+    """The cage-only residuals `(smoothness, pull, coverage)` of `positions` (`coverage` is `None` when the
+    round has none), each weighted by the square root of its weight."""
+    smooth = data.sqrt_smoothness * constants.thin_plate(positions)
+    pull = data.sqrt_pull * (positions - constants.cage)
+    coverage = data.coverage
+    if coverage is None:
+        return smooth, pull, None
+    d = constants.evaluator(positions, coverage.chart, coverage.uv[:, 0], coverage.uv[:, 1]) - coverage.nearest
+    sqrt_tangent = jnp.sqrt(jnp.asarray(TANGENT_WEIGHT, d.dtype))
+    return smooth, pull, coverage.sqrt_weight[:, None] * plane(d, coverage.normal, sqrt_tangent)
+
+
+def robust_weights(distances: Float[np.ndarray, " n"], loss: str | None, scale: float) -> Float[np.ndarray, " n"]:
     """IRLS weights `rho'(e) / e` normalised so inliers weigh 1.
 
     `huber`: 1 up to `scale`, then `scale / e`; `cauchy`: `1 / (1 + (e / scale)^2)`; `None`: all 1.
@@ -49,12 +145,12 @@ def robust_weights(distances: np.ndarray, loss: str | None, scale: float) -> np.
     raise ValueError(f"robust must be one of {ROBUST_LOSSES}, got {loss!r}")
 
 
-def robust_scale(distances: np.ndarray, floor: float) -> float:
+def robust_scale(distances: Float[np.ndarray, " n"], floor: float) -> float:
     """Scale of the robust loss: `2.5 x 1.4826 x median distance` (a MAD-style inlier bound), at least `floor`."""
     return float(max(2.5 * 1.4826 * np.median(distances), floor))
 
 
-def robust_objective(distances: np.ndarray, loss: str | None, scale: float) -> np.ndarray:
+def robust_objective(distances: Float[np.ndarray, " n"], loss: str | None, scale: float) -> Float[np.ndarray, " n"]:
     """Per-point robust energy `rho(e)` with `rho(e) = e^2 / 2` near 0 (the value IRLS decreases)."""
     e = np.asarray(distances, dtype=np.float64)
     if loss is None:

@@ -4,6 +4,7 @@ import dataclasses
 
 import numpy as np
 import optimistix as optx
+from jaxtyping import Float, Int
 
 __all__ = ["RESULTS", "Correspondences", "FitError", "FitHistory", "FitResult"]
 
@@ -18,7 +19,7 @@ class RESULTS(optx.RESULTS):  # pyright: ignore
     max_iterations = "The fit stopped at `max_steps` iterations before meeting the convergence test."
     fit_diverged = (
         "The fit diverged: the loss grew by orders of magnitude; try a stronger `regularization`, a better "
-        "initial cage, or `method='closest_point'`."
+        "initial cage, or `method=ccjax.ClosestPoint()`."
     )
     fit_nonfinite = (
         "NaN or Inf appeared during the fit; the last finite cage is returned. Check the target for extreme "
@@ -37,24 +38,25 @@ class FitError(RuntimeError):
 
 @dataclasses.dataclass(frozen=True)
 class Correspondences:
-    """The surface point assigned to each target point: Ptex chart `face (n,)` and `u, v (n,)` in `[0, 1]`.
+    """The surface point assigned to each target point: Ptex chart `chart (n,)` and `u, v (n,)` in `[0, 1]`.
 
-    `face` indexes `mesh.ptex_faces()` (the chart index of `ccjax.LimitEvaluator`).
+    `chart` indexes `mesh.ptex_faces()` (the chart index of `ccjax.LimitEvaluator`). Unpacks as
+    `chart, u, v = correspondences`.
     """
 
-    face: np.ndarray
-    u: np.ndarray
-    v: np.ndarray
+    chart: Int[np.ndarray, " n"]
+    u: Float[np.ndarray, " n"]
+    v: Float[np.ndarray, " n"]
 
     @property
-    def uv(self) -> np.ndarray:
+    def uv(self) -> Float[np.ndarray, "n 2"]:
         return np.stack([self.u, self.v], axis=1)
 
     def __len__(self) -> int:
-        return len(self.face)
+        return len(self.chart)
 
     def __iter__(self):
-        return iter((self.face, self.u, self.v))
+        return iter((self.chart, self.u, self.v))
 
 
 @dataclasses.dataclass
@@ -95,9 +97,6 @@ class FitHistory:
     def __len__(self) -> int:
         return len(self.loss)
 
-    def as_dict(self) -> dict[str, np.ndarray]:
-        return {field.name: np.asarray(getattr(self, field.name)) for field in dataclasses.fields(self)}
-
 
 @dataclasses.dataclass
 class FitResult:
@@ -106,7 +105,7 @@ class FitResult:
     **Attributes:**
 
     - `positions`: `(n_vertices, 3)` float64, the fitted cage.
-    - `correspondences`: a `Correspondences` `(face, u, v)` per target point on the fitted limit surface.
+    - `correspondences`: a `Correspondences` `(chart, u, v)` per target point on the fitted limit surface.
     - `history`: a `FitHistory`.
     - `result`: a `RESULTS` member (`RESULTS.converged`, `RESULTS.max_iterations`, or a failure).
     - `message`: the human-readable termination reason.
@@ -117,7 +116,7 @@ class FitResult:
     - `distances`: `(n,)` distance from each target point to its surface point.
     """
 
-    positions: np.ndarray
+    positions: Float[np.ndarray, "n_vertices 3"]
     correspondences: Correspondences
     history: FitHistory
     result: RESULTS
@@ -125,8 +124,8 @@ class FitResult:
     method: str
     n_iterations: int
     diagonal: float
-    weights: np.ndarray
-    distances: np.ndarray
+    weights: Float[np.ndarray, " n"]
+    distances: Float[np.ndarray, " n"]
 
     @property
     def successful(self) -> bool:

@@ -1,0 +1,223 @@
+"""`fit_cage`: fit a control cage's Catmull-Clark limit surface to target points.
+
+The driver builds the `FitProblem` (normalised data, refinement, charts, operators), then runs the outer loop
+that every method shares: the regularisation schedule, the preconditioner and the coverage term of each
+iteration (a `Round`), the method's `step`, robust reweighting, the history, the stopping rules, failures and
+the best cage so far. The methods (`Lifted`, `ClosestPoint`) hold their own options and jitted solves.
+
+All linear algebra is matrix free: the residual Jacobian is only applied (forward mode) and transposed, inside
+`SchurCG` / `CGLS` (or any lineax solver given), so memory grows linearly with the number of points.
+"""
+
+import time
+from collections.abc import Callable
+
+import jax.numpy as jnp
+import numpy as np
+from jaxtyping import Float
+
+from .._limit.evaluator import LimitEvaluator
+from .._topology.mesh import Mesh
+from .closest_point import ClosestPoint
+from .lifted import Lifted
+from .method import AbstractFitMethod, FitState
+from .problem import CoverageTerms, FitProblem, NonFiniteError
+from .progress import Progress
+from .regularizers import Regularization, resolve_regularization
+from .residuals import Round
+from .results import RESULTS, Correspondences, FitError, FitHistory, FitResult
+
+__all__ = ["METHODS", "fit_cage"]
+
+METHODS = {"lifted": Lifted, "closest_point": ClosestPoint}
+
+
+def fit_cage(
+    mesh: Mesh,
+    cage: Float[np.ndarray, "n_vertices 3"],
+    points: Float[np.ndarray, "n 3"],
+    method: AbstractFitMethod | str = Lifted(),
+    *,
+    levels: int = 2,
+    regularization: Regularization | float | dict | None = None,
+    max_steps: int = 40,
+    tol: float = 1e-4,
+    progress: bool = True,
+    throw: bool = True,
+    callback: Callable[[int, np.ndarray, FitHistory], None] | None = None,
+    evaluator: LimitEvaluator | None = None,
+) -> FitResult:
+    """Fits the cage `cage` of `mesh` so that its limit surface passes through `points`.
+
+    **Arguments:**
+
+    - `mesh`: the cage's `Mesh` (topology fixed; any polygons, closed or open).
+    - `cage`: `(n_vertices, 3)` starting cage.
+    - `points`: `(n, 3)` target points (e.g. from `ccjax.load_scan`).
+    - `method`: `ccjax.Lifted(...)` (joint Levenberg-Marquardt over the cage and every point's `(u, v)`, the
+      default) or `ccjax.ClosestPoint(...)` (alternate foot points and a Gauss-Newton cage solve), with their
+      options (robust loss, coverage, solver steps, linear solver, ...); `"lifted"` and `"closest_point"`
+      stand for the default-constructed methods.
+    - `levels`: refinement level `k >= 1` of the surface used for the KD-tree and for the smoothness term.
+    - `regularization`: a `Regularization`, a float (smoothness weight, constant), a dict of its fields, or
+      `0` for none. The default (`None`: `Regularization()`, thin-plate-like smoothness decaying from 0.1
+      to 0.001, no pull) needs no tuning.
+    - `max_steps`: the most outer iterations (Levenberg-Marquardt rounds for `Lifted`, alternations for
+      `ClosestPoint`).
+    - `tol`: convergence tolerance relative to the target's bounding-box diagonal: stop once the smoothness
+      weight has reached its final value and two iterations in a row improve the RMS distance by less than
+      `0.1 x tol x diag` or move no cage vertex by more than `tol x diag`.
+    - `progress`: show a progress bar on a terminal (never when stderr is not a terminal).
+    - `throw`: raise `FitError` when the fit diverges or hits NaN (otherwise report it in `result.result`).
+    - `callback`: called as `callback(iteration, positions (n_vertices, 3), history)` after every iteration.
+    - `evaluator`: a limit evaluator to use instead of `ccjax.LimitEvaluator(mesh)`.
+
+    **Returns:** a `FitResult` (`.positions`, `.correspondences`, `.history`, `.result`, `.message`).
+
+    Raises `InputError` for bad shapes, NaN/Inf or empty targets, `ValueError` for bad options.
+
+    !!! Example
+        ```python
+        mesh, cage = ccjax.bundled_cage("spot")
+        points, _ = ccjax.bundled_scan("spot")
+        result = ccjax.fit_cage(mesh, cage, points, ccjax.Lifted(robust="cauchy"))
+        ccjax.save_obj("fitted.obj", mesh, result.positions)
+        ```
+    """
+    start = time.perf_counter()
+    method = _as_method(method)
+    if isinstance(max_steps, bool) or int(max_steps) != max_steps or max_steps < 0:
+        raise ValueError(f"max_steps must be a non-negative integer, got {max_steps!r}")
+    if not (np.isfinite(tol) and tol >= 0):
+        raise ValueError(f"tol must be a non-negative number, got {tol!r}")
+    regularization = Regularization() if regularization is None else resolve_regularization(regularization)
+    problem = FitProblem(mesh, cage, points, levels=levels, evaluator=evaluator)
+    return _Loop(problem, method, regularization).run(int(max_steps), tol, progress, throw, callback, start)
+
+
+def _as_method(method) -> AbstractFitMethod:
+    if isinstance(method, AbstractFitMethod):
+        return method
+    if isinstance(method, str) and method in METHODS:
+        return METHODS[method]()
+    raise ValueError(f"method must be one of {tuple(METHODS)} or a ccjax.Lifted/ClosestPoint, got {method!r}")
+
+
+class _Loop:
+    """The outer loop shared by all methods (module docs)."""
+
+    def __init__(self, problem: FitProblem, method: AbstractFitMethod, regularization: Regularization):
+        self.problem = problem
+        self.method = method
+        self.regularization = regularization
+        self.coverage: CoverageTerms | None = None  # the coverage term at the current cage
+
+    def objective(self, state: FitState, iteration: int) -> float:
+        """Robust data energy + regularisation (+ coverage), per target point (units: diagonal^2). Also
+        evaluates the coverage term at `state`'s cage for the next iteration."""
+        p = self.problem
+        smooth, pull = p.term_weights(self.regularization, iteration)
+        coverage = 0.0
+        if self.method.coverage > 0:
+            self.coverage = p.coverage(state.positions, self.method.coverage)
+            coverage = self.coverage.energy
+        thin = p.thin_plate @ state.positions
+        regular = 0.5 * smooth * np.sum(thin**2) + 0.5 * pull * np.sum((state.positions - p.cage) ** 2)
+        return float((self.method.data_energy(state) + regular + coverage) / p.n_points)
+
+    def round(self, state: FitState, iteration: int) -> Round:
+        """The device data of outer iteration `iteration` (0-based) from `state`."""
+        p = self.problem
+        smooth, pull = p.term_weights(self.regularization, iteration)
+        scales = p.vertex_scales(state.chart, state.uv, state.weights, smooth, pull, self.coverage)
+        return Round(
+            positions=p.device(state.positions),
+            chart=jnp.asarray(state.chart, jnp.int32),
+            uv=p.device(state.uv),
+            sqrt_weight=p.device(np.sqrt(state.weights)),
+            sqrt_smoothness=p.device(np.sqrt(smooth)),
+            sqrt_pull=p.device(np.sqrt(pull)),
+            scales=p.device(scales),
+            coverage=None if self.coverage is None else self.coverage.data,
+        )
+
+    def run(self, max_steps, tol, progress, throw, callback, start) -> FitResult:
+        p, method, name = self.problem, self.method, self.method.name
+        history = FitHistory()
+        bar = Progress(max_steps, f"fit {name}", enabled=progress)
+        t0 = time.perf_counter()
+        try:
+            state = method.init(p)
+        except NonFiniteError as error:
+            raise FitError(f"fit_cage({name}): {error} for the initial cage") from None
+        state = method.reweight(state, p.diagonal)
+        loss = self.objective(state, 0)
+        self._record(history, loss, state, time.perf_counter() - t0, start, 0)
+        result, best = RESULTS.max_iterations, state
+        iteration = 0
+        quiet_iterations = 0
+        try:
+            for iteration in range(1, max_steps + 1):
+                t0 = time.perf_counter()
+                previous = state
+                try:
+                    state, steps = method.step(p, state, self.round(state, iteration - 1))
+                except NonFiniteError:
+                    result = RESULTS.fit_nonfinite
+                    break
+                loss = self.objective(state, iteration - 1)
+                moved = float(np.abs(state.positions - previous.positions).max())
+                self._record(history, loss, state, time.perf_counter() - t0, start, steps, moved)
+                if not (np.isfinite(loss) and np.all(np.isfinite(state.positions))):
+                    result = RESULTS.fit_nonfinite
+                    break
+                if loss > 1e6 * max(history.loss[0], 1e-30) or history.rms[-1] > 10 * p.diagonal:
+                    result = RESULTS.fit_diverged
+                    break
+                best = state
+                state = method.reweight(state, p.diagonal)
+                bar.update(iteration, loss=loss, rms=history.rms[-1] / p.diagonal)
+                if callback is not None:
+                    callback(iteration, p.to_data(state.positions), history)
+                final_weights = self.regularization.smoothness_at(iteration - 1) <= self.regularization.smoothness
+                gained = np.sqrt(np.mean(previous.distances**2)) - np.sqrt(np.mean(state.distances**2))
+                quiet = final_weights and (gained <= 0.1 * tol or moved <= tol)
+                quiet_iterations = quiet_iterations + 1 if quiet else 0
+                if quiet_iterations >= 2:
+                    result = RESULTS.converged
+                    break
+                if steps == 0:
+                    result = RESULTS.stalled
+                    break
+        finally:
+            bar.close()
+        feet = p.project(best.positions, best.chart, best.uv, steps=method.newton_steps)
+        distances = np.linalg.norm(feet.position - p.targets, axis=1)
+        history.finish()
+        fit = FitResult(
+            positions=p.to_data(best.positions),
+            correspondences=Correspondences(feet.chart, feet.uv[:, 0].copy(), feet.uv[:, 1].copy()),
+            history=history,
+            result=result,
+            message=RESULTS[result] if result != RESULTS.successful else "",
+            method=name,
+            n_iterations=iteration,
+            diagonal=p.diagonal,
+            weights=best.weights.copy(),
+            distances=p.diagonal * distances,
+        )
+        if throw and result in (RESULTS.fit_nonfinite, RESULTS.fit_diverged):
+            raise FitError(f"fit_cage({name}) failed at iteration {iteration}: {fit.message}", fit)
+        return fit
+
+    def _record(self, history, loss, state, step_time, start, steps, moved=0.0) -> None:
+        d = self.problem.diagonal * state.distances
+        history.append(
+            loss=loss,
+            rms=np.sqrt(np.mean(d**2)) if d.size else 0.0,
+            max=d.max() if d.size else 0.0,
+            step_time=step_time,
+            time=time.perf_counter() - start,
+            solver_steps=steps,
+            moved=self.problem.diagonal * moved,
+        )

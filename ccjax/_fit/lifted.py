@@ -1,0 +1,148 @@
+"""`Lifted`: the cage and every target's surface coordinates as the unknowns of one least-squares problem.
+
+Cashman & Fitzgibbon (TPAMI 2013), Taylor et al. (CVPR 2014): minimise
+`sum_i w_i |S(P; chart_i, u_i, v_i) - x_i|^2 + regularisation` over the cage `P` and every `(u_i, v_i)` with
+Levenberg-Marquardt, in rounds of a few steps. Between rounds, points whose `(u, v)` left `[0, 1]^2` walk into
+the neighbouring chart, take two Newton steps in `(u, v)` with the cage fixed (variable projection), robust
+weights and the preconditioner are refreshed, and targets with a clearly closer sample of the surface are
+re-seeded there. The damping is carried from round to round (`CarriedTrustRegion`); each damped step is
+solved by `SchurCG` (the 2x2 `(u, v)` block of every point eliminated exactly).
+
+The solve runs in variables scaled by a block-Jacobi preconditioner: one scale per cage vertex (`Round.scales`)
+and the exact inverse square root of each point's 2x2 `(u, v)` block `J_uv^T J_uv`, so the damping is
+Marquardt's scaled one.
+"""
+
+from typing import ClassVar
+
+import equinox as eqx
+import jax.numpy as jnp
+import numpy as np
+import optimistix as optx
+from jaxtyping import Array, Float, Int
+
+from .linear import AbstractDampedSolver, as_linear_solver
+from .levenberg_marquardt import LevenbergMarquardt
+from .method import AbstractFitMethod, FitState
+from .problem import FitProblem, finite
+from .residuals import FitConstants, Round, cage_residuals, surface_points
+from .schur import SchurCG
+
+__all__ = ["Lifted"]
+
+_REPROJECT_STEPS = 2  # Newton steps in (u, v) between rounds
+_RESEED_RATIO = 0.5  # re-seed targets whose nearest surface sample is this much closer
+
+
+class Lifted(AbstractFitMethod):
+    """Joint Levenberg-Marquardt over the cage and every target's `(u, v)` (module docs).
+
+    **Arguments:**
+
+    - `robust`: `None` (least squares), `"huber"` or `"cauchy"` (iteratively reweighted).
+    - `robust_scale`: the robust loss's scale in data units; default `2.5 x 1.4826 x median distance`
+      (re-estimated every iteration, at least 0.05% of the diagonal).
+    - `coverage`: weight of an optional surface -> scan term (one site per level-`k` quad pulled toward its
+      nearest target point, point-to-plane, Cauchy-reweighted so that sites over holes drop out); `0` (the
+      default) fits scan -> surface only. It helps poor starts where the surface spans gaps between parts of
+      the scan; on clean scans it adds a small bias from point spacing.
+    - `solver_steps`: Levenberg-Marquardt steps per round.
+    - `newton_steps`: Newton steps refining each foot point when it is (re-)seeded from the KD-tree.
+    - `reseed`: move targets whose nearest surface sample is clearly closer than their current surface point
+      there between rounds.
+    - `linear_solver`: the solver of each damped step: `SchurCG` (the default), `CGLS`, or any lineax solver
+      (then wrapped so that its `max_steps` counts as an inexact step).
+    """
+
+    name: ClassVar[str] = "lifted"
+    robust: str | None = None
+    robust_scale: float | None = None
+    coverage: float = 0.0
+    solver_steps: int = 5
+    newton_steps: int = 5
+    reseed: bool = True
+    linear_solver: AbstractDampedSolver = eqx.field(
+        default=SchurCG(rtol=1e-2, max_steps=12), converter=as_linear_solver
+    )
+
+    def step(self, problem: FitProblem, state: FitState, data: Round) -> tuple[FitState, int]:
+        """One round: a Levenberg-Marquardt solve, the chart walk, two Newton steps, re-seeding."""
+        solver = LevenbergMarquardt(self.linear_solver, jnp.asarray(state.step_size))
+        uv_scales = problem.device(_uv_scales(state.du, state.dv, state.weights))
+        positions, uv, steps, step_size = _lifted_solve(solver, self.solver_steps, problem.constants, data, uv_scales)
+        positions, uv = finite(positions), finite(uv)
+        chart, uv = problem.walk(state.chart, uv)
+        feet = problem.project(positions, chart, uv, steps=_REPROJECT_STEPS)
+        distances = np.linalg.norm(feet.position - problem.targets, axis=1)
+        chart, uv, du, dv = feet.chart, feet.uv, feet.du, feet.dv
+        if self.reseed:
+            chart, uv, du, dv, distances = _reseed(problem, positions, chart, uv, du, dv, distances, self.newton_steps)
+        step_size = float(np.clip(float(step_size), 1e-4, 1e4))
+        state = state._replace(positions=positions, chart=chart, uv=uv, du=du, dv=dv, distances=distances,
+                               step_size=step_size)
+        return state, int(steps)
+
+
+@eqx.filter_jit
+def _lifted_solve(
+    solver: LevenbergMarquardt,
+    max_steps: int,
+    constants: FitConstants,
+    data: Round,
+    uv_scales: Float[Array, "n 2 2"],
+) -> tuple[Float[Array, "V 3"], Float[Array, "n 2"], Int[Array, ""], Float[Array, ""]]:
+    """`max_steps` Levenberg-Marquardt steps over `(cage, uv)` from `data`; returns the cage, the `uv`, the
+    accepted steps and the final trust-region step size."""
+
+    def unscale(z):
+        zP, zuv = z
+        P = data.positions + data.scales[:, None] * zP
+        uv = data.uv + jnp.einsum("nij,nj->ni", uv_scales, zuv)
+        return P, uv
+
+    def residuals(z, _):
+        P, uv = unscale(z)
+        points = surface_points(constants.evaluator, P, data.chart, uv)
+        return data.sqrt_weight[:, None] * (points - constants.targets), *cage_residuals(constants, data, P)
+
+    z0 = (jnp.zeros_like(data.positions), jnp.zeros_like(data.uv))
+    sol = optx.least_squares(residuals, solver, z0, max_steps=max_steps, throw=False)
+    P, uv = unscale(sol.value)
+    return P, uv, sol.stats["num_accepted_steps"], sol.stats["step_size"]
+
+
+def _uv_scales(
+    du: Float[np.ndarray, "n 3"], dv: Float[np.ndarray, "n 3"], weights: Float[np.ndarray, " n"]
+) -> Float[np.ndarray, "n 2 2"]:
+    """`(n, 2, 2)` inverse square roots of the `(u, v)` blocks `w [du dv]^T [du dv]` (regularised).
+
+    Closed form for 2x2 SPD `H`: `sqrt(H) = (H + s I) / t`, `s = sqrt(det H)`, `t = sqrt(trace H + 2 s)`.
+    """
+    a = weights * np.sum(du * du, axis=1)
+    b = weights * np.sum(du * dv, axis=1)
+    c = weights * np.sum(dv * dv, axis=1)
+    trace = a + c
+    shift = 1e-6 * max(float(np.median(trace)), 1e-30) + 1e-3 * trace
+    a, c = a + shift, c + shift
+    s = np.sqrt(np.maximum(a * c - b * b, 0.0))
+    t = np.sqrt(a + c + 2.0 * s)
+    ra, rb, rc = (a + s) / t, b / t, (c + s) / t  # sqrt(H)
+    det = ra * rc - rb * rb
+    return np.stack([np.stack([rc, -rb], axis=1), np.stack([-rb, ra], axis=1)], axis=1) / det[:, None, None]
+
+
+def _reseed(problem, positions, chart, uv, du, dv, distances, newton_steps):
+    """Moves targets to their nearest surface sample where that is clearly closer than their surface point."""
+    sample_distance, sample_chart, sample_uv = problem.nearest_samples(positions)
+    move = np.flatnonzero(sample_distance < _RESEED_RATIO * distances)
+    if not move.size:
+        return chart, uv, du, dv, distances
+    feet = problem.project(positions, sample_chart[move], sample_uv[move], steps=newton_steps, index=move)
+    moved_distance = np.linalg.norm(feet.position - problem.targets[move], axis=1)
+    better = moved_distance < distances[move]
+    idx = move[better]
+    chart, uv, du, dv, distances = chart.copy(), uv.copy(), du.copy(), dv.copy(), distances.copy()
+    chart[idx], uv[idx] = feet.chart[better], feet.uv[better]
+    du[idx], dv[idx] = feet.du[better], feet.dv[better]
+    distances[idx] = moved_distance[better]
+    return chart, uv, du, dv, distances

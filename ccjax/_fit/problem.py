@@ -1,0 +1,274 @@
+"""`FitProblem`: the data of one fit, fixed while it runs, in normalised coordinates.
+
+Coordinates are normalised (centred on the targets' bounding box, divided by its diagonal) so float32 works at
+any scale; every tolerance and weight of a fit is relative to that diagonal. The problem holds the host side
+(the level-`k` refinement, the Ptex charts and the walk across them, the KD-tree samples of the surface, the
+scipy matrices of the preconditioner) and, as `constants`, the device side that the jitted solves take as an
+argument (`FitConstants`: the limit evaluator, the thin-plate operator, targets and start). All chart work of
+the fit goes through its methods (`evaluate`, `closest_points`, `project`, `walk`, `nearest_samples`,
+`vertex_scales`).
+"""
+
+from typing import NamedTuple
+
+import equinox as eqx
+import jax.numpy as jnp
+import numpy as np
+import scipy.sparse as sp
+from jaxtyping import Array, Float, Int
+from scipy.spatial import cKDTree
+
+from .._errors import InputError
+from .._inputs import check_points, check_positions
+from .._limit.evaluator import LimitEvaluator
+from .._operators.stencil import StencilOperator, default_dtype
+from .._ptex import PtexCharts
+from .._refinement.hierarchy import compose, hierarchy
+from .._topology.mesh import Mesh
+from .correspondence import SurfaceSamples, closest_points, project_points
+from .regularizers import Regularization, thin_plate_factors
+from .residuals import Coverage, FitConstants, robust_scale, robust_weights
+
+__all__ = ["CoverageTerms", "Feet", "FitProblem", "NonFiniteError", "finite"]
+
+_SCALE_FLOOR = 0.1  # least diagonal of a cage vertex, relative to the typical data diagonal
+_MAX_CHUNK = 65536  # points per evaluation call outside the solves
+
+
+class NonFiniteError(ArithmeticError):
+    """NaN or Inf in the cage or on its surface during a fit (the fit reports `RESULTS.fit_nonfinite`)."""
+
+
+def finite(array) -> Float[np.ndarray, "..."]:
+    """`array` as float64 numpy; raises `NonFiniteError` if it holds NaN or Inf."""
+    array = np.asarray(array, dtype=np.float64)
+    if not np.isfinite(array).all():
+        raise NonFiniteError("the solver produced NaN or Inf")
+    return array
+
+
+class Feet(NamedTuple):
+    """Foot points of target points on the limit surface (host numpy): `chart (n,)`, `uv (n, 2)`, and the
+    surface `position`, `du`, `dv` there (`(n, 3)` each)."""
+
+    chart: Int[np.ndarray, " n"]
+    uv: Float[np.ndarray, "n 2"]
+    position: Float[np.ndarray, "n 3"]
+    du: Float[np.ndarray, "n 3"]
+    dv: Float[np.ndarray, "n 3"]
+
+
+class CoverageTerms(NamedTuple):
+    """The surface -> scan term at one cage: its device data, its energy and the sites' weights `(m,)`."""
+
+    data: Coverage
+    energy: float
+    weights: Float[np.ndarray, " m"]
+
+
+class FitProblem:
+    """Everything fixed during a fit of `mesh`'s cage to target points, in normalised coordinates.
+
+    A plain class, not an equinox Module: it holds host objects (KD-trees, scipy matrices, the chart atlas)
+    and never enters `jit`; its device part `constants` (a `FitConstants` pytree) does.
+
+    **Arguments:**
+
+    - `mesh`: the cage's `Mesh` (topology fixed; any polygons, closed or open).
+    - `cage`: `(n_vertices, 3)` starting cage.
+    - `points`: `(n, 3)` target points.
+    - `levels`: refinement level `k >= 1` of the surface whose samples seed the KD-tree search and whose
+      thin-plate energy is the smoothness term.
+    - `samples_per_side`: KD-tree samples per level-`k` quad side (`samples_per_side^2` per quad).
+    - `evaluator`: a limit evaluator to use instead of `ccjax.LimitEvaluator(mesh)`.
+
+    **Attributes:** `mesh`, `levels`, `dtype`, `centre (3,)` and `diagonal` (the normalisation),
+    `targets (n, 3)` and `cage (V, 3)` (normalised, float64), `n_points`, `refined_mesh` (level `k`),
+    `evaluator`, `constants` (`FitConstants`), `thin_plate` (scipy `(n_refined, V)`), `samples`,
+    `coverage_sites` (`SurfaceSamples`).
+
+    Raises `InputError` for bad shapes, NaN/Inf, empty or flat targets, `TypeError` for a non-`Mesh`,
+    `ValueError` for bad `levels` or `samples_per_side`.
+    """
+
+    def __init__(
+        self,
+        mesh: Mesh,
+        cage: Float[np.ndarray, "V 3"],
+        points: Float[np.ndarray, "n 3"],
+        *,
+        levels: int = 2,
+        samples_per_side: int = 2,
+        evaluator: LimitEvaluator | None = None,
+    ):
+        if not isinstance(mesh, Mesh):
+            raise TypeError(f"mesh must be a ccjax.Mesh, got {type(mesh).__name__}")
+        if isinstance(levels, bool) or int(levels) != levels or levels < 1:
+            raise ValueError(f"levels must be an integer >= 1 (the refined surface of the KD-tree), got {levels!r}")
+        if int(samples_per_side) != samples_per_side or samples_per_side < 1:
+            raise ValueError(f"samples_per_side must be a positive integer, got {samples_per_side!r}")
+        cage = check_positions(mesh, cage)
+        if cage.shape[1] != 3:
+            raise InputError(f"init_positions must have shape (n_vertices, 3), got {cage.shape}")
+        targets = check_points(points)
+        lo, hi = targets.min(axis=0), targets.max(axis=0)
+        self.centre = 0.5 * (lo + hi)
+        self.diagonal = float(np.linalg.norm(hi - lo))
+        if not self.diagonal > 0:
+            raise InputError(
+                f"target_points span no volume: all {len(targets)} points coincide at {np.round(lo, 6).tolist()}"
+            )
+        self.mesh = mesh
+        self.levels = int(levels)
+        self.dtype = default_dtype()
+        self.targets = (targets - self.centre) / self.diagonal
+        self.cage = (cage - self.centre) / self.diagonal
+        self.n_points = len(targets)
+        meshes, matrices = hierarchy(mesh, self.levels)
+        self._charts = PtexCharts(mesh, refined=meshes[1:])
+        self.refined_mesh = meshes[-1]
+        subdivision = compose(matrices, mesh.n_vertices)
+        self.samples = SurfaceSamples(self._charts, self.levels, int(samples_per_side))
+        self.coverage_sites = SurfaceSamples(self._charts, self.levels, 1)
+        self._target_tree = cKDTree(self.targets)
+        self.evaluator = LimitEvaluator(mesh, dtype=self.dtype) if evaluator is None else evaluator
+        factors = thin_plate_factors(self.refined_mesh, matrices)
+        self.thin_plate = compose(factors, mesh.n_vertices)
+        thin_plate_op = StencilOperator.from_factors(factors, [f.T for f in factors[::-1]], dtype=self.dtype)
+        self._thin_plate_diag = np.asarray(self.thin_plate.multiply(self.thin_plate).sum(axis=0)).ravel()
+        self._subdivision_sq = sp.csr_array(subdivision.multiply(subdivision))
+        self.constants = FitConstants(self.evaluator, thin_plate_op, self.device(self.targets), self.device(self.cage))
+        self._chunk = min(_bucket(max(self.n_points, len(self.samples))), _MAX_CHUNK)
+
+    # ---------------------------------------------------------------------------------------- conversions
+
+    def device(self, array) -> Float[Array, "..."]:
+        """`array` on the device in the fit's dtype."""
+        return jnp.asarray(array, self.dtype)
+
+    def to_data(self, positions: Float[np.ndarray, "V 3"]) -> Float[np.ndarray, "V 3"]:
+        """Normalised positions back in the units of the data."""
+        return self.centre + self.diagonal * positions
+
+    def term_weights(self, regularization: Regularization, iteration: int) -> tuple[float, float]:
+        """`(smoothness, pull)` weights of outer iteration `iteration`: the relative weights of
+        `regularization` scaled by `n_points / n_rows` of each term (`regularizers.py`)."""
+        smooth = regularization.smoothness_at(iteration) * self.n_points / self.refined_mesh.n_vertices
+        pull = regularization.pull * self.n_points / self.mesh.n_vertices
+        return smooth, pull
+
+    # ------------------------------------------------------------------------------------- the surface
+
+    def evaluate(
+        self, positions: Float[np.ndarray, "V 3"], chart: Int[np.ndarray, " m"], uv: Float[np.ndarray, "m 2"]
+    ) -> tuple[Float[np.ndarray, "m 3"], Float[np.ndarray, "m 3"], Float[np.ndarray, "m 3"]]:
+        """Numpy `(position, du, dv)` of the surface of `positions` at `(chart, uv)`.
+
+        Evaluated in chunks of one fixed size per fit (padded), so every call reuses one compiled function.
+        Raises `NonFiniteError` if the surface evaluates to NaN or Inf.
+        """
+        n = len(chart)
+        chunk = self._chunk
+        device_points = self.device(positions)
+        parts = []
+        for begin in range(0, max(n, 1), chunk):
+            c = np.zeros(chunk, np.int32)
+            w = np.full((chunk, 2), 0.5)
+            size = min(chunk, n - begin)
+            c[:size] = chart[begin : begin + size]
+            w[:size] = np.clip(uv[begin : begin + size], 0.0, 1.0)
+            out = _evaluate(self.evaluator, device_points, jnp.asarray(c), self.device(w))
+            parts.append([np.asarray(a, dtype=np.float64)[:size] for a in out])
+        result = tuple(np.concatenate([part[k] for part in parts]) for k in range(3))
+        if not all(np.isfinite(a).all() for a in result):
+            raise NonFiniteError("the limit surface evaluated to NaN or Inf")
+        return result
+
+    def _evaluator_of(self, positions):
+        return lambda chart, uv: self.evaluate(positions, chart, uv)
+
+    def closest_points(self, positions: Float[np.ndarray, "V 3"], newton_steps: int) -> Feet:
+        """Foot points of every target on the surface of `positions`: nearest KD-tree sample, then
+        `newton_steps` Newton steps on the limit surface."""
+        feet = closest_points(self._evaluator_of(positions), self.targets, self.samples, self._charts,
+                              newton_steps=newton_steps)
+        return Feet(*feet)
+
+    def project(
+        self,
+        positions: Float[np.ndarray, "V 3"],
+        chart: Int[np.ndarray, " m"],
+        uv: Float[np.ndarray, "m 2"],
+        steps: int,
+        index: Int[np.ndarray, " m"] | None = None,
+    ) -> Feet:
+        """Foot points by `steps` Newton steps from `(chart, uv)`, for every target or for `targets[index]`."""
+        targets = self.targets if index is None else self.targets[index]
+        return Feet(*project_points(self._evaluator_of(positions), targets, chart, uv, self._charts, steps=steps))
+
+    def walk(self, chart: Int[np.ndarray, " m"], uv: Float[np.ndarray, "m 2"]) -> tuple[Int[np.ndarray, " m"], Float[np.ndarray, "m 2"]]:
+        """Moves chart points whose `uv` left `[0, 1]^2` into the chart they walked into (`PtexCharts.walk`)."""
+        return self._charts.walk(chart, uv)
+
+    def nearest_samples(
+        self, positions: Float[np.ndarray, "V 3"]
+    ) -> tuple[Float[np.ndarray, " n"], Int[np.ndarray, " n"], Float[np.ndarray, "n 2"]]:
+        """`(distance, chart, uv)` of each target's nearest KD-tree sample of the surface of `positions`."""
+        sites = self.evaluate(positions, self.samples.chart, self.samples.uv)[0]
+        distance, nearest = cKDTree(sites).query(self.targets, workers=-1)
+        return distance, self.samples.chart[nearest], self.samples.uv[nearest]
+
+    # ------------------------------------------------------------------------------------ the terms
+
+    def coverage(self, positions: Float[np.ndarray, "V 3"], weight: float) -> CoverageTerms:
+        """The surface -> scan term of weight `weight` at `positions`: one site per level-`k` quad, its
+        nearest target point, its normal and its weight (`weight x n / n_sites`, Cauchy-reweighted so that
+        sites over holes in the scan drop out)."""
+        sites = self.coverage_sites
+        position, du, dv = self.evaluate(positions, sites.chart, sites.uv)
+        distance, nearest = self._target_tree.query(position, workers=-1)
+        normal = np.cross(du, dv)
+        normal /= np.maximum(np.linalg.norm(normal, axis=1, keepdims=True), 1e-30)
+        scale = robust_scale(distance, 2e-3)
+        weights = weight * self.n_points / len(sites) * robust_weights(distance, "cauchy", scale)
+        data = Coverage(jnp.asarray(sites.chart, jnp.int32), self.device(sites.uv), self.device(self.targets[nearest]),
+                        self.device(normal), self.device(np.sqrt(weights)))
+        return CoverageTerms(data, 0.5 * float(np.sum(weights * distance**2)), weights)
+
+    def vertex_scales(
+        self,
+        chart: Int[np.ndarray, " n"],
+        uv: Float[np.ndarray, "n 2"],
+        weights: Float[np.ndarray, " n"],
+        smoothness: float,
+        pull: float,
+        coverage: CoverageTerms | None = None,
+    ) -> Float[np.ndarray, " V"]:
+        """`(V,)` Jacobi scales of the cage block: `diag(J^T J)^(-1/2)` (data term approximated on level k),
+        the coverage sites counted as more data rows."""
+        if coverage is not None:
+            chart = np.concatenate([chart, self.coverage_sites.chart])
+            uv = np.concatenate([uv, self.coverage_sites.uv])
+            weights = np.concatenate([weights, coverage.weights])
+        vertex = self._charts.nearest_vertex(chart, uv, self.levels)
+        mass = np.bincount(vertex, weights=weights, minlength=self.refined_mesh.n_vertices)
+        data = self._subdivision_sq.T @ mass
+        diag = data + smoothness * self._thin_plate_diag + pull
+        # Vertices with little data get at least a tenth of the typical data curvature: Marquardt's scaled
+        # damping would otherwise leave them undamped, and the data-free parts of the surface could fly off.
+        with_data = data[data > 0]
+        typical = float(np.median(with_data)) if with_data.size else max(float(diag.max()), 1e-30)
+        return 1.0 / np.sqrt(np.maximum(diag, _SCALE_FLOOR * typical))
+
+
+def _bucket(n: int) -> int:
+    """The smallest of `2^k`, `1.5 x 2^k` (at least 1024) that holds `n`."""
+    size = 1024
+    while size < n:
+        size = size * 3 // 2 if size & (size - 1) == 0 else size * 4 // 3
+    return size
+
+
+@eqx.filter_jit
+def _evaluate(evaluator, points, chart, uv):
+    return evaluator.evaluate(points, chart, uv[:, 0], uv[:, 1], derivatives=1)

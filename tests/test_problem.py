@@ -1,0 +1,100 @@
+"""`FitProblem` (`ccjax._fit.problem`): input checks, normalisation, foot points on the limit surface,
+preconditioner scales, the coverage term, NaN detection."""
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import ccjax
+from ccjax._fit.problem import FitProblem, NonFiniteError, finite
+
+
+@pytest.fixture(scope="module")
+def problem(spot, spot_scan):
+    mesh, positions = spot
+    return FitProblem(mesh, positions, spot_scan[0])
+
+
+@pytest.mark.parametrize(
+    "targets, message",
+    [
+        (np.zeros((0, 3)), "no points"),
+        (np.array([[0.0, 0.0, np.nan], [1.0, 1.0, 1.0]]), "NaN"),
+        (np.zeros((10, 2)), "shape"),
+        (np.zeros(30), "shape"),
+        (np.ones((5, 3)), "span no volume"),
+    ],
+)
+def test_bad_targets_raise(spot, targets, message):
+    mesh, positions = spot
+    with pytest.raises(ccjax.InputError, match=message):
+        FitProblem(mesh, positions, targets)
+
+
+def test_bad_arguments_raise(spot, spot_scan):
+    mesh, positions = spot
+    points, _ = spot_scan
+    with pytest.raises(ccjax.InputError, match="shape"):
+        FitProblem(mesh, positions[:-1], points)
+    with pytest.raises(ccjax.InputError, match="shape"):
+        FitProblem(mesh, positions[:, :2], points)
+    bad = positions.copy()
+    bad[7] = np.inf
+    with pytest.raises(ccjax.InputError, match="7"):
+        FitProblem(mesh, bad, points)
+    with pytest.raises(TypeError, match="mesh"):
+        FitProblem(positions, positions, points)
+    for levels in (0, 1.5, True):
+        with pytest.raises(ValueError, match="levels"):
+            FitProblem(mesh, positions, points, levels=levels)
+    with pytest.raises(ValueError, match="samples_per_side"):
+        FitProblem(mesh, positions, points, samples_per_side=0)
+
+
+def test_normalisation(problem, spot, spot_scan):
+    points, _ = spot_scan
+    t = problem.targets
+    assert np.allclose(t.max(axis=0) + t.min(axis=0), 0) and np.isclose(np.linalg.norm(np.ptp(t, axis=0)), 1)
+    assert np.allclose(problem.to_data(problem.targets), points) and np.allclose(problem.to_data(problem.cage), spot[1])
+    assert problem.constants.targets.dtype == problem.dtype and problem.constants.targets.shape == points.shape
+
+
+def test_closest_points_find_points_on_the_limit_surface(spot):
+    """Targets placed on the limit surface at random `(chart, u, v)` get foot points at distance ~0."""
+    mesh, positions = spot
+    rng = np.random.default_rng(0)
+    chart = rng.integers(0, mesh.n_ptex_faces, 700)
+    uv = rng.random((700, 2))
+    on_surface = np.asarray(ccjax.LimitEvaluator(mesh)(jnp.asarray(positions), chart, uv[:, 0], uv[:, 1]))
+    problem = FitProblem(mesh, positions, on_surface)
+    feet = problem.closest_points(problem.cage, newton_steps=5)
+    distance = np.linalg.norm(feet.position - problem.targets, axis=1)
+    assert distance.max() < 1e-4  # normalised units: 1e-4 of the diagonal, float32
+    assert np.all((feet.uv >= 0) & (feet.uv <= 1)) and feet.du.shape == feet.dv.shape == (700, 3)
+    # The nearest KD-tree samples start within about half a level-2 quad.
+    sample_distance, sample_chart, sample_uv = problem.nearest_samples(problem.cage)
+    assert sample_distance.max() < 0.05 and sample_chart.shape == (700,) and sample_uv.shape == (700, 2)
+
+
+def test_vertex_scales_and_coverage(problem):
+    feet = problem.closest_points(problem.cage, newton_steps=2)
+    weights = np.ones(problem.n_points)
+    coverage = problem.coverage(problem.cage, 0.5)
+    n_sites = len(problem.coverage_sites)
+    assert n_sites == problem.refined_mesh.n_faces
+    assert coverage.weights.shape == (n_sites,) and np.all(coverage.weights >= 0)
+    assert coverage.weights.max() <= 0.5 * problem.n_points / n_sites * (1 + 1e-12)
+    assert coverage.energy >= 0 and coverage.data.nearest.shape == (n_sites, 3)
+    plain = problem.vertex_scales(feet.chart, feet.uv, weights, 1.0, 0.0)
+    more = problem.vertex_scales(feet.chart, feet.uv, weights, 1.0, 0.0, coverage)
+    assert plain.shape == (problem.mesh.n_vertices,) and np.all(np.isfinite(plain)) and np.all(plain > 0)
+    assert np.all(more <= plain * (1 + 1e-12))  # more data rows: larger diagonal, smaller scales
+
+
+def test_nan_is_detected(problem):
+    with pytest.raises(NonFiniteError):
+        finite(np.array([1.0, np.nan]))
+    bad = problem.cage.copy()
+    bad[3] = np.nan
+    with pytest.raises(NonFiniteError, match="NaN"):
+        problem.evaluate(bad, problem.samples.chart, problem.samples.uv)
