@@ -1,6 +1,7 @@
 """Generic starting cages for scans without a cage of their own: a quad sphere fitted to the points."""
 
 import numpy as np
+from jaxtyping import Float
 
 from .._inputs import check_points
 from .._topology.mesh import Mesh
@@ -8,8 +9,12 @@ from .._topology.mesh import Mesh
 __all__ = ["enclosing_sphere_cage", "sphere_cage"]
 
 
-def sphere_cage(n: int = 9) -> tuple[Mesh, np.ndarray]:
+def sphere_cage(n: int = 9) -> tuple[Mesh, Float[np.ndarray, "n_vertices 3"]]:
     """A quad sphere: each face of a cube split into `n x n` quads, projected onto the unit sphere.
+
+    **Arguments:**
+
+    - `n`: quads per cube edge (`>= 1`).
 
     **Returns:** `(mesh, positions)` with `6 n^2` quads and `6 n^2 + 2` vertices (8 of valence 3, the rest
     regular), consistently oriented outward. `n = 9` gives 486 faces.
@@ -42,11 +47,21 @@ def sphere_cage(n: int = 9) -> tuple[Mesh, np.ndarray]:
     return mesh, positions
 
 
-def enclosing_sphere_cage(target_points, n: int = 9, *, inflate: float = 1.15) -> tuple[Mesh, np.ndarray]:
+def enclosing_sphere_cage(
+    target_points: Float[np.ndarray, "n 3"], n: int = 9, *, inflate: float = 1.15
+) -> tuple[Mesh, Float[np.ndarray, "n_vertices 3"]]:
     """A quad sphere (`sphere_cage(n)`) stretched to the targets' principal axes: a generic poor start.
 
     The sphere is centred on the centroid, aligned with the principal axes of the points and scaled per axis
     to `inflate` x the points' RMS radius along that axis times `sqrt(3)` (a uniform ball's extent).
+
+    **Arguments:**
+
+    - `target_points`: `(n, 3)` points to enclose.
+    - `n`: quads per cube edge of the sphere.
+    - `inflate`: the margin factor of the radii.
+
+    **Returns:** `(mesh, positions)` as `sphere_cage(n)`.
     """
     points = check_points(target_points)
     mesh, sphere = sphere_cage(n)

@@ -9,7 +9,10 @@ evaluator (steps accepted only where they bring the point closer; points leaving
 the neighbouring chart), so the result is the foot point on the limit surface itself, not on a tessellation.
 """
 
+from collections.abc import Callable
+
 import numpy as np
+from jaxtyping import Float, Int
 from scipy.spatial import cKDTree
 
 from .._ptex import PtexCharts
@@ -17,8 +20,20 @@ from .._ptex import PtexCharts
 __all__ = ["SurfaceSamples", "closest_points", "project_points"]
 
 
+Evaluate = Callable[[np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray, np.ndarray]]
+
+
 class SurfaceSamples:
-    """Fixed sample sites `(chart, uv)` on the level-`levels` quads: `per_side^2` cell centres per quad."""
+    """Fixed sample sites on the level-`levels` quads: `per_side^2` cell centres per quad.
+
+    **Arguments:** `atlas` (the cage's `PtexCharts`), `levels` (`>= 1`), `per_side`.
+
+    **Attributes:** `chart (m,)` int and `uv (m, 2)` of the sites, quad by quad in the order of the
+    level-`levels` mesh.
+    """
+
+    chart: Int[np.ndarray, " m"]
+    uv: Float[np.ndarray, "m 2"]
 
     def __init__(self, atlas: PtexCharts, levels: int, per_side: int = 2):
         frames = atlas.frames(levels)
@@ -35,10 +50,18 @@ class SurfaceSamples:
         return len(self.chart)
 
 
-def closest_points(evaluate, targets: np.ndarray, samples: SurfaceSamples, atlas: PtexCharts, *, newton_steps: int = 5):
+def closest_points(
+    evaluate: Evaluate, targets: Float[np.ndarray, "n 3"], samples: SurfaceSamples, atlas: PtexCharts, *,
+    newton_steps: int = 5,
+):
     """Foot points on the limit surface of `targets (n, 3)` (see the module docs).
 
-    `evaluate(chart, uv) -> (position, du, dv)` (numpy, `(m, 3)` each) evaluates the current surface.
+    **Arguments:**
+
+    - `evaluate`: `evaluate(chart, uv) -> (position, du, dv)` (numpy, `(m, 3)` each), the current surface.
+    - `targets`: `(n, 3)` points.
+    - `samples`: the KD-tree's sample sites; `atlas`: the charts (for the walk).
+    - `newton_steps`: Newton steps after the nearest sample.
 
     **Returns:** `(chart (n,), uv (n, 2), position (n, 3), du (n, 3), dv (n, 3))`.
     """
@@ -48,8 +71,18 @@ def closest_points(evaluate, targets: np.ndarray, samples: SurfaceSamples, atlas
     return project_points(evaluate, targets, chart, uv, atlas, steps=newton_steps)
 
 
-def project_points(evaluate, targets, chart, uv, atlas: PtexCharts, *, steps: int = 5, max_step: float = 0.5):
-    """Damped Gauss-Newton refinement of foot points `(chart, uv)` of `targets` (see the module docs)."""
+def project_points(
+    evaluate: Evaluate, targets: Float[np.ndarray, "n 3"], chart: Int[np.ndarray, " n"], uv: Float[np.ndarray, "n 2"],
+    atlas: PtexCharts, *, steps: int = 5, max_step: float = 0.5,
+):
+    """Damped Gauss-Newton refinement of foot points `(chart, uv)` of `targets` (see the module docs).
+
+    **Arguments:** `evaluate` (as `closest_points`), `targets (n, 3)`, the starts `chart (n,)`, `uv (n, 2)`,
+    `atlas`, the number of `steps` and the largest step in `(u, v)` (`max_step`).
+
+    **Returns:** `(chart (n,), uv (n, 2), position (n, 3), du (n, 3), dv (n, 3))`; each point's distance
+    never grows.
+    """
     position, du, dv = evaluate(chart, uv)
     error = np.linalg.norm(position - targets, axis=1)
     damping = np.full(len(targets), 1e-3)

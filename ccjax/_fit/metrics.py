@@ -12,6 +12,7 @@ below the accuracies measured). Distances are point-to-triangle (trimesh), indep
 import dataclasses
 
 import numpy as np
+from jaxtyping import Float
 from scipy.spatial import cKDTree
 
 from .._inputs import check_points, check_positions
@@ -26,7 +27,9 @@ __all__ = ["SurfaceDistance", "limit_surface_mesh", "point_mesh_distance", "surf
 class SurfaceDistance:
     """Distances between a limit surface and a target (data units; `relative()` divides by `diagonal`).
 
-    `rms`, `max`: symmetric (RMS over both directions' samples pooled with equal weight; max of both).
+    **Attributes:** `to_surface_rms`, `to_surface_max` (target points -> surface), `to_target_rms`,
+    `to_target_max` (surface samples -> target), `diagonal` (the target's bounding-box diagonal); the
+    properties `rms`, `max` are symmetric (RMS over both directions pooled with equal weight; max of both).
     """
 
     to_surface_rms: float
@@ -57,10 +60,15 @@ class SurfaceDistance:
         )
 
 
-def limit_surface_mesh(mesh: Mesh, positions, levels: int | None = None):
+def limit_surface_mesh(mesh: Mesh, positions: Float[np.ndarray, "n_vertices 3"], levels: int | None = None):
     """A `trimesh.Trimesh` of the level-`levels` refinement with exact limit positions (triangulated quads).
 
-    Default `levels`: the finest level with at most about 400,000 triangles (3 to 6).
+    **Arguments:**
+
+    - `mesh`, `positions`: the cage, `(n_vertices, 3)`.
+    - `levels`: the refinement level; default the finest with at most about 400,000 triangles (3 to 6).
+
+    **Returns:** a `trimesh.Trimesh` (`2 x 4^levels x n_corners` triangles, holes left out).
     """
     positions = check_positions(mesh, positions)
     if levels is None:
@@ -76,10 +84,16 @@ def limit_surface_mesh(mesh: Mesh, positions, levels: int | None = None):
     return trimesh.Trimesh(vertices=limit, faces=refined_mesh.without_holes().triangles(), process=False)
 
 
-def point_mesh_distance(surface, points, *, k: int = 6, chunk: int = 20000) -> np.ndarray:
+def point_mesh_distance(
+    surface, points: Float[np.ndarray, "n 3"], *, k: int = 6, chunk: int = 20000
+) -> Float[np.ndarray, " n"]:
     """`(n,)` distance from each point to a triangle mesh: exact point-triangle distances to the triangles
     around the `k` nearest vertices (memory bounded, unlike a bounding-box candidate search, however far the
-    points are)."""
+    points are).
+
+    **Arguments:** `surface` (a `trimesh.Trimesh`), `points (n, 3)`, `k` (nearest vertices searched),
+    `chunk` (points per batch).
+    """
     import trimesh
 
     vertices = np.asarray(surface.vertices, dtype=np.float64)
@@ -105,13 +119,21 @@ def point_mesh_distance(surface, points, *, k: int = 6, chunk: int = 20000) -> n
 
 
 def surface_distance(
-    mesh: Mesh, positions, target_points, target_surface=None, *, levels: int | None = None,
-    n_samples: int = 50_000, seed: int = 0,
+    mesh: Mesh, positions: Float[np.ndarray, "n_vertices 3"], target_points: Float[np.ndarray, "n 3"],
+    target_surface=None, *, levels: int | None = None, n_samples: int = 50_000, seed: int = 0,
 ) -> SurfaceDistance:
     """Symmetric distance between the limit surface of `(mesh, positions)` and a target.
 
-    **Arguments:** the cage, `target_points (n, 3)`, optionally `target_surface` (a `trimesh.Trimesh` of the
-    scan, used for the surface -> target direction), the tessellation level, the number of surface samples.
+    **Arguments:**
+
+    - `mesh`, `positions`: the cage, `(n_vertices, 3)`.
+    - `target_points`: `(n, 3)` the target's points.
+    - `target_surface`: optionally the target as a `trimesh.Trimesh` (used for the surface -> target
+      direction; else the nearest target point, biased upward by the point spacing).
+    - `levels`: the tessellation level of the limit surface (`limit_surface_mesh`).
+    - `n_samples`, `seed`: area-uniform samples of the limit surface for the surface -> target direction.
+
+    **Returns:** a `SurfaceDistance`.
     """
     import trimesh
 

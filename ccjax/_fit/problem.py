@@ -109,14 +109,14 @@ class FitProblem:
             raise ValueError(f"samples_per_side must be a positive integer, got {samples_per_side!r}")
         cage = check_positions(mesh, cage)
         if cage.shape[1] != 3:
-            raise InputError(f"init_positions must have shape (n_vertices, 3), got {cage.shape}")
-        targets = check_points(points)
+            raise InputError(f"cage must have shape (n_vertices, 3), got {cage.shape}")
+        targets = check_points(points, "points")
         lo, hi = targets.min(axis=0), targets.max(axis=0)
         self.centre = 0.5 * (lo + hi)
         self.diagonal = float(np.linalg.norm(hi - lo))
         if not self.diagonal > 0:
             raise InputError(
-                f"target_points span no volume: all {len(targets)} points coincide at {np.round(lo, 6).tolist()}"
+                f"points span no volume: all {len(targets)} points coincide at {np.round(lo, 6).tolist()}"
             )
         self.mesh = mesh
         self.levels = int(levels)

@@ -8,10 +8,14 @@ __all__ = ["Progress"]
 
 
 class Progress:
-    """`Progress(total, label)`; `update(done, **figures)`; `close()`.
+    """A progress bar of `total` steps: `update(done, **figures)` redraws it, `close()` ends its line.
 
-    Enabled only when `enabled` is true and `stream` (default `sys.stderr`) is a terminal, so logs and pipes
-    get no control characters. `force=True` draws regardless (tests).
+    **Arguments:**
+
+    - `total`: the number of steps; `label`: the text before the bar.
+    - `enabled`: draw at all (only when `stream` is a terminal, so logs and pipes get no control characters).
+    - `stream`: where to draw (default `sys.stderr`); `force`: draw even when it is not a terminal (tests).
+    - `width`: the bar's width in characters.
     """
 
     def __init__(self, total: int, label: str = "", *, enabled: bool = True, stream=None, force: bool = False,

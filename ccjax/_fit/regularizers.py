@@ -63,9 +63,9 @@ class Regularization:
         return float(max(self.smoothness, self.initial_smoothness * self.decay**iteration))
 
 
-def resolve_regularization(value) -> Regularization:
+def resolve_regularization(value: "Regularization | float | dict | None") -> Regularization:
     """`Regularization` from `None`/`0` (none), a float (the smoothness weight, no continuation), a dict of
-    `Regularization` fields, or a `Regularization`."""
+    `Regularization` fields, or a `Regularization`. Raises `TypeError` for anything else."""
     if value is None or (isinstance(value, (int, float)) and not isinstance(value, bool) and value == 0):
         return Regularization(0.0, 0.0, None)
     if isinstance(value, Regularization):
@@ -80,7 +80,10 @@ def resolve_regularization(value) -> Regularization:
 
 
 def umbrella_laplacian(mesh: Mesh) -> sp.csr_array:
-    """`(V, V)`: `(L x)_i = x_i - mean of x over i's edge neighbours` (0 rows for isolated vertices)."""
+    """The umbrella Laplacian of `mesh` as a `(V, V)` scipy CSR array.
+
+    `(L x)_i = x_i - mean of x over i's edge neighbours` (0 rows for isolated vertices).
+    """
     n = mesh.n_vertices
     a, b = mesh.edges[:, 0], mesh.edges[:, 1]
     adjacency = sp.csr_array(
@@ -95,8 +98,12 @@ def umbrella_laplacian(mesh: Mesh) -> sp.csr_array:
 def thin_plate_factors(refined_mesh: Mesh, level_matrices: list[sp.csr_array]) -> list[sp.csr_array]:
     """The factors `[S_1, ..., S_k, 4^(k - 2) L_k]` of the smoothness residual map of the cage (module docs).
 
-    Kept as a chain (not multiplied out) so that `StencilOperator.from_factors` applies narrow per-level
-    stencils; the composite's transpose would be hundreds of entries wide.
+    **Arguments:** `refined_mesh` (the level-`k` mesh), `level_matrices` (the `k` per-level refinement
+    matrices, `S_l` of shape `(n_l, n_{l-1})`).
+
+    **Returns:** the `k + 1` factors; their product is `(n_k, V)`. Kept as a chain (not multiplied out) so that
+    `StencilOperator.from_factors` applies narrow per-level stencils; the composite's transpose would be
+    hundreds of entries wide.
     """
     levels = len(level_matrices)
     laplacian = sp.csr_array((4.0 ** (levels - 2)) * umbrella_laplacian(refined_mesh))
