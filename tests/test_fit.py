@@ -92,24 +92,9 @@ def _rebuilt(mesh):
     return ccjax.Mesh(mesh.face_verts.reshape(-1, 4).copy(), mesh.n_vertices)
 
 
-def test_a_second_fit_with_a_shared_evaluator_compiles_nothing(x64, open_grid):
-    """Everything a fit compiles besides the evaluator (operators, solver, per-round data) is a pytree of
-    arrays with value-hashed static parts: a second fit of a separately built mesh reuses it all."""
-    mesh, flat, points = open_grid
-    evaluator = ccjax.LimitEvaluator(mesh)
-    ccjax.fit_cage(mesh, flat, points, "closest_point", max_steps=1, progress=False, evaluator=evaluator)
-    with CompileCounter() as compiles:
-        ccjax.fit_cage(_rebuilt(mesh), flat, points, "closest_point", max_steps=1, progress=False,
-                       evaluator=evaluator)
-    assert compiles.count == 0
-
-
-@pytest.mark.xfail(
-    strict=True,
-    reason="LimitEvaluator keeps its Mesh in a static field, hashed by identity, so a new evaluator of an equal "
-    "topology recompiles; branch arch-limit removes that field (remove this mark when it is merged)",
-)
 def test_fits_of_equal_topology_meshes_built_separately_compile_the_solve_once(x64, open_grid):
+    """No evaluator cache: each fit builds its own evaluator and operators, whose static parts are small values
+    equal for equal topologies, so the second fit reuses every compiled function."""
     mesh, flat, points = open_grid
     ccjax.fit_cage(mesh, flat, points, "closest_point", max_steps=1, progress=False)
     with CompileCounter() as compiles:
