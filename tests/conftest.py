@@ -38,14 +38,14 @@ def spot_start(spot, spot_scan):
 
 @pytest.fixture(scope="session")
 def lifted_fit(spot, spot_scan, spot_start):
-    """The default lifted fit from `spot_start` (5 rounds: the recovery thresholds hold from round 2 on)."""
-    return ccjax.fit_cage(spot[0], spot_start, spot_scan[0], ccjax.Lifted(), max_steps=5, progress=False)
+    """The default lifted fit from `spot_start` (4 rounds: the recovery thresholds hold from round 2 on)."""
+    return ccjax.fit_cage(spot[0], spot_start, spot_scan[0], ccjax.Lifted(), max_steps=4, progress=False)
 
 
 @pytest.fixture(scope="session")
 def closest_point_fit(spot, spot_scan, spot_start):
-    """The default closest-point fit from `spot_start` (6 alternations: the thresholds hold from 3 on)."""
-    return ccjax.fit_cage(spot[0], spot_start, spot_scan[0], ccjax.ClosestPoint(), max_steps=6, progress=False)
+    """The default closest-point fit from `spot_start` (5 alternations: the thresholds hold from 3 on)."""
+    return ccjax.fit_cage(spot[0], spot_start, spot_scan[0], ccjax.ClosestPoint(), max_steps=5, progress=False)
 
 
 @pytest.fixture(scope="session")

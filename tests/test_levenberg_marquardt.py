@@ -17,16 +17,17 @@ def _rosenbrock(y, _):
     return 10.0 * (y[1] - y[0] ** 2), 1.0 - y[0]
 
 
-@pytest.mark.parametrize("max_steps", [3, 8])
-def test_iterates_match_optimistix_levenberg_marquardt(x64, max_steps):
-    y0 = jnp.array([-1.2, 1.0])
+def test_iterates_match_optimistix_levenberg_marquardt(x64):
+    """After 6 steps (accepted and rejected ones, still far from the optimum) the iterates agree."""
+    y0, max_steps = jnp.array([-1.2, 1.0]), 6
     ours = optx.least_squares(_rosenbrock, LevenbergMarquardt(Truncated(lx.QR())), y0, max_steps=max_steps, throw=False)
     reference = optx.LevenbergMarquardt(rtol=1e-8, atol=1e-10, norm=optx.rms_norm, linear_solver=lx.QR())
     search = optx.ClassicalTrustRegion(high_cutoff=0.75, low_cutoff=0.01, high_constant=2.0, low_constant=0.25)
     reference = eqx.tree_at(lambda s: s.search, reference, search)
     theirs = optx.least_squares(_rosenbrock, reference, y0, max_steps=max_steps, throw=False)
     assert np.abs(np.asarray(ours.value) - np.asarray(theirs.value)).max() < 1e-12
-    assert int(ours.stats["num_steps"]) == int(theirs.stats["num_steps"])
+    assert int(ours.stats["num_steps"]) == int(theirs.stats["num_steps"]) == max_steps
+    assert np.abs(np.asarray(ours.value) - 1.0).max() > 1e-3  # not converged yet: a real check of the path
 
 
 def test_converges_and_reports_the_step_size_to_carry(x64):

@@ -1,7 +1,6 @@
 """`FitProblem` (`ccjax._fit.problem`): input checks, normalisation, foot points on the limit surface,
 preconditioner scales, the coverage term, NaN detection."""
 
-import jax.numpy as jnp
 import numpy as np
 import pytest
 
@@ -59,20 +58,20 @@ def test_normalisation(problem, spot, spot_scan):
     assert problem.constants.targets.dtype == problem.dtype and problem.constants.targets.shape == points.shape
 
 
-def test_closest_points_find_points_on_the_limit_surface(spot):
+def test_closest_points_find_points_on_the_limit_surface(problem, spot):
     """Targets placed on the limit surface at random `(chart, u, v)` get foot points at distance ~0."""
     mesh, positions = spot
     rng = np.random.default_rng(0)
     chart = rng.integers(0, mesh.n_ptex_faces, 700)
     uv = rng.random((700, 2))
-    on_surface = np.asarray(ccjax.LimitEvaluator(mesh)(jnp.asarray(positions), chart, uv[:, 0], uv[:, 1]))
-    problem = FitProblem(mesh, positions, on_surface)
-    feet = problem.closest_points(problem.cage, newton_steps=5)
-    distance = np.linalg.norm(feet.position - problem.targets, axis=1)
+    on_surface = problem.to_data(problem.evaluate(problem.cage, chart, uv)[0])
+    on_problem = FitProblem(mesh, positions, on_surface)
+    feet = on_problem.closest_points(on_problem.cage, newton_steps=5)
+    distance = np.linalg.norm(feet.position - on_problem.targets, axis=1)
     assert distance.max() < 1e-4  # normalised units: 1e-4 of the diagonal, float32
     assert np.all((feet.uv >= 0) & (feet.uv <= 1)) and feet.du.shape == feet.dv.shape == (700, 3)
     # The nearest KD-tree samples start within about half a level-2 quad.
-    sample_distance, sample_chart, sample_uv = problem.nearest_samples(problem.cage)
+    sample_distance, sample_chart, sample_uv = on_problem.nearest_samples(on_problem.cage)
     assert sample_distance.max() < 0.05 and sample_chart.shape == (700,) and sample_uv.shape == (700, 2)
 
 

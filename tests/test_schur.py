@@ -34,7 +34,7 @@ def test_schur_cg_solves_the_damped_lifted_step(x64, damping, uv_damping):
     Gauss-Newton step)."""
     f, jac = _lifted_layout(np.random.default_rng(0))
     solver = ccjax.SchurCG(rtol=1e-12, max_steps=300, uv_damping=uv_damping)
-    sol = lx.linear_solve(jac, f, solver, options={"damping": damping})
+    sol = lx.linear_solve(jac, f, solver, options={"damping": jnp.asarray(damping)})  # an array: one compile
     M = np.asarray(jac.as_matrix())
     b = np.concatenate([np.ravel(x) for x in f])
     n_cage = 6 * 3
