@@ -50,12 +50,23 @@ def _cauchy_converged(rtol: float, atol: float, norm, y, y_diff, f, f_diff) -> B
     return (norm(ratio(y_diff, y)) < 1) & (norm(ratio(f_diff, f)) < 1)
 
 
-def _select(pred: Bool[Array, ""], on_true, on_false):
-    """`on_true` if `pred` else `on_false`, for pytrees whose non-array parts are equal."""
-    dynamic_true, static = eqx.partition(on_true, eqx.is_array)
-    dynamic_false, _ = eqx.partition(on_false, eqx.is_array)
-    dynamic = lax.cond(pred, lambda: dynamic_true, lambda: dynamic_false)
-    return eqx.combine(dynamic, static)
+def _cond(pred: Bool[Array, ""], true_fun, false_fun, *operands):
+    """`lax.cond` for pytrees with non-array parts (equal in both branches' outputs)."""
+    dynamic, static = eqx.partition(operands, eqx.is_array)
+
+    def branch(fun):
+        def run(dynamic):
+            out_dynamic, out_static = eqx.partition(fun(*eqx.combine(dynamic, static)), eqx.is_array)
+            return out_dynamic, _Static(out_static)
+
+        return run
+
+    out_dynamic, out_static = lax.cond(pred, branch(true_fun), branch(false_fun), dynamic)
+    return eqx.combine(out_dynamic, out_static.value)
+
+
+class _Static(eqx.Module):
+    value: Any = eqx.field(static=True)
 
 
 class LevenbergMarquardt(optx.AbstractLeastSquaresSolver):
@@ -120,12 +131,19 @@ class LevenbergMarquardt(optx.AbstractLeastSquaresSolver):
         step_size, accept, search_result, search_state = self.search.step(
             state.first_step, y, state.y_eval, state.f_info, f_eval_info, state.search_state
         )
-        y_diff = jtu.tree_map(lambda a, b: a - b, state.y_eval, y)
-        f_diff = jtu.tree_map(lambda a, b: a - b, f_eval_info.residual, state.f_info.residual)
-        converged = _cauchy_converged(self.rtol, self.atol, self.norm, state.y_eval, y_diff,
-                                      f_eval_info.residual, f_diff)
-        y, f_info, aux = _select(accept, (state.y_eval, f_eval_info, aux_eval), (y, state.f_info, state.aux))
-        descent_state = _select(accept, self.descent.query(y, f_info, state.descent_state), state.descent_state)
+
+        def accepted(descent_state):
+            descent_state = self.descent.query(state.y_eval, f_eval_info, descent_state)
+            y_diff = jtu.tree_map(lambda a, b: a - b, state.y_eval, y)
+            f_diff = jtu.tree_map(lambda a, b: a - b, f_eval_info.residual, state.f_info.residual)
+            converged = _cauchy_converged(self.rtol, self.atol, self.norm, state.y_eval, y_diff,
+                                          f_eval_info.residual, f_diff)
+            return state.y_eval, f_eval_info, aux_eval, descent_state, converged
+
+        def rejected(descent_state):
+            return y, state.f_info, state.aux, descent_state, jnp.array(False)
+
+        y, f_info, aux, descent_state, terminate = _cond(accept, accepted, rejected, state.descent_state)
         y_descent, descent_result = self.descent.step(step_size, descent_state)
         result = optx.RESULTS.where(search_result == optx.RESULTS.successful, descent_result, search_result)
         state = _LevenbergMarquardtState(
@@ -135,7 +153,7 @@ class LevenbergMarquardt(optx.AbstractLeastSquaresSolver):
             f_info=f_info,
             aux=aux,
             descent_state=descent_state,
-            terminate=accept & converged,
+            terminate=terminate,
             result=result,
             num_accepted_steps=state.num_accepted_steps + jnp.where(accept, 1, 0),
         )
