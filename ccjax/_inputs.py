@@ -9,7 +9,20 @@ from jaxtyping import Float
 
 from ._errors import InputError, list_some
 
-__all__ = ["check_points", "check_positions"]
+__all__ = ["check_points", "check_positions", "real_array"]
+
+
+def real_array(values, what: str, shape: str) -> np.ndarray:
+    """`values` as a float64 numpy array, or an `InputError` if they are not real numbers (ragged nesting,
+    text, objects, complex numbers); `what` and `shape` name them in the message. Shape is not checked."""
+    try:
+        array = np.asarray(values)
+    except (ValueError, TypeError) as error:  # ragged nesting
+        raise InputError(f"{what} must be a numeric array of shape {shape}: {error}") from None
+    if array.dtype == object or not (np.issubdtype(array.dtype, np.integer) or np.issubdtype(array.dtype, np.floating)
+                                     or array.dtype == bool):
+        raise InputError(f"{what} must be a real numeric array of shape {shape}, got dtype {array.dtype}")
+    return array.astype(np.float64)
 
 
 def check_positions(mesh, positions) -> Float[np.ndarray, "n_vertices d"]:
@@ -17,10 +30,7 @@ def check_positions(mesh, positions) -> Float[np.ndarray, "n_vertices d"]:
 
     **Returns:** the positions as a float64 numpy array. Raises `InputError` naming the bad vertices.
     """
-    points = np.asarray(positions)
-    if points.dtype == object or not (np.issubdtype(points.dtype, np.number) or points.dtype == bool):
-        raise InputError(f"positions must be a numeric array of shape (n_vertices, d), got dtype {points.dtype}")
-    points = points.astype(np.float64)
+    points = real_array(positions, "positions", "(n_vertices, d)")
     if points.ndim != 2 or points.shape[0] != mesh.n_vertices:
         raise InputError(f"positions must have shape (n_vertices, d) = ({mesh.n_vertices}, d), got {points.shape}")
     bad = np.flatnonzero(~np.isfinite(points).all(axis=1))
@@ -31,10 +41,7 @@ def check_positions(mesh, positions) -> Float[np.ndarray, "n_vertices d"]:
 
 def check_points(points, name: str = "target_points") -> Float[np.ndarray, "n 3"]:
     """Validates target points: shape `(n, 3)`, `n >= 1`, all finite. Returns them as float64."""
-    array = np.asarray(points)
-    if array.dtype == object or not (np.issubdtype(array.dtype, np.number) or array.dtype == bool):
-        raise InputError(f"{name}: target points must be a numeric array of shape (n, 3), got dtype {array.dtype}")
-    array = array.astype(np.float64)
+    array = real_array(points, f"{name}: target points", "(n, 3)")
     if array.ndim != 2 or array.shape[1] != 3:
         raise InputError(f"{name}: target points must have shape (n, 3), got {array.shape}")
     if len(array) == 0:

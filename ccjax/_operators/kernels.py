@@ -32,6 +32,7 @@ def stencil_apply(x: jax.Array, arrays: tuple, layout: ChainLayout, t_arrays: tu
 
 def _apply_table(x, arrays, layout: TableLayout):
     perm, cols, weights = layout.split(arrays)
+    x = jnp.asarray(x)  # a JVP may hand the rule a numpy-backed literal, which has no `.at`
     flat = x.reshape(x.shape[0], -1)
     parts = []
     for c, w in zip(cols, weights):

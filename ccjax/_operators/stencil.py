@@ -13,7 +13,7 @@ import numpy as np
 import scipy.sparse as sp
 from jaxtyping import Array, Float
 
-from .._errors import InputError
+from .._errors import InputError, list_some
 from .kernels import stencil_apply
 from .tables import ChainLayout, bucket_rows, table_to_scipy
 
@@ -53,7 +53,7 @@ class StencilOperator(eqx.Module):
         """An operator applying `forward[-1] @ ... @ forward[0]`, whose reverse mode applies the matrices
         `transpose` in order (their product must be the transpose; e.g. per-level transposes of a composite).
         """
-        dtype = np.dtype(dtype or default_dtype())
+        dtype = _weight_dtype(dtype)
         forward, transpose = [_as_csr(m) for m in forward], [_as_csr(m) for m in transpose]
         layouts, arrays = _bucket_chain(forward, dtype, min_bucket_rows)
         t_layouts, t_arrays = _bucket_chain(transpose, dtype, min_bucket_rows)
@@ -74,16 +74,21 @@ class StencilOperator(eqx.Module):
         return self.arrays[-1].dtype
 
     def __call__(self, x: Float[Array, "*batch n_in d"]) -> Float[Array, "*batch n_out d"]:
-        """Applies the operator along the vertex axis: `(n_in,)`, `(n_in, d)` or `(*batch, n_in, d)`."""
-        x = jnp.asarray(x)
-        if not jnp.issubdtype(x.dtype, jnp.floating):
-            raise InputError(f"operator input must be floating point, got dtype {x.dtype}")
+        """Applies the operator along the vertex axis: `(n_in,)`, `(n_in, d)` or `(*batch, n_in, d)`.
+
+        Raises `InputError` for input that is not floating point or of the wrong shape and, when `x` is
+        concrete (not traced), for NaN or Inf in it or values that overflow the dtype JAX converts them to
+        (float32 without `jax_enable_x64`); inside `jit` values are not checked.
+        """
+        x = _as_input(x)
         axis = 0 if x.ndim == 1 else x.ndim - 2
         if x.ndim == 0 or x.shape[axis] != self.shape[1]:
             raise InputError(
                 f"operator of shape {self.shape} expects {self.shape[1]} vertices along axis -2 "
                 f"(or a 1-D array of that length), got an array of shape {x.shape}"
             )
+        if not isinstance(x, jax.core.Tracer) and not bool(jnp.isfinite(x).all()):
+            _raise_not_finite(np.asarray(x), axis, "")
         arrays = jax.lax.stop_gradient(self.arrays)
         t_arrays = jax.lax.stop_gradient(self.t_arrays)
         moved = jnp.moveaxis(x, axis, 0)
@@ -102,6 +107,47 @@ class StencilOperator(eqx.Module):
     def as_dense(self) -> np.ndarray:
         """The matrix as a dense numpy array (for tests and small meshes only)."""
         return self.to_scipy().toarray()
+
+
+def _weight_dtype(dtype) -> np.dtype:
+    try:
+        dtype = np.dtype(dtype or default_dtype())
+    except TypeError as error:
+        raise InputError(f"dtype must be a floating dtype, got {dtype!r} ({error})") from None
+    if not np.issubdtype(dtype, np.floating):
+        raise InputError(f"dtype must be a floating dtype (float32, float64), got {dtype}")
+    return dtype
+
+
+def _as_input(x) -> jax.Array:
+    """`x` as a floating JAX array; host (numpy) input is checked for values its JAX dtype cannot hold."""
+    if isinstance(x, jax.Array):
+        if not jnp.issubdtype(x.dtype, jnp.floating):
+            raise InputError(f"operator input must be floating point, got dtype {x.dtype}")
+        return x
+    try:
+        host = np.asarray(x)
+    except (ValueError, TypeError) as error:
+        raise InputError(f"operator input must be a floating-point array: {error}") from None
+    if not np.issubdtype(host.dtype, np.floating):
+        raise InputError(f"operator input must be floating point, got dtype {host.dtype}")
+    target = jnp.zeros((), dtype=host.dtype).dtype  # float64 becomes float32 without jax_enable_x64
+    axis = 0 if host.ndim <= 1 else host.ndim - 2
+    if not np.isfinite(host).all():
+        _raise_not_finite(host, axis, "")
+    if host.size and target.itemsize < host.dtype.itemsize and np.abs(host).max() > np.finfo(target).max:
+        _raise_not_finite(np.where(np.abs(host) > np.finfo(target).max, np.inf, 0.0), axis,
+                          f" once converted to {target} (values above {np.finfo(target).max:.3g}; enable "
+                          "jax_enable_x64 or rescale the points)")
+    return jnp.asarray(host)
+
+
+def _raise_not_finite(x: np.ndarray, axis: int, why: str):
+    if x.ndim == 0:
+        raise InputError(f"operator input is NaN or Inf{why}")
+    other = tuple(a for a in range(x.ndim) if a != axis)
+    bad = np.flatnonzero(~np.isfinite(x).all(axis=other) if other else ~np.isfinite(x))
+    raise InputError(f"operator input has NaN or Inf{why} at {bad.size} vertex/vertices: " + list_some(bad))
 
 
 def _as_csr(matrix) -> sp.csr_array:

@@ -11,6 +11,7 @@ import numpy as np
 import scipy.sparse as sp
 from jaxtyping import Array, Float
 
+from .._errors import InputError
 from .._refinement.hierarchy import Hierarchy, hierarchy
 from .._topology.mesh import Mesh
 from .stencil import StencilOperator
@@ -86,7 +87,7 @@ def subdivision_operator(mesh: Mesh | Hierarchy, levels: int | None = None, *, d
     """
     if isinstance(mesh, Hierarchy):
         if levels is not None and levels != mesh.levels:
-            raise ValueError(f"levels={levels!r} disagrees with the hierarchy's {mesh.levels} levels")
+            raise InputError(f"levels={levels!r} disagrees with the hierarchy's {mesh.levels} levels")
         refinement = mesh
     elif isinstance(mesh, Mesh):
         if levels is None:

@@ -7,11 +7,13 @@ import numpy as np
 import scipy.sparse as sp
 from jaxtyping import Float
 
+from .._errors import InputError
 from .._inputs import check_positions
 from .._topology.mesh import Mesh
+from .._topology.validate import MAX_INDEX
 from .refine import refine
 
-__all__ = ["Hierarchy", "compose", "hierarchy", "subdivide"]
+__all__ = ["Hierarchy", "check_levels", "compose", "hierarchy", "subdivide"]
 
 
 class Hierarchy(NamedTuple):
@@ -40,15 +42,34 @@ class Hierarchy(NamedTuple):
 
 
 def hierarchy(mesh: Mesh, levels: int) -> Hierarchy:
-    """Refines `mesh` `levels` times on the host: the meshes of every level and the per-level matrices."""
-    if isinstance(levels, bool) or not isinstance(levels, (int, np.integer)) or levels < 0:
-        raise ValueError(f"levels must be a non-negative integer, got {levels!r}")
+    """Refines `mesh` `levels` times on the host: the meshes of every level and the per-level matrices.
+
+    Raises `InputError` unless `levels` is a non-negative integer whose finest mesh fits ccjax's int32 tables
+    (`4^levels * mesh.n_corners` corners at most `MAX_INDEX`).
+    """
+    check_levels(mesh, levels)
     meshes, matrices = [mesh], []
     for _ in range(int(levels)):
         child, matrix = refine(meshes[-1])
         meshes.append(child)
         matrices.append(matrix)
     return Hierarchy(tuple(meshes), tuple(matrices))
+
+
+def check_levels(mesh: Mesh, levels) -> int:
+    """`levels` as an int, or an `InputError` unless it is an integer `>= 0` whose level-`levels` mesh fits int32
+    tables (every level multiplies the corners by 4)."""
+    if not isinstance(mesh, Mesh):
+        raise InputError(f"expected a ccjax.Mesh, got {type(mesh).__name__}")
+    if isinstance(levels, (bool, np.bool_)) or not isinstance(levels, (int, np.integer)) or levels < 0:
+        raise InputError(f"levels must be a non-negative integer, got {levels!r}")
+    corners = mesh.n_corners * 4 ** int(levels)
+    if corners > MAX_INDEX:
+        raise InputError(
+            f"levels={int(levels)} is too deep for this mesh: its level-{int(levels)} mesh would have {corners:.3g} "
+            f"face corners, beyond the {MAX_INDEX} that ccjax's int32 tables index"
+        )
+    return int(levels)
 
 
 def compose(matrices, n_in: int) -> sp.csr_array:
@@ -66,6 +87,7 @@ def subdivide(mesh: Mesh, positions, levels: int) -> tuple[Mesh, Float[np.ndarra
 
     **Returns:** `(fine_mesh, fine_positions (fine_mesh.n_vertices, d))` as float64.
     """
+    check_levels(mesh, levels)
     points = check_positions(mesh, positions)
     meshes, matrices = hierarchy(mesh, levels)
     for matrix in matrices:

@@ -43,6 +43,7 @@ import numpy as np
 import scipy.sparse as sp
 from jaxtyping import Int, UInt8
 
+from .._errors import InputError
 from .._topology.mesh import Mesh, effective_holes, offsets_from_counts
 from .rules import (
     INFINITE_SHARPNESS,
@@ -65,6 +66,8 @@ def refine(mesh: Mesh) -> tuple[Mesh, sp.csr_array]:
     **Returns:** `(child, stencils)`: the child `Mesh` and a `(n_child_vertices, n_vertices)` CSR matrix
     with `child_positions = stencils @ positions`.
     """
+    if not isinstance(mesh, Mesh):
+        raise InputError(f"refine takes a ccjax.Mesh, got {type(mesh).__name__}")
     if _has_crease_rules(mesh):
         creases = _Creases(mesh)
         edge_masks, vertex_masks = creases.edge_masks(), creases.vertex_masks()

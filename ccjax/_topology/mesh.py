@@ -85,7 +85,9 @@ class Mesh:
     Raises `TopologyError` (a `ValueError`) naming every offending face, edge or vertex for: no faces, a face
     with fewer than 3 vertices, an index out of range, a vertex repeated within a face, an edge shared by more
     than two faces, an edge used twice in the same direction (inconsistent orientation), a vertex whose faces
-    form more than one fan, and tags naming non-existent edges, vertices or faces or negative sharpness.
+    form more than one fan, and tags naming non-existent edges, vertices or faces or negative sharpness. Raises
+    `InputError` (a `ValueError`) for arguments of the wrong kind (faces that are not sequences of indices, a
+    vertex count that is not an integer, an unknown option).
 
     **Attributes:** `face_verts (n_corners,)`, `face_sizes (n_faces,)`, `n_vertices`, the tags
     `edge_sharpness (n_edges,)`, `vertex_sharpness (n_vertices,)`, `holes (n_faces,)`, the options `boundary`,

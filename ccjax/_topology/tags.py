@@ -15,7 +15,7 @@ from collections.abc import Callable, Mapping
 import numpy as np
 from jaxtyping import Bool, Float, Int
 
-from .._errors import TopologyError, TopologyErrorCode, list_some
+from .._errors import InputError, TopologyError, TopologyErrorCode, list_some
 
 __all__ = [
     "BOUNDARY_MODES",
@@ -36,9 +36,9 @@ INFINITE_SHARPNESS = 10.0
 
 
 def check_option(name: str, value: str, allowed: tuple[str, ...]) -> str:
-    """Returns `value` if it is one of `allowed`, else raises `ValueError` naming the option."""
+    """Returns `value` if it is one of `allowed`, else raises `InputError` naming the option."""
     if not isinstance(value, str) or value not in allowed:
-        raise ValueError(f"{name} must be one of {allowed}, got {value!r}")
+        raise InputError(f"{name} must be one of {allowed}, got {value!r}")
     return value
 
 
@@ -96,10 +96,13 @@ def hole_mask(value, n_faces: int) -> Bool[np.ndarray, " n_faces"]:
     """`(n_faces,)` bool from face indices or an `(n_faces,)` bool mask (`None`: no holes)."""
     if value is None:
         return np.zeros(n_faces, dtype=bool)
+    if isinstance(value, (list, tuple)) and value and all(isinstance(x, (bool, np.bool_)) for x in value):
+        value = np.asarray(value, dtype=bool)  # a mask given as a list
     array = np.asarray(value, dtype=object) if isinstance(value, (list, tuple)) else np.asarray(value)
     if array.dtype == bool:
         if array.shape != (n_faces,):
-            raise ValueError(f"holes mask must have shape (n_faces,) = ({n_faces},), got {array.shape}")
+            raise TopologyError(TopologyErrorCode.BAD_TAG, [],
+                                f"holes mask must have shape (n_faces,) = ({n_faces},), got {array.shape}")
         return array.copy()
     faces = _indices_in_range(array, n_faces, "hole", "face")
     mask = np.zeros(n_faces, dtype=bool)
@@ -162,7 +165,8 @@ def _dense(value, size: int, name: str, kind: str, elements: np.ndarray, lookup)
         return out
     array = _sharpness_values(value, None, name)
     if array.shape != (size,):
-        raise ValueError(f"{name} array must have shape (n_{_plural(kind)},) = ({size},), got {array.shape}")
+        raise TopologyError(TopologyErrorCode.BAD_TAG, [],
+                            f"{name} array must have shape (n_{_plural(kind)},) = ({size},), got {array.shape}")
     _check_sharpness(kind, elements, array)
     return array.copy()
 

@@ -10,7 +10,7 @@ from collections.abc import Sequence
 import numpy as np
 from jaxtyping import Int
 
-from .._errors import TopologyError, TopologyErrorCode, list_some
+from .._errors import InputError, TopologyError, TopologyErrorCode, list_some
 from .tags import index_array
 
 __all__ = ["MAX_INDEX", "check_topology", "flat_faces", "vertex_count"]
@@ -22,22 +22,40 @@ _SPARSE_FACTOR = 64  # an inferred vertex count this many times the corners (plu
 
 
 def flat_faces(faces) -> tuple[Int[np.ndarray, " n_corners"], Int[np.ndarray, " n_faces"]]:
-    """`(face_verts, face_sizes)` of faces given as a list of vertex lists or an `(n_faces, k)` int array."""
+    """`(face_verts, face_sizes)` of faces given as a list of vertex lists or an `(n_faces, k)` int array.
+
+    Raises `InputError` for other containers (a face that is a set, a mapping or a string would give its
+    vertices in no meaningful order) and `TopologyError(INDEX_OUT_OF_RANGE)` for indices that are not integers
+    or do not fit in int64.
+    """
     if isinstance(faces, np.ndarray):
         if faces.ndim != 2:
-            raise ValueError(f"a faces array must be 2-D (n_faces, k), got shape {faces.shape}")
+            raise InputError(f"a faces array must be 2-D (n_faces, k), got shape {faces.shape}")
         verts = index_array(faces, "face vertex indices", code=TopologyErrorCode.INDEX_OUT_OF_RANGE)
         return verts.reshape(-1), np.full(len(faces), faces.shape[1], dtype=np.int64)
     if not isinstance(faces, Sequence) or isinstance(faces, (str, bytes)):
-        raise ValueError(f"faces must be a list of vertex lists or an (n_faces, k) int array, got {type(faces).__name__}")
+        raise InputError(f"faces must be a list of vertex lists or an (n_faces, k) int array, got {type(faces).__name__}")
+    kinds = set(map(type, faces))  # a few types however many faces: checked once each
+    if not all(_is_face_type(kind) for kind in kinds):
+        bad = [f for f, face in enumerate(faces) if not _is_face_type(type(face))]
+        raise InputError(
+            f"each face must be a sequence of vertex indices (a list, tuple or 1-D array); faces {list_some(bad)} "
+            f"are {list_some(sorted({type(faces[f]).__name__ for f in bad}))}"
+        )
     try:
         sizes = np.fromiter(map(len, faces), dtype=np.int64, count=len(faces))
-    except TypeError:
-        bad = [f for f, face in enumerate(faces) if not hasattr(face, "__len__")]
-        raise ValueError(f"each face must be a sequence of vertex indices; faces {list_some(bad)} are not") from None
+    except TypeError:  # a 0-d array
+        bad = [f for f, face in enumerate(faces) if np.ndim(face) != 1]
+        raise InputError(f"each face must be a sequence of vertex indices; faces {list_some(bad)} are not") from None
     flat = [v for face in faces for v in face]
     verts = index_array(flat, "face vertex indices", code=TopologyErrorCode.INDEX_OUT_OF_RANGE)
     return verts.reshape(-1), sizes
+
+
+def _is_face_type(kind: type) -> bool:
+    if issubclass(kind, np.ndarray):
+        return True
+    return issubclass(kind, Sequence) and not issubclass(kind, (str, bytes, bytearray))
 
 
 def vertex_count(face_verts: np.ndarray, n_corners: int, n_vertices: int | None) -> int:
@@ -56,10 +74,10 @@ def vertex_count(face_verts: np.ndarray, n_corners: int, n_vertices: int | None)
             f"vertex indices above {MAX_INDEX} (device tables are int32): " + list_some(face_verts[bad]),
         )
     if n_vertices is not None:
-        if isinstance(n_vertices, bool) or not isinstance(n_vertices, (int, np.integer)):
-            raise ValueError(f"n_vertices must be an integer, got {n_vertices!r}")
+        if isinstance(n_vertices, (bool, np.bool_)) or not isinstance(n_vertices, (int, np.integer)):
+            raise InputError(f"n_vertices must be an integer, got {n_vertices!r}")
         if not 0 <= n_vertices <= MAX_INDEX + 1:
-            raise ValueError(f"n_vertices must be in [0, {MAX_INDEX + 1}], got {n_vertices}")
+            raise InputError(f"n_vertices must be in [0, {MAX_INDEX + 1}], got {n_vertices}")
         return int(n_vertices)
     inferred = largest + 1
     if inferred > _SPARSE_FACTOR * n_corners + 1_000_000:

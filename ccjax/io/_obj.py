@@ -15,6 +15,7 @@ import numpy as np
 from jaxtyping import Float
 
 from .._errors import InputError, TopologyError, TopologyErrorCode, list_some
+from .._inputs import check_positions
 from .._topology.mesh import Mesh
 
 __all__ = ["load_obj", "save_obj", "ObjParseError"]
@@ -46,7 +47,7 @@ def load_obj(path: str | os.PathLike, boundary: str | None = None) -> tuple[Mesh
     `TopologyError` for meshes ccjax cannot subdivide, `InputError` for NaN/Inf coordinates.
     """
     path = os.fspath(path)
-    with open(path, encoding="utf-8", errors="replace") as handle:
+    with open(path, encoding="utf-8-sig", errors="replace") as handle:  # "-sig": a byte-order mark is skipped
         text = handle.read()
     reader = _ObjReader(path)
     for number, line in enumerate(text.splitlines(), start=1):
@@ -67,8 +68,8 @@ class _ObjReader:
         raise ObjParseError(f"{self.path}:{number}: {why}: {line.strip()!r}")
 
     def read_line(self, number: int, line: str) -> None:
-        words = line.split()
-        if not words or words[0].startswith("#"):
+        words = line.partition("#")[0].split()  # a comment runs to the end of the line
+        if not words:
             return
         kind = words[0]
         if kind == "v":
@@ -105,7 +106,7 @@ class _ObjReader:
         if len(words) < 2:
             self.fail(number, line, "a tag needs a name and counts 'ni/nf/ns'")
         name, counts = words[0], words[1].split("/")
-        if len(counts) != 3 or not all(c.isdigit() for c in counts):
+        if len(counts) != 3 or not all(c.isascii() and c.isdigit() for c in counts):
             self.fail(number, line, "tag counts must be three non-negative integers 'ni/nf/ns'")
         ni, nf, ns = (int(c) for c in counts)
         values = words[2:]
@@ -186,10 +187,11 @@ def save_obj(path: str | os.PathLike, mesh: Mesh, positions: Float[np.ndarray, "
     """Writes `mesh` with `positions (n_vertices, 3)` as OBJ polygons plus OpenSubdiv tags.
 
     Tags are written only where they differ from the defaults (edge-only boundary, uniform creases,
-    Catmark triangles), so `load_obj(save_obj(...))` round-trips topology, tags and positions.
+    Catmark triangles), so `load_obj(save_obj(...))` round-trips topology, tags and positions. Raises
+    `InputError` for positions of another shape, not real numbers, or with NaN/Inf (nothing is written).
     """
-    points = np.asarray(positions, dtype=np.float64)
-    if points.shape != (mesh.n_vertices, 3):
+    points = check_positions(mesh, positions)
+    if points.shape[1] != 3:
         raise InputError(f"positions must have shape ({mesh.n_vertices}, 3), got {points.shape}")
     lines = ["# written by ccjax"]
     lines += [f"v {x:.9g} {y:.9g} {z:.9g}" for x, y, z in points.tolist()]

@@ -36,6 +36,8 @@ def load_scan(path: str | os.PathLike, *, n_points: int | None = None, seed: int
 
     Raises `FileNotFoundError`, `InputError` for unreadable or empty files and NaN coordinates.
     """
+    if n_points is not None:
+        _check_count(n_points)
     path = os.fspath(path)
     if not os.path.exists(path):
         raise FileNotFoundError(f"no such file: {path}")
@@ -62,11 +64,24 @@ def load_scan(path: str | os.PathLike, *, n_points: int | None = None, seed: int
 
 
 def sample_surface(surface: "trimesh.Trimesh", n_points: int, *, seed: int = 0) -> Float[np.ndarray, "n_points 3"]:
-    """`(n_points, 3)` points uniformly distributed (by area) on a `trimesh.Trimesh`, reproducibly."""
+    """`(n_points, 3)` points uniformly distributed (by area) on a `trimesh.Trimesh`, reproducibly.
+
+    Raises `InputError` for a surface without area (no faces, or only degenerate ones) or a bad `n_points`.
+    """
     import trimesh
 
+    _check_count(n_points)
+    area = np.asarray(surface.area_faces, dtype=np.float64) if len(surface.faces) else np.zeros(0)
+    if not (np.isfinite(area).all() and area.sum() > 0):
+        raise InputError(f"cannot sample a surface without area ({len(surface.faces)} faces, total area "
+                         f"{area.sum() if area.size else 0.0:g})")
     points, _ = trimesh.sample.sample_surface(surface, int(n_points), seed=seed)
     return np.asarray(points, dtype=np.float64)
+
+
+def _check_count(n_points) -> None:
+    if isinstance(n_points, (bool, np.bool_)) or not isinstance(n_points, (int, np.integer)) or n_points < 1:
+        raise InputError(f"n_points must be a positive integer, got {n_points!r}")
 
 
 def _read_xyz(path: str) -> np.ndarray:
@@ -98,7 +113,13 @@ def _read_numpy(path: str) -> np.ndarray:
         if "vertices" in data.files and "faces" in data.files:
             import trimesh
 
-            surface = trimesh.Trimesh(np.asarray(data["vertices"], np.float64), np.asarray(data["faces"]), process=False)
+            vertices = check_points(data["vertices"], name=f"{path}: vertices")
+            faces = np.asarray(data["faces"])
+            if (faces.ndim != 2 or faces.shape[1] != 3 or not np.issubdtype(faces.dtype, np.integer)
+                    or (faces.size and (faces.min() < 0 or faces.max() >= len(vertices)))):
+                raise InputError(f"{path}: 'faces' must be an (m, 3) int array of indices into 'vertices' "
+                                 f"({len(vertices)} of them), got shape {faces.shape} and dtype {faces.dtype}")
+            surface = trimesh.Trimesh(vertices, faces, process=False)
         return data["points"], surface
     return data, None
 
@@ -123,7 +144,9 @@ def _read_trimesh(path: str, ext: str):
         if not geometries:
             return np.zeros((0, 3)), None
         loaded = trimesh.util.concatenate(geometries) if len(geometries) > 1 else geometries[0]
-    vertices = np.asarray(getattr(loaded, "vertices", np.zeros((0, 3))), dtype=np.float64).reshape(-1, 3)
+    vertices = np.asarray(getattr(loaded, "vertices", np.zeros((0, 3))), dtype=np.float64)
+    if vertices.ndim != 2 or vertices.shape[1] != 3:
+        raise InputError(f"{path}: the {ext} file holds vertices of shape {vertices.shape}, not (n, 3)")
     faces = getattr(loaded, "faces", None)
     if isinstance(loaded, trimesh.Trimesh) and faces is not None and len(faces):
         surface = trimesh.Trimesh(vertices=vertices, faces=np.asarray(faces), process=True)
