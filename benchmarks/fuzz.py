@@ -39,9 +39,9 @@ def main(argv=None) -> int:
         for outcome in report.outcomes:
             print(f"{outcome.index} {outcome.name}: {outcome.kind} ({outcome.seconds:.3f} s) {outcome.detail}")
     print(report.summary())
-    print(f"\n{'case':<20} {'valid':>7} {'errors':>7} {'escapes':>7}")
-    for name, (ok, error, escape) in report.counts().items():
-        print(f"{name:<20} {ok:>7} {error:>7} {escape:>7}")
+    print(f"\n{'case':<20} {'valid':>7} {'errors':>7} {'known':>7} {'escapes':>7}")
+    for name, (ok, error, known, escape) in report.counts().items():
+        print(f"{name:<20} {ok:>7} {error:>7} {known:>7} {escape:>7}")
     print(f"\n{platform.machine()}, python {platform.python_version()}; wall {time.perf_counter() - start:.1f} s")
     return 1 if report.escapes else 0
 

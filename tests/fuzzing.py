@@ -26,6 +26,7 @@ import numpy as np
 import scipy.sparse as sp
 
 import ccjax
+import ccjax._topology.mesh
 from ccjax import InputError, Mesh, ObjParseError, TopologyError
 
 DATA = pathlib.Path(__file__).parent / "data"
@@ -49,6 +50,11 @@ class Failed(AssertionError):
     """A result that came back but is wrong (NaN, a bad shape, a broken invariant)."""
 
 
+class KnownOpen(Exception):
+    """Input that hits a known, open problem outside this branch's modules (each has a strict-xfail regression
+    test in `tests/test_fuzz.py`); counted apart from escapes until it is fixed."""
+
+
 class CaseTimeout(BaseException):
     """A case ran past its time limit (a hang or a runaway allocation)."""
 
@@ -64,9 +70,12 @@ def expect(condition, message: str) -> None:
         raise Failed(message)
 
 
+KINDS = ("ok", "error", "known", "escape")
+
+
 @dataclasses.dataclass
 class Outcome:
-    """One case: its name and index, `kind` ("ok", "error" or "escape"), and a one-line detail."""
+    """One case: its name and index, `kind` (one of `KINDS`), a one-line detail and its time."""
 
     name: str
     index: int
@@ -88,17 +97,20 @@ class Report:
         return [o for o in self.outcomes if o.kind == "escape"]
 
     def counts(self) -> dict:
-        """`{case name: (ok, error, escape)}`."""
+        """`{case name: (ok, error, known, escape)}`."""
         table: dict = {}
         for o in self.outcomes:
-            row = table.setdefault(o.name, [0, 0, 0])
-            row[("ok", "error", "escape").index(o.kind)] += 1
+            row = table.setdefault(o.name, [0, 0, 0, 0])
+            row[KINDS.index(o.kind)] += 1
         return {name: tuple(row) for name, row in sorted(table.items())}
 
     def summary(self) -> str:
         kinds = [o.kind for o in self.outcomes]
         lines = [f"seed {self.seed}: {len(kinds)} cases in {self.seconds:.1f} s: {kinds.count('ok')} valid results, "
-                 f"{kinds.count('error')} ccjax errors, {kinds.count('escape')} escapes"]
+                 f"{kinds.count('error')} ccjax errors, {kinds.count('escape')} escapes, {kinds.count('known')} "
+                 "known open (strict xfail tests)"]
+        for detail in sorted({o.detail for o in self.outcomes if o.kind == "known"}):
+            lines.append(f"  known open: {detail}")
         for o in self.escapes[:20]:
             lines.append(f"  ESCAPE {o.name} case {o.index}: {o.detail}")
         return "\n".join(lines)
@@ -138,6 +150,8 @@ def run_case(name: str, case, seed: int, index: int, tmp: pathlib.Path, *, time_
             return _with_warnings(Outcome(name, index, "error", f"{type(error).__name__}: {error}"[:300]), caught)
         except Failed as failure:
             return Outcome(name, index, "escape", f"wrong result: {failure}"[:500])
+        except KnownOpen as known:
+            return Outcome(name, index, "known", str(known)[:300])
         except CaseTimeout as error:
             return Outcome(name, index, "escape", f"hang: {error}")
         except Exception as error:  # noqa: BLE001 - anything else is what the fuzzing looks for
@@ -766,6 +780,81 @@ def case_load_scan(rng, tmp):
         expect(len(array) == n_points, f"asked for {n_points} points, got {len(array)}")
 
 
+# ------------------------------------------------------------------------------------- mesh methods, CLI
+
+
+def case_mesh_methods(rng, tmp):
+    """`edge_index`, `with_tags`, `without_holes`, `triangles`, `ptex_faces`, rotation order and trimesh interop
+    on random valid meshes, each checked against its definition."""
+    mesh, positions = valid_mesh(rng)
+    pairs = rng.integers(-2, mesh.n_vertices + 2, size=(int(rng.integers(0, 6)), 2))
+    if rng.random() < 0.5:
+        pairs = np.concatenate([pairs, mesh.edges[rng.integers(0, mesh.n_edges, size=3)][:, ::-1]])
+    found = mesh.edge_index(pairs)
+    edge_set = {tuple(e) for e in mesh.edges.tolist()}
+    for pair, index in zip(pairs.tolist(), found.tolist()):
+        key = tuple(sorted(pair))
+        expect((index >= 0) == (key in edge_set), f"edge_index({pair}) = {index}")
+        expect(index < 0 or tuple(mesh.edges[index]) == key, f"edge_index({pair}) names edge {index}")
+    holes = rng.random(mesh.n_faces) < 0.3
+    tagged = mesh.with_tags(holes=holes, **({"boundary": pick(rng, ["none", "edge_and_corner", "bogus"])}
+                                            if rng.random() < 0.3 else {}))
+    visible = tagged.without_holes()
+    expect(visible.n_faces == mesh.n_faces - np.count_nonzero(ccjax._topology.mesh.effective_holes(tagged)),
+           "without_holes kept the wrong faces")
+    tris = mesh.triangles()
+    expect(len(tris) == int((mesh.face_sizes - 2).sum()), "triangles() count")
+    face, corner = mesh.ptex_faces()
+    expect(len(face) == mesh.n_ptex_faces and (corner < mesh.face_sizes[face]).all(), "ptex_faces")
+    ring, offsets = mesh.vertex_corners, mesh.vertex_corner_offsets
+    expect(np.array_equal(mesh.face_verts[ring], np.repeat(np.arange(mesh.n_vertices), np.diff(offsets))),
+           "vertex_corners groups corners by vertex")
+    tm = ccjax.to_trimesh(mesh.with_tags(boundary="edge_only", holes=None), positions)
+    again, again_positions = ccjax.from_trimesh(tm)
+    expect(again.n_faces == len(tris) and np.array_equal(again.face_verts, tris.ravel())
+           and np.array_equal(again_positions, positions), "to_trimesh -> from_trimesh")
+
+
+def case_cli(rng, tmp):
+    """`ccjax info` and `ccjax subdivide` on mutated files and random options: exit code 0 with an output file,
+    or 2 with a message; never a traceback."""
+    from ccjax import cli
+
+    _, text = _base_text(rng)
+    path = tmp / "cli.obj"
+    path.write_bytes(mutate_obj(rng, text) if rng.random() < 0.7 else text.encode())
+    out = tmp / "cli_out.obj"
+    if out.exists():
+        out.unlink()
+    argv = [str(rng.choice(["info", "subdivide"])), pick(rng, [str(path), str(path), str(tmp / "missing.obj"),
+                                                                 str(tmp), "spot", str(tmp / "x.ply")])]
+    if argv[0] == "subdivide":
+        argv += [str(out), "--levels", str(pick(rng, [0, 1, 1, 2, -1, 40]))] + (["--limit"] if rng.random() < 0.1
+                                                                               else [])
+    if rng.random() < 0.3:
+        argv += ["--boundary", str(rng.choice(["edge_only", "none", "edge_and_corner"]))]
+    try:
+        with contextlib.redirect_stdout(open(os.devnull, "w")), contextlib.redirect_stderr(open(os.devnull, "w")):
+            code = cli.main(argv)
+    except SystemExit as exit_:  # argparse
+        code = exit_.code
+    expect(code in (0, 2), f"ccjax {' '.join(argv)} exited with {code}")
+    if code == 0 and argv[0] == "subdivide":
+        mesh, positions = ccjax.load_obj(out)
+        check_finite(positions, "subdivided positions")
+
+
+def case_bundled(rng, tmp):
+    """Bundled data by name (unknown names are `InputError`s)."""
+    name = pick(rng, ["spot", "spot-points", "bogus", "", "SPOT", None])
+    if rng.random() < 0.5:
+        mesh, positions = ccjax.bundled_cage(name, boundary=pick(rng, [None, "none", "bogus"]))
+        check_mesh(mesh)
+    else:
+        points, surface = ccjax.bundled_scan(name)
+        check_finite(points, "bundled scan")
+
+
 HOST_CASES = {
     "obj_mutation": case_obj_mutation,
     "obj_equivalent": case_obj_equivalent,
@@ -774,7 +863,12 @@ HOST_CASES = {
     "subdivide": case_subdivide,
     "save_obj": case_save_obj,
     "load_scan": case_load_scan,
+    "mesh_methods": case_mesh_methods,
+    "cli": case_cli,
+    "bundled": case_bundled,
 }
+HOST_WEIGHTS = {"bundled": 0.2, "mesh_faces": 0.7}
+"""Relative frequencies (1 for the cases not named)."""
 """The host cases (no JAX): fast, most of every run."""
 
 # ---------------------------------------------------------------------------------------- device cases
@@ -811,7 +905,8 @@ def _device_input(rng, n_vertices: int):
 
     points = random_positions(rng, n_vertices, int(rng.choice([3, 3, 1, 2])))
     if rng.random() < 0.2 and isinstance(points, np.ndarray) and points.ndim == 2 and points.dtype == np.float64:
-        points = np.stack([points, 2 * points])  # a batch
+        with np.errstate(over="ignore"):
+            points = np.stack([points, 2 * points])  # a batch
     if rng.random() < 0.3 and isinstance(points, np.ndarray) and points.dtype != object:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")  # JAX's note that float64 is truncated without x64
@@ -831,13 +926,15 @@ def case_operator(rng, tmp):
     x = _device_input(rng, mesh.n_vertices)
     y = op(x)
     x64 = np.asarray(x, dtype=np.float64)
-    precision = float(np.finfo(np.asarray(y).dtype).eps) * 8
+    precision = float(max(np.finfo(np.asarray(y).dtype).eps, np.finfo(op.dtype).eps)) * 8
     expect(np.asarray(y).shape == x64.shape[:-2] + (op.shape[0], x64.shape[-1]) if x64.ndim > 1
            else np.asarray(y).shape == (op.shape[0],), f"operator output of shape {np.asarray(y).shape}")
     check_finite(y, "operator output")
     a = op.to_scipy()
-    expected = np.stack([a @ b for b in x64.reshape(-1, *x64.shape[-2:])]).reshape(np.asarray(y).shape) \
-        if x64.ndim > 1 else a @ x64
+    if x64.ndim > 2:
+        expected = np.stack([a @ b for b in x64.reshape(-1, *x64.shape[-2:])]).reshape(np.asarray(y).shape)
+    else:
+        expected = a @ x64
     scale = np.abs(x64).max(initial=0.0)
     expect(np.allclose(np.asarray(y, np.float64), expected, rtol=0, atol=precision * max(scale, 1e-300)),
            "operator disagrees with scipy")
@@ -846,7 +943,7 @@ def case_operator(rng, tmp):
         _, pullback = jax.vjp(op, jax.numpy.asarray(x, dtype=np.asarray(y).dtype))
         (grad,) = pullback(cotangent)
         expect(np.allclose(np.asarray(grad, np.float64), a.T @ cotangent.astype(np.float64), rtol=0,
-                           atol=precision * np.abs(cotangent).max() * 4), "operator VJP differs from A.T")
+                           atol=precision * np.abs(cotangent).max(initial=0.0) * 4), "operator VJP differs from A.T")
 
 
 def case_limit(rng, tmp):
@@ -872,7 +969,15 @@ def case_limit(rng, tmp):
                                                   chart.astype(np.int8), 0.5])
     points = _device_input(rng, mesh.n_vertices) if rng.random() < 0.3 else positions
     derivatives = pick(rng, [0, 1, 1, 2, 3, -1, True, 1.0])
-    result = ev.evaluate(points, *args, derivatives=derivatives)
+    known = limit_known_open(points, derivatives, mesh.n_vertices)
+    try:
+        result = ev.evaluate(points, *args, derivatives=derivatives)
+    except Exception as error:  # a ccjax error too: with NaN/overflowing points it comes after a numpy warning
+        if known:
+            raise KnownOpen(known) from error
+        raise
+    if known:
+        raise KnownOpen(known)
     for name, value in zip(result._fields, result):
         check_finite(value, f"limit {name}")
     if corner and np.asarray(points).ndim == 2 and n and not rng.random() < 0.5:
@@ -883,6 +988,23 @@ def case_limit(rng, tmp):
         tolerance = 1e-5 * max(np.abs(np.asarray(points, np.float64)).max(), 1e-30)
         expect(np.allclose(np.asarray(result.position, np.float64), np.asarray(limit)[vertex], rtol=0,
                            atol=tolerance), "limit position at a chart corner differs from the vertex's limit")
+
+
+def limit_known_open(points, derivatives, n_vertices: int) -> str | None:
+    """The open `LimitEvaluator` problem (in `ccjax/_limit/evaluator.py`, outside this branch) that these
+    arguments hit, if any: see the strict xfail tests of `tests/test_fuzz.py`."""
+    if not isinstance(derivatives, int) or derivatives not in (0, 1, 2):
+        return "LimitEvaluator.evaluate(derivatives=...) not in {0, 1, 2} or not an int: ValueError/TypeError"
+    try:
+        array = np.asarray(points)
+    except (TypeError, ValueError):
+        return "LimitEvaluator: control points that are not a numeric array: a JAX TypeError/ValueError"
+    if array.dtype.kind not in "fiub":
+        return "LimitEvaluator: control points that are not real numbers: a JAX TypeError/ValueError"
+    with np.errstate(over="ignore", invalid="ignore"):
+        if not np.isfinite(array.astype(np.float32)).all():
+            return "LimitEvaluator: NaN/Inf control points (or overflowing float32) give NaN/Inf silently"
+    return None
 
 
 DEVICE_CASES: dict = {"operator": case_operator, "limit": case_limit}
@@ -900,9 +1022,9 @@ def accepted_errors() -> tuple:
 def campaign(device: bool = True, device_share: float = 0.02) -> tuple[dict, dict]:
     """`(cases, weights)` of a run: the host cases evenly, the device cases sharing `device_share`."""
     cases = dict(HOST_CASES)
-    weights = {name: 1.0 for name in HOST_CASES}
+    weights = {name: HOST_WEIGHTS.get(name, 1.0) for name in HOST_CASES}
     if device and DEVICE_CASES:
         cases.update(DEVICE_CASES)
-        share = device_share * len(HOST_CASES) / (1.0 - device_share) / len(DEVICE_CASES)
+        share = device_share * sum(weights.values()) / (1.0 - device_share) / len(DEVICE_CASES)
         weights.update({name: share for name in DEVICE_CASES})
     return cases, weights

@@ -66,6 +66,7 @@ def test_hierarchical_edits_are_ignored_with_a_warning():
         ("v 0 0 0\nt hole -1/0/0 0 5\n", r":2: tag counts must be three non-negative integers"),
         ("v 0 0 0\nt crease 2/1/0 0 99999999999999999999 2\n", r":2: tag integers must fit in 64 bits"),
         ("v 0 0 0\nt hole 1/0\n", r":2: tag counts must be three"),
+        ("v 0 0 0\nt crease \u00b2/1/0 0 1 2\n", r":2: tag counts must be three"),  # was int('²'): ValueError
     ],
 )
 def test_malformed_lines_name_the_line(tmp_path, text, match):
@@ -108,3 +109,23 @@ def test_bad_tag_values_name_the_tag_lines(tmp_path):
     text = "v 0 0 0\nv 1 0 0\nv 1 1 0\nv 0 1 0\nf 1 2 3 4\nt hole 1/0/0 5\n"
     with pytest.raises(ccjax.TopologyError, match=r"tags on lines 6\): hole names face indices outside"):
         ccjax.load_obj(_write(tmp_path, text))
+
+
+def test_byte_order_marks_and_trailing_comments(tmp_path):
+    text = "v 0 0 0 # origin\nv 1 0 0\nv 1 1 0\nv 0 1 0\nf 1 2 3 4 # the quad\n#t crease 2/1/0 0 1 5\n"
+    path = tmp_path / "bom.obj"
+    path.write_bytes("\ufeff".encode() + text.replace("\n", "\r\n").encode())  # was "unknown OBJ record"
+    mesh, positions = ccjax.load_obj(path)
+    assert mesh.faces_list() == [[0, 1, 2, 3]] and not mesh.has_tags and positions.shape == (4, 3)
+
+
+def test_save_obj_checks_positions_before_writing(tmp_path):
+    mesh, positions = shape("cube")
+    path = tmp_path / "out.obj"
+    bad = positions.copy()
+    bad[5, 0] = np.nan
+    for positions_, match in [(bad, "NaN or Inf at 1 vertex/vertices: 5"), (positions.astype(str), "real numeric"),
+                              (positions[:, :2], r"shape \(8, 3\)")]:
+        with pytest.raises(ccjax.InputError, match=match):
+            ccjax.save_obj(path, mesh, positions_)  # NaN was written (an unreadable file), text a bare ValueError
+        assert not path.exists()

@@ -195,3 +195,27 @@ def test_bad_inputs_are_named(spot):
         ccjax.subdivide(mesh, bad, 1)
     with pytest.raises(ccjax.InputError, match=r"shape \(n_vertices, d\) = \(188, d\)"):
         ccjax.subdivide(mesh, positions[:10], 1)
+
+
+def test_levels_must_be_integers_that_fit_int32_tables():
+    mesh, positions = shape("cube")
+    for levels in (True, 2.0, "1", None, -1):
+        with pytest.raises(ccjax.InputError, match="levels must be a non-negative integer"):
+            ccjax.hierarchy(mesh, levels)
+        with pytest.raises(ccjax.InputError, match="levels must be a non-negative integer"):
+            ccjax.subdivide(mesh, positions, levels)
+    with pytest.raises(ccjax.InputError, match="levels=14 is too deep for this mesh"):
+        ccjax.subdivide(mesh, positions, 14)  # 24 * 4^14 corners: was minutes of work, then a MemoryError
+    with pytest.raises(ccjax.InputError, match="levels=14 is too deep"):
+        ccjax.subdivision_operator(mesh, 14)
+    with pytest.raises(ccjax.InputError, match="refine takes a ccjax.Mesh"):
+        ccjax.refine([[0, 1, 2]])
+    with pytest.raises(ccjax.InputError, match="disagrees"):
+        ccjax.subdivision_operator(ccjax.hierarchy(mesh, 1), 2)
+
+
+def test_positions_that_are_not_real_numbers_are_input_errors():
+    mesh, positions = shape("cube")
+    for bad in (positions + 1j, [[0.0, 1.0]] * 7 + [[0.0]], positions.astype(str), None):
+        with pytest.raises(ccjax.InputError, match="positions must be a"):
+            ccjax.subdivide(mesh, bad, 1)  # complex was a ComplexWarning, ragged a bare ValueError

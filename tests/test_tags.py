@@ -3,6 +3,7 @@
 import numpy as np
 import pytest
 
+import ccjax
 from ccjax import Mesh, TopologyError, TopologyErrorCode
 from helpers import shape
 
@@ -71,3 +72,19 @@ def test_bad_tag_indices_and_values_are_named():
         Mesh(CUBE, edge_sharpness=np.zeros(5))
     with pytest.raises(ValueError, match=r"holes mask must have shape"):
         Mesh(CUBE, holes=np.zeros(3, bool))
+
+
+def test_tag_forms_that_used_to_be_dropped_or_misread():
+    with pytest.raises(TopologyError, match="corners must name single vertices"):
+        Mesh(CUBE, vertex_sharpness={(): 1.0})  # was silently ignored
+    with pytest.raises(TopologyError, match="corners must name single vertices"):
+        Mesh(CUBE, vertex_sharpness=([[0, 1]], 1.0))
+    mask = [False, True, False, False, False, True]
+    assert Mesh(CUBE, holes=mask) == Mesh(CUBE, holes=[1, 5])  # a list of bools is a mask, not indices 0 and 1
+    with pytest.raises(TopologyError, match="holes mask must have shape"):
+        Mesh(CUBE, holes=[True, False])
+    assert Mesh(CUBE, vertex_sharpness={0: -0.0}) == Mesh(CUBE)  # -0.0 is no sharpness, and hashes as such
+    assert Mesh(CUBE, edge_sharpness=-0.0 * np.ones(12)) == Mesh(CUBE)
+    for options in (dict(boundary=None), dict(crease_method="edge_only"), dict(triangle_rule=1)):
+        with pytest.raises(ccjax.InputError, match="must be one of"):
+            Mesh(CUBE, **options)

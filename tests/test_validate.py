@@ -3,6 +3,7 @@
 import numpy as np
 import pytest
 
+import ccjax
 from ccjax import Mesh, TopologyError, TopologyErrorCode
 from helpers import shape
 
@@ -95,3 +96,18 @@ def test_face_indices_must_be_integers():
         Mesh([[0, 1, 2], 3])
     with pytest.raises(ValueError, match="list of vertex lists"):
         Mesh("012")
+
+
+def test_faces_and_counts_of_the_wrong_kind_are_input_errors():
+    for faces in ([{0, 1, 2}], [{0: 1, 1: 2, 2: 3}], [b"abc"], ["012"], [np.array(3)], (f for f in [[0, 1, 2]])):
+        with pytest.raises(ccjax.InputError, match="sequence of vertex indices|list of vertex lists"):
+            Mesh(faces)  # sets, mappings and strings were read in iteration order (b"abc" as vertices 97..99)
+    for n_vertices in (True, 3.0, "3", -1, 2**31):
+        with pytest.raises(ccjax.InputError, match="n_vertices must be"):
+            Mesh([[0, 1, 2]], n_vertices)
+    with pytest.raises(ccjax.InputError, match="2-D"):
+        Mesh(np.arange(6))
+    with pytest.raises(TopologyError, match="the mesh has no vertices; face 0 uses vertex 0"):
+        Mesh([[0, 1, 2]], 0)
+    assert Mesh((np.array([0, 1, 2]), (0, 2, 3))).faces_list() == [[0, 1, 2], [0, 2, 3]]
+    assert Mesh([range(3)]).faces_list() == [[0, 1, 2]]

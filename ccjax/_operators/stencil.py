@@ -131,7 +131,7 @@ def _as_input(x) -> jax.Array:
         raise InputError(f"operator input must be a floating-point array: {error}") from None
     if not np.issubdtype(host.dtype, np.floating):
         raise InputError(f"operator input must be floating point, got dtype {host.dtype}")
-    target = jnp.zeros((), dtype=host.dtype).dtype  # float64 becomes float32 without jax_enable_x64
+    target = np.dtype(jax.dtypes.canonicalize_dtype(host.dtype))  # float64 is float32 without jax_enable_x64
     axis = 0 if host.ndim <= 1 else host.ndim - 2
     if not np.isfinite(host).all():
         _raise_not_finite(host, axis, "")

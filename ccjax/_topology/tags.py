@@ -144,6 +144,8 @@ def _edge_lookup(edge_index):
 
 def _vertex_lookup(n_vertices: int):
     def lookup(keys):
+        if np.ndim(index_array(keys, "corner vertex indices")) > 1:
+            raise TopologyError(TopologyErrorCode.BAD_TAG, [], f"corners must name single vertices, got {keys!r}")
         verts = _indices_in_range(keys, n_vertices, "corner", "vertex")
         return verts, verts
 
@@ -162,13 +164,13 @@ def _dense(value, size: int, name: str, kind: str, elements: np.ndarray, lookup)
         _check_sharpness(kind, keys, sharp)
         out = np.zeros(size)
         np.maximum.at(out, indices, sharp)
-        return out
+        return out + 0.0  # -0.0 is 0 (equal meshes hash equal)
     array = _sharpness_values(value, None, name)
     if array.shape != (size,):
         raise TopologyError(TopologyErrorCode.BAD_TAG, [],
                             f"{name} array must have shape (n_{_plural(kind)},) = ({size},), got {array.shape}")
     _check_sharpness(kind, elements, array)
-    return array.copy()
+    return array + 0.0  # a copy, with -0.0 as 0
 
 
 def _sharpness_values(value, count: int | None, name: str) -> np.ndarray:

@@ -40,7 +40,7 @@ def flat_faces(faces) -> tuple[Int[np.ndarray, " n_corners"], Int[np.ndarray, " 
         bad = [f for f, face in enumerate(faces) if not _is_face_type(type(face))]
         raise InputError(
             f"each face must be a sequence of vertex indices (a list, tuple or 1-D array); faces {list_some(bad)} "
-            f"are {list_some(sorted({type(faces[f]).__name__ for f in bad}))}"
+            f"are not ({list_some(sorted({type(faces[f]).__name__ for f in bad}))})"
         )
     try:
         sizes = np.fromiter(map(len, faces), dtype=np.int64, count=len(faces))
@@ -114,7 +114,8 @@ def check_topology(mesh) -> None:
         raise TopologyError(
             TopologyErrorCode.INDEX_OUT_OF_RANGE,
             np.stack([faces, mesh.face_verts[bad]], axis=1),
-            f"valid indices are 0..{mesh.n_vertices - 1}; " + list_some(pairs),
+            (f"valid indices are 0..{mesh.n_vertices - 1}; " if mesh.n_vertices else "the mesh has no vertices; ")
+            + list_some(pairs),
         )
     _check_repeated_vertices(mesh)
     _check_edges(mesh)

@@ -6,6 +6,7 @@ import os
 import numpy as np
 from jaxtyping import Float
 
+from .._errors import InputError
 from .._topology.mesh import Mesh
 from ._obj import load_obj
 
@@ -33,5 +34,5 @@ def bundled_cage(name: str = "spot", boundary: str | None = None) -> tuple[Mesh,
 def cage_path(name: str) -> str:
     """Filesystem path of a bundled cage's OBJ file."""
     if name not in _CAGE_FILES:
-        raise ValueError(f"unknown bundled cage {name!r}; available: {list(BUNDLED_CAGES)}")
+        raise InputError(f"unknown bundled cage {name!r}; available: {list(BUNDLED_CAGES)}")
     return bundled_path(_CAGE_FILES[name])

@@ -17,6 +17,7 @@ BUNDLED_SCANS = tuple(sorted(_SCAN_FILES))
 
 SCAN_FORMATS = (".ply", ".obj", ".off", ".stl", ".glb", ".xyz", ".txt", ".pts", ".npy", ".npz")
 _POINT_FORMATS = (".xyz", ".txt", ".pts")
+_MERGE_LIMIT = 1e10
 
 
 def load_scan(path: str | os.PathLike, *, n_points: int | None = None, seed: int = 0) -> tuple[Float[np.ndarray, "n 3"], "trimesh.Trimesh | None"]:
@@ -71,10 +72,14 @@ def sample_surface(surface: "trimesh.Trimesh", n_points: int, *, seed: int = 0) 
     import trimesh
 
     _check_count(n_points)
-    area = np.asarray(surface.area_faces, dtype=np.float64) if len(surface.faces) else np.zeros(0)
-    if not (np.isfinite(area).all() and area.sum() > 0):
-        raise InputError(f"cannot sample a surface without area ({len(surface.faces)} faces, total area "
-                         f"{area.sum() if area.size else 0.0:g})")
+    with np.errstate(over="ignore", invalid="ignore"):  # coordinates near 1e300 overflow the areas
+        area = np.asarray(surface.area_faces, dtype=np.float64) if len(surface.faces) else np.zeros(0)
+        total = float(area.sum())
+    if not np.isfinite(total):
+        raise InputError(f"cannot sample a surface whose area overflows float64 (coordinates up to "
+                         f"{np.abs(surface.vertices).max():.3g}): rescale it")
+    if not total > 0:
+        raise InputError(f"cannot sample a surface without area ({len(surface.faces)} faces, total area {total:g})")
     points, _ = trimesh.sample.sample_surface(surface, int(n_points), seed=seed)
     return np.asarray(points, dtype=np.float64)
 
@@ -128,7 +133,7 @@ def bundled_scan(name: str = "spot") -> tuple[Float[np.ndarray, "n 3"], "trimesh
     """`(points (n, 3), trimesh.Trimesh)` of a bundled scan: `"spot"` (20,000 points on Crane's Spot)."""
 
     if name not in _SCAN_FILES:
-        raise ValueError(f"unknown bundled scan {name!r}; available: {list(BUNDLED_SCANS)}")
+        raise InputError(f"unknown bundled scan {name!r}; available: {list(BUNDLED_SCANS)}")
     return load_scan(bundled_path(_SCAN_FILES[name]))
 
 
@@ -149,6 +154,10 @@ def _read_trimesh(path: str, ext: str):
         raise InputError(f"{path}: the {ext} file holds vertices of shape {vertices.shape}, not (n, 3)")
     faces = getattr(loaded, "faces", None)
     if isinstance(loaded, trimesh.Trimesh) and faces is not None and len(faces):
-        surface = trimesh.Trimesh(vertices=vertices, faces=np.asarray(faces), process=True)
+        check_points(vertices, name=path)  # NaN before trimesh merges vertices
+        # trimesh merges vertices by hashing coordinates as int64 at 1e-8: beyond ~1e10 that overflows, so
+        # scans that large are kept as read.
+        merge = bool(np.abs(vertices).max() < _MERGE_LIMIT)
+        surface = trimesh.Trimesh(vertices=vertices, faces=np.asarray(faces), process=merge)
         return np.asarray(surface.vertices, dtype=np.float64), surface
     return vertices, None
