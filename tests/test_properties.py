@@ -1,12 +1,14 @@
 """Property-based checks over generated meshes (hypothesis)."""
 
 import numpy as np
-from hypothesis import given, settings
+from hypothesis import event, given, settings
 from hypothesis import strategies as st
 
 import ccjax
+import ccjax._topology.mesh
 from ccjax import Mesh
 from helpers import grid
+from meshgen import any_mesh, chart_seam_points, examples, tagged
 
 
 @st.composite
@@ -65,3 +67,114 @@ def test_operator_equals_scipy_on_random_meshes(case, levels):
     _, expected = ccjax.subdivide(mesh, positions, levels)
     np.testing.assert_allclose(np.asarray(op(positions.astype(np.float32))), expected, atol=1e-4)
     np.testing.assert_allclose(op.to_scipy().toarray(), op.T.to_scipy().toarray().T, atol=1e-7)
+
+
+# ---------------------------------------------------------------------------- generated families (meshgen)
+#
+# Fans, strips, n-gons and prisms, quad-dominant grids with boundaries, removed faces and holes, each with random
+# creases, corners and options. `HYPOTHESIS_PROFILE=slow` runs ten times as many examples.
+
+
+def _rotation(seed: int) -> np.ndarray:
+    q, r = np.linalg.qr(np.random.default_rng(seed).normal(size=(3, 3)))
+    q = q * np.sign(np.diag(r))
+    return q * np.array([1.0, 1.0, np.linalg.det(q)])  # a rotation, not a reflection
+
+
+@settings(max_examples=examples(30))
+@given(tagged(any_mesh()))
+def test_generated_meshes_refine_to_valid_meshes_with_rows_summing_to_one(case):
+    mesh, positions = case
+    h = ccjax.hierarchy(mesh, 2)
+    points = positions
+    for level, matrix in enumerate(h.matrices):
+        np.testing.assert_allclose(matrix.sum(axis=1), 1.0, atol=1e-12)
+        assert np.isfinite(matrix.data).all()
+        points = matrix @ points
+        assert np.isfinite(points).all()
+        child = h.meshes[level + 1]
+        assert (child.face_sizes == 4).all() and np.isfinite(child.edge_sharpness).all()
+        Mesh(child.faces_list(), child.n_vertices)  # the child passes the topology checks
+
+
+@settings(max_examples=examples(20))
+@given(tagged(any_mesh()), st.integers(0, 2**16))
+def test_refinement_is_translation_and_rotation_equivariant(case, seed):
+    mesh, positions = case
+    rotation, shift = _rotation(seed), np.random.default_rng(seed).normal(size=3) * 10
+    _, refined = ccjax.subdivide(mesh, positions, 2)
+    _, moved = ccjax.subdivide(mesh, positions @ rotation.T + shift, 2)
+    np.testing.assert_allclose(moved, refined @ rotation.T + shift, atol=1e-12 * (1 + np.abs(moved).max()))
+
+
+@settings(max_examples=examples(20))
+@given(tagged(any_mesh()))
+def test_refining_the_refined_mesh_equals_two_level_refinement(case):
+    mesh, _ = case
+    child, first = ccjax.refine(mesh)
+    grandchild, second = ccjax.refine(child)
+    h = ccjax.hierarchy(mesh, 2)
+    assert grandchild == h.meshes[2]
+    np.testing.assert_allclose((second @ first).toarray(), h.composite().toarray(), atol=1e-14)
+    # The child's relations were derived from its parent: a validated copy with the same tags refines the same.
+    copy = Mesh(child.faces_list(), child.n_vertices, edge_sharpness=child.edge_sharpness,
+                vertex_sharpness=child.vertex_sharpness, holes=child.holes, boundary=child.boundary,
+                crease_method=child.crease_method, triangle_rule=child.triangle_rule)
+    again, second_again = ccjax.refine(copy)
+    assert again == grandchild
+    np.testing.assert_allclose(second_again.toarray(), second.toarray(), atol=1e-15)
+
+
+@settings(max_examples=examples(4))
+@given(tagged(any_mesh()), st.integers(0, 2**16))
+def test_reverse_mode_table_is_the_transpose(case, seed):
+    import jax
+
+    mesh, positions = case
+    with jax.enable_x64(True):
+        op = ccjax.subdivision_operator(mesh, 2)
+        a = op.to_scipy()
+        cotangent = np.random.default_rng(seed).normal(size=(op.shape[0], 3))
+        _, pullback = jax.vjp(op, positions)
+        np.testing.assert_allclose(np.asarray(pullback(cotangent)[0]), a.T @ cotangent, atol=1e-12)
+        np.testing.assert_allclose(op.T.to_scipy().toarray(), a.T.toarray(), atol=1e-14)
+        _, tangent = jax.jvp(op, (positions,), (positions,))
+        np.testing.assert_allclose(np.asarray(tangent), a @ positions, atol=1e-12)
+
+
+@settings(max_examples=examples(3))
+@given(any_mesh(), st.integers(0, 2**16))
+def test_exact_evaluation_is_continuous_across_chart_seams_and_equivariant(case, seed):
+    import jax
+
+    mesh, positions = case
+    chart, u, v, key = chart_seam_points(mesh)
+    face = mesh.ptex_faces()[0][chart]
+    surface = ~ccjax._topology.mesh.effective_holes(mesh)[face]
+    chart, u, v, key = chart[surface], u[surface], v[surface], key[surface]
+    with jax.enable_x64(True):
+        try:
+            ev = ccjax.LimitEvaluator(mesh)
+        except NotImplementedError:
+            event("no exact patches (valence-2 interior vertex)")
+            return  # documented
+        result = ev.evaluate(positions, chart, u, v, derivatives=2)
+        for value in result:
+            assert np.isfinite(np.asarray(value)).all()
+        position = np.asarray(result.position)
+        normal = np.asarray(ev.normals(positions, chart, u, v))
+        # Every point shared by two charts has one position and one normal.
+        order = np.argsort(key, kind="stable")
+        pairs = np.flatnonzero(np.diff(key[order]) == 0)
+        first, second = order[pairs], order[pairs + 1]
+        assert len(pairs) or not (mesh.edge_n_faces == 2).any()  # every interior edge gives shared points
+        event(f"{len(pairs)} shared seam points")
+        scale = float(np.linalg.norm(np.ptp(positions, axis=0)))
+        np.testing.assert_allclose(position[first], position[second], atol=1e-11 * scale)
+        np.testing.assert_allclose(normal[first], normal[second], atol=1e-7)
+        rotation, shift = _rotation(seed), np.random.default_rng(seed).normal(size=3)
+        moved = ev.evaluate(positions @ rotation.T + shift, chart, u, v, derivatives=1)
+        np.testing.assert_allclose(np.asarray(moved.position), position @ rotation.T + shift, atol=1e-11 * scale)
+        np.testing.assert_allclose(np.asarray(moved.du), np.asarray(result.du) @ rotation.T, atol=1e-10 * scale)
+        np.testing.assert_allclose(np.asarray(ev.normals(positions @ rotation.T + shift, chart, u, v)),
+                                   normal @ rotation.T, atol=1e-9)
