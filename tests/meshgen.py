@@ -218,3 +218,23 @@ def chart_seam_points(mesh: Mesh, params=(0.2, 0.35, 0.5, 0.65, 0.8)):
     key = np.concatenate(keys).astype(np.int64)
     _, label = np.unique(key, axis=0, return_inverse=True)
     return np.concatenate(charts), np.concatenate(us), np.concatenate(vs), label.reshape(-1)
+
+
+def pole(n: int, *, seed: int = 0, noise: float = 0.01) -> tuple[Mesh, np.ndarray]:
+    """OpenSubdiv's `catmark_pole<n>` for any valence `n`: `n` triangles around a pole vertex inside a ring of
+    `n` quads (an open cap on the unit sphere, slightly perturbed); after one refinement the pole is an interior
+    vertex of valence `n` among quads.
+
+    **Returns:** `(mesh, positions (2 n + 1, 3))`: vertex 0 is the pole, `1..n` the inner ring, `n+1..2n` the outer.
+    """
+    k = np.arange(n)
+    inner, outer = 1 + k, 1 + n + k
+    nxt = (k + 1) % n
+    triangles = np.stack([np.zeros(n, np.int64), inner, inner[nxt]], 1)
+    quads = np.stack([inner, outer, outer[nxt], inner[nxt]], 1)
+    angle = 2 * np.pi * k / n
+    ring = lambda polar: np.stack([np.sin(polar) * np.cos(angle), np.sin(polar) * np.sin(angle),  # noqa: E731
+                                   np.cos(polar) + 0 * angle], 1)
+    positions = np.concatenate([[[0.0, 0.0, 1.0]], ring(0.3), ring(0.7)])
+    positions += np.random.default_rng(seed).normal(scale=noise, size=positions.shape)
+    return Mesh(triangles.tolist() + quads.tolist(), 2 * n + 1), positions

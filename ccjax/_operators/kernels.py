@@ -37,15 +37,30 @@ def _apply_table(x, arrays, layout: TableLayout):
     parts = []
     for c, w in zip(cols, weights):
         w = w.astype(x.dtype)
-        acc = jnp.zeros((c.shape[1], flat.shape[1]), x.dtype)
-        for k in range(c.shape[0]):
-            term = w[k][:, None] * flat.at[c[k]].get(mode="promise_in_bounds")
-            acc = term if k == 0 else acc + term
-        parts.append(acc)
+        terms = [w[k][:, None] * flat.at[c[k]].get(mode="promise_in_bounds") for k in range(c.shape[0])]
+        parts.append(_sum_terms(terms) if terms else jnp.zeros((c.shape[1], flat.shape[1]), x.dtype))
     out = parts[0] if len(parts) == 1 else jnp.concatenate(parts, axis=0)
     if perm is not None:
         out = out.at[perm].get(mode="promise_in_bounds")
     return out.reshape((layout.n_out,) + x.shape[1:])
+
+
+PAIRWISE_WIDTH = 16
+"""Rows wider than this are summed pairwise: a sequential float32 sum of the ~2N terms of a valence-N pole row
+loses ~N ulps (7.6e-6 of the cage at N = 500), a pairwise one ~log2(2N)."""
+
+
+def _sum_terms(terms: list):
+    """The sum of a bucket's terms: in order (narrow rows), or as a balanced tree (rows wider than
+    `PAIRWISE_WIDTH`); the same number of additions, fused by XLA either way."""
+    if len(terms) <= PAIRWISE_WIDTH:
+        acc = terms[0]
+        for term in terms[1:]:
+            acc = acc + term
+        return acc
+    while len(terms) > 1:
+        terms = [terms[i] + terms[i + 1] for i in range(0, len(terms) - 1, 2)] + terms[len(terms) - len(terms) % 2 :]
+    return terms[0]
 
 
 def _apply_chain(x, arrays, chain: ChainLayout):
