@@ -9,7 +9,37 @@ from jaxtyping import Float
 
 from ._errors import InputError, list_some
 
-__all__ = ["check_points", "check_positions", "real_array"]
+__all__ = ["check_integer", "check_number", "check_points", "check_positions", "real_array"]
+
+
+def check_integer(value, name: str, minimum: int = 0, *, integral_floats: bool = False) -> int:
+    """`value` as an int, or an `InputError` naming `name` unless it is an integer `>= minimum` (a bool is not;
+    with `integral_floats`, a float such as `2.0` is)."""
+    ok = isinstance(value, (int, np.integer)) and not isinstance(value, (bool, np.bool_))
+    if integral_floats and isinstance(value, (float, np.floating)) and np.isfinite(value) and value == int(value):
+        ok = True
+    if not ok or value < minimum:
+        kind = {0: "a non-negative integer", 1: "a positive integer"}.get(minimum, f"an integer >= {minimum}")
+        raise InputError(f"{name} must be {kind}, got {value!r}")
+    return int(value)
+
+
+def check_number(value, name: str, *, minimum: float | None = None, maximum: float | None = None,
+                 strict_minimum: bool = False) -> float:
+    """`value` as a float, or an `InputError` naming `name` unless it is a finite real number in the range
+    (`> minimum` with `strict_minimum`, else `>= minimum`; `<= maximum`)."""
+    ok = isinstance(value, (int, float, np.integer, np.floating)) and not isinstance(value, (bool, np.bool_))
+    ok = ok and bool(np.isfinite(value))
+    if ok and minimum is not None:
+        ok = value > minimum if strict_minimum else value >= minimum
+    if ok and maximum is not None:
+        ok = value <= maximum
+    if not ok:
+        low = "" if minimum is None else f"{'>' if strict_minimum else '>='} {minimum:g}"
+        high = "" if maximum is None else f"<= {maximum:g}"
+        bounds = " and ".join(part for part in (low, high) if part)
+        raise InputError(f"{name} must be a finite number{' ' + bounds if bounds else ''}, got {value!r}")
+    return float(value)
 
 
 def real_array(values, what: str, shape: str) -> np.ndarray:

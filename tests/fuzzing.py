@@ -855,6 +855,40 @@ def case_bundled(rng, tmp):
         check_finite(points, "bundled scan")
 
 
+def case_cages(rng, tmp):
+    """`sphere_cage`, `enclosing_sphere_cage` and `surface_distance` / `limit_surface_mesh` with random
+    arguments and targets (coincident, collinear, planar, NaN, huge)."""
+    n = pick(rng, [1, 2, 3, 0, -1, 2.5, "3", None, True])
+    points = _random_targets(rng)
+    which = int(rng.integers(0, 3))
+    if which == 0:
+        mesh, positions = ccjax.sphere_cage(n)
+    else:
+        mesh, positions = ccjax.enclosing_sphere_cage(points, n, inflate=pick(rng, [1.15, 1.15, 0.0, -1.0, np.nan]))
+    check_mesh(mesh)
+    check_finite(positions, "sphere cage", (mesh.n_vertices, 3))
+    if which == 2:
+        levels = pick(rng, [None, 1, 2, 0, -1, 1.5])
+        distance = ccjax.surface_distance(mesh, positions, points, levels=levels, n_samples=200)
+        expect(all(np.isfinite(v) and v >= 0 for v in distance.relative().values()), f"distances {distance}")
+
+
+def _random_targets(rng, n: int | None = None) -> np.ndarray:
+    """Target points: a noisy blob, sometimes degenerate (coincident, collinear, planar) or with bad values."""
+    n = n or int(rng.choice([1, 2, 5, 64, 200]))
+    points = rng.normal(size=(n, 3)) * pick(rng, [1.0, 1.0, 1e-8, 1e8])
+    which = int(rng.integers(0, 8))
+    if which == 0:
+        points[:] = points[0]  # coincident
+    elif which == 1:
+        points[:, 1:] = 0  # collinear
+    elif which == 2:
+        points[:, 2] = 0  # planar
+    elif which == 3:
+        points[int(rng.integers(0, n))] = pick(rng, [np.nan, np.inf, 1e300])
+    return points
+
+
 HOST_CASES = {
     "obj_mutation": case_obj_mutation,
     "obj_equivalent": case_obj_equivalent,
@@ -866,8 +900,9 @@ HOST_CASES = {
     "mesh_methods": case_mesh_methods,
     "cli": case_cli,
     "bundled": case_bundled,
+    "cages": case_cages,
 }
-HOST_WEIGHTS = {"bundled": 0.2, "mesh_faces": 0.7}
+HOST_WEIGHTS = {"bundled": 0.2, "mesh_faces": 0.7, "cages": 0.3}
 """Relative frequencies (1 for the cases not named)."""
 """The host cases (no JAX): fast, most of every run."""
 
@@ -990,6 +1025,51 @@ def case_limit(rng, tmp):
                            atol=tolerance), "limit position at a chart corner differs from the vertex's limit")
 
 
+@functools.lru_cache(maxsize=None)
+def _fit_pool(name: str):
+    if name == "grid":
+        i, j = np.meshgrid(np.arange(4), np.arange(4), indexing="ij")
+        vid = lambda a, b: a * 5 + b  # noqa: E731
+        faces = np.stack([vid(i, j), vid(i + 1, j), vid(i + 1, j + 1), vid(i, j + 1)], -1).reshape(-1, 4)
+        gi, gj = np.meshgrid(np.arange(5.0), np.arange(5.0), indexing="ij")
+        return Mesh(faces, 25), np.stack([gi, gj, 0 * gi], -1).reshape(-1, 3)
+    return ccjax.load_obj(DATA / f"{name}.obj")
+
+
+def case_fit(rng, tmp):
+    """`fit_cage` with random (and bad) targets, methods, options and cages, a few iterations: a finite cage
+    and a stated reason, or a ccjax error; NaN targets are named."""
+    mesh, cage = _fit_pool(str(rng.choice(["grid", "catmark_cube"])))
+    n = int(rng.choice([64, 200]))  # two point counts: the solves compile once per count
+    points = cage[rng.integers(0, len(cage), n)] + rng.normal(scale=0.3, size=(n, 3))
+    which = int(rng.integers(0, 10))
+    if which == 0:
+        points[int(rng.integers(0, n))] = pick(rng, [np.nan, np.inf, -np.inf])
+    elif which == 1:
+        points[:] = points[0]
+    elif which == 2:
+        points[:, 2] = 0.0
+    elif which == 3:
+        points *= pick(rng, [1e-8, 1e8])
+        cage = cage * (1e-8 if np.abs(points).max() < 1 else 1e8)
+    start = random_positions(rng, mesh.n_vertices) if rng.random() < 0.2 else cage
+    options = {}
+    if rng.random() < 0.5:
+        options[pick(rng, ["robust", "robust_scale", "coverage", "solver_steps", "newton_steps"])] = pick(
+            rng, ["cauchy", "huber", "bogus", None, 0.0, -1.0, 0.01, 2, 1.5, np.nan])
+    method = pick(rng, [ccjax.Lifted, ccjax.ClosestPoint])(**options)
+    kwargs = {}
+    if rng.random() < 0.3:
+        kwargs[pick(rng, ["levels", "max_steps", "tol", "regularization"])] = pick(
+            rng, [0, 1, 2, -1, 1.5, np.nan, 0.0, 10.0, {"smoothness": -1.0}, {"bogus": 1}, "x", None])
+    kwargs.setdefault("max_steps", int(rng.integers(0, 3)))
+    result = ccjax.fit_cage(mesh, start, points, method, progress=False, throw=bool(rng.random() < 0.5), **kwargs)
+    check_finite(result.positions, "fitted cage", (mesh.n_vertices, 3))
+    expect(bool(result.message) or result.result == ccjax.RESULTS.successful,
+           f"a fit that stopped without a reason: {result.result}")
+    expect(np.isfinite(result.history.rms).all(), "non-finite history")
+
+
 def limit_known_open(points, derivatives, n_vertices: int) -> str | None:
     """The open `LimitEvaluator` problem (in `ccjax/_limit/evaluator.py`, outside this branch) that these
     arguments hit, if any: see the strict xfail tests of `tests/test_fuzz.py`."""
@@ -1007,7 +1087,7 @@ def limit_known_open(points, derivatives, n_vertices: int) -> str | None:
     return None
 
 
-DEVICE_CASES: dict = {"operator": case_operator, "limit": case_limit}
+DEVICE_CASES: dict = {"operator": case_operator, "limit": case_limit, "fit": case_fit}
 """The device cases (JAX operators, evaluators, fits): slower, a small share of every run."""
 
 

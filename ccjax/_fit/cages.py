@@ -3,7 +3,8 @@
 import numpy as np
 from jaxtyping import Float
 
-from .._inputs import check_points
+from .._errors import InputError
+from .._inputs import check_integer, check_number, check_points
 from .._topology.mesh import Mesh
 
 __all__ = ["enclosing_sphere_cage", "sphere_cage"]
@@ -19,9 +20,7 @@ def sphere_cage(n: int = 9) -> tuple[Mesh, Float[np.ndarray, "n_vertices 3"]]:
     **Returns:** `(mesh, positions)` with `6 n^2` quads and `6 n^2 + 2` vertices (8 of valence 3, the rest
     regular), consistently oriented outward. `n = 9` gives 486 faces.
     """
-    if int(n) != n or n < 1:
-        raise ValueError(f"n must be a positive integer, got {n!r}")
-    n = int(n)
+    n = check_integer(n, "n", 1, integral_floats=True)
     t = np.linspace(-1.0, 1.0, n + 1)
     a, b = np.meshgrid(t, t, indexing="ij")
     a, b = a.ravel(), b.ravel()
@@ -64,10 +63,15 @@ def enclosing_sphere_cage(
     **Returns:** `(mesh, positions)` as `sphere_cage(n)`.
     """
     points = check_points(target_points)
+    inflate = check_number(inflate, "inflate", minimum=0.0, strict_minimum=True)
     mesh, sphere = sphere_cage(n)
+    if len(points) < 4:
+        raise InputError(f"enclosing_sphere_cage needs at least 4 target points, got {len(points)}")
     centre = points.mean(axis=0)
     centred = points - centre
     _, sigma, axes = np.linalg.svd(centred, full_matrices=False)
     spread = sigma / np.sqrt(len(points))
+    if not spread.max() > 0:
+        raise InputError(f"enclosing_sphere_cage: the {len(points)} target points coincide")
     radii = inflate * np.sqrt(3.0) * spread
     return mesh, centre + (sphere * radii) @ axes

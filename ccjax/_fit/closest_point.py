@@ -15,6 +15,7 @@ import numpy as np
 import optimistix as optx
 from jaxtyping import Array, Float, Int
 
+from .._errors import InputError
 from .cgls import CGLS
 from .levenberg_marquardt import LevenbergMarquardt
 from .linear import AbstractDampedSolver, as_linear_solver
@@ -56,13 +57,13 @@ class ClosestPoint(AbstractFitMethod):
 
     def __check_init__(self):
         if self.residual not in RESIDUALS:
-            raise ValueError(f"residual must be one of {RESIDUALS}, got {self.residual!r}")
+            raise InputError(f"residual must be one of {RESIDUALS}, got {self.residual!r}")
         if isinstance(self.solver, str) and self.solver not in SOLVERS:
-            raise ValueError(f"solver must be one of {SOLVERS} or an optimistix solver, got {self.solver!r}")
+            raise InputError(f"solver must be one of {SOLVERS} or an optimistix solver, got {self.solver!r}")
         if not isinstance(self.solver, (str, optx.AbstractLeastSquaresSolver)):
             raise TypeError(f"solver must be an optimistix least-squares solver or a name, got {self.solver!r}")
         if isinstance(self.linear_solver, SchurCG):
-            raise ValueError("SchurCG solves the lifted fit's (cage, uv) steps; ClosestPoint solves for the cage only")
+            raise InputError("SchurCG solves the lifted fit's (cage, uv) steps; ClosestPoint solves for the cage only")
 
     def step(self, problem: FitProblem, state: FitState, data: Round) -> tuple[FitState, int]:
         """One alternation: the cage solve at fixed foot points, then foot points afresh."""

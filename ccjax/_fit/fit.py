@@ -16,6 +16,8 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Float
 
+from .._errors import InputError
+from .._inputs import check_integer, check_number
 from .._limit.evaluator import LimitEvaluator
 from .._topology.mesh import Mesh
 from .closest_point import ClosestPoint
@@ -86,13 +88,17 @@ def fit_cage(
     """
     start = time.perf_counter()
     method = _as_method(method)
-    if isinstance(max_steps, bool) or int(max_steps) != max_steps or max_steps < 0:
-        raise ValueError(f"max_steps must be a non-negative integer, got {max_steps!r}")
-    if not (np.isfinite(tol) and tol >= 0):
-        raise ValueError(f"tol must be a non-negative number, got {tol!r}")
+    max_steps = check_integer(max_steps, "max_steps", 0, integral_floats=True)
+    tol = check_number(tol, "tol", minimum=0.0)
     regularization = Regularization() if regularization is None else resolve_regularization(regularization)
     problem = FitProblem(mesh, cage, points, levels=levels, evaluator=evaluator)
     return _Loop(problem, method, regularization).run(int(max_steps), tol, progress, throw, callback, start)
+
+
+def _weighted_rms(distances: Float[np.ndarray, " n"], weights: Float[np.ndarray, " n"]) -> float:
+    """`sqrt(sum w d^2 / sum w)` (the plain RMS for equal weights)."""
+    total = float(np.sum(weights))
+    return float(np.sqrt(np.sum(weights * distances**2) / total)) if total > 0 else 0.0
 
 
 def _as_method(method) -> AbstractFitMethod:
@@ -100,7 +106,7 @@ def _as_method(method) -> AbstractFitMethod:
         return method
     if isinstance(method, str) and method in METHODS:
         return METHODS[method]()
-    raise ValueError(f"method must be one of {tuple(METHODS)} or a ccjax.Lifted/ClosestPoint, got {method!r}")
+    raise InputError(f"method must be one of {tuple(METHODS)} or a ccjax.Lifted/ClosestPoint, got {method!r}")
 
 
 class _Loop:
@@ -179,8 +185,12 @@ class _Loop:
                 bar.update(iteration, loss=loss, rms=history.rms[-1] / p.diagonal)
                 if callback is not None:
                     callback(iteration, p.to_data(state.positions), history)
-                final_weights = self.regularization.smoothness_at(iteration - 1) <= self.regularization.smoothness
-                gained = np.sqrt(np.mean(previous.distances**2)) - np.sqrt(np.mean(state.distances**2))
+                final_weights = (self.regularization.smoothness_at(iteration - 1) <= self.regularization.smoothness
+                                 and state.scale_settled)
+                # The gain is measured with the weights this iteration solved with: with a robust loss, moving
+                # away from outliers raises the plain RMS, and that is not a lack of progress.
+                gained = _weighted_rms(previous.distances, previous.weights) - _weighted_rms(state.distances,
+                                                                                            previous.weights)
                 quiet = final_weights and (gained <= 0.1 * tol or moved <= tol)
                 quiet_iterations = quiet_iterations + 1 if quiet else 0
                 if quiet_iterations >= 2:

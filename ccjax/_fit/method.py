@@ -15,10 +15,15 @@ import lineax as lx
 import numpy as np
 from jaxtyping import Float, Int
 
+from .._errors import InputError
+from .._inputs import check_integer, check_number
 from .problem import FitProblem
 from .residuals import ROBUST_LOSSES, Round, robust_objective, robust_scale, robust_weights
 
-__all__ = ["AbstractFitMethod", "FitState"]
+__all__ = ["SCALE_SHRINK", "AbstractFitMethod", "FitState"]
+
+SCALE_SHRINK = 2.0
+"""Largest factor by which an estimated robust scale shrinks from one iteration to the next."""
 
 
 class FitState(NamedTuple):
@@ -30,6 +35,7 @@ class FitState(NamedTuple):
     - `weights`: `(n,)` robust weights of the targets; `scale`: the robust loss's scale (`None` without one).
     - `step_size`: the trust-region step size (inverse Levenberg-Marquardt damping) carried to the next
       solve.
+    - `scale_settled`: whether the robust scale has reached its estimate (`AbstractFitMethod.reweight`).
     """
 
     positions: Float[np.ndarray, "V 3"]
@@ -41,11 +47,7 @@ class FitState(NamedTuple):
     weights: Float[np.ndarray, " n"]
     scale: float | None = None
     step_size: float = 1.0
-
-
-def _check_positive_int(name: str, value) -> None:
-    if isinstance(value, bool) or int(value) != value or value < 1:
-        raise ValueError(f"{name} must be a positive integer, got {value!r}")
+    scale_settled: bool = True
 
 
 class AbstractFitMethod(eqx.Module):
@@ -67,14 +69,13 @@ class AbstractFitMethod(eqx.Module):
     linear_solver: eqx.AbstractVar[lx.AbstractLinearSolver]
 
     def __check_init__(self):
-        if self.robust not in ROBUST_LOSSES:
-            raise ValueError(f"robust must be one of {ROBUST_LOSSES}, got {self.robust!r}")
-        if self.robust_scale is not None and not (np.isfinite(self.robust_scale) and self.robust_scale > 0):
-            raise ValueError(f"robust_scale must be a positive number, got {self.robust_scale!r}")
-        if not (np.isfinite(self.coverage) and self.coverage >= 0):
-            raise ValueError(f"coverage must be a non-negative number, got {self.coverage!r}")
-        _check_positive_int("newton_steps", self.newton_steps)
-        _check_positive_int("solver_steps", self.solver_steps)
+        if not isinstance(self.robust, (str, type(None))) or self.robust not in ROBUST_LOSSES:
+            raise InputError(f"robust must be one of {ROBUST_LOSSES}, got {self.robust!r}")
+        if self.robust_scale is not None:
+            check_number(self.robust_scale, "robust_scale", minimum=0.0, strict_minimum=True)
+        check_number(self.coverage, "coverage", minimum=0.0)
+        check_integer(self.newton_steps, "newton_steps", 1, integral_floats=True)
+        check_integer(self.solver_steps, "solver_steps", 1, integral_floats=True)
 
     def init(self, problem: FitProblem) -> FitState:
         """The state at the starting cage: every target's foot point found afresh (KD-tree, then Newton)."""
@@ -91,11 +92,24 @@ class AbstractFitMethod(eqx.Module):
         """
 
     def reweight(self, state: FitState, diagonal: float) -> FitState:
-        """`state` with its robust weights and scale recomputed from its distances."""
+        """`state` with its robust weights and scale recomputed from its distances.
+
+        An estimated scale (no `robust_scale` given) shrinks by at most `SCALE_SHRINK` per iteration
+        (graduated, as in graduated non-convexity): after the first iterations of a poor start the median
+        distance drops at once, and a scale following it would weigh the targets that the surface has not
+        reached yet as outliers, so that the fit stops short of them. `scale_settled` says whether the scale
+        has caught up with its estimate (the convergence test waits for it).
+        """
         if self.robust is None:
-            return state._replace(weights=np.ones_like(state.distances), scale=None)
-        scale = self.robust_scale / diagonal if self.robust_scale is not None else robust_scale(state.distances, 5e-4)
-        return state._replace(weights=robust_weights(state.distances, self.robust, scale), scale=scale)
+            return state._replace(weights=np.ones_like(state.distances), scale=None, scale_settled=True)
+        if self.robust_scale is not None:
+            scale, settled = self.robust_scale / diagonal, True
+        else:
+            estimate = robust_scale(state.distances, 5e-4)
+            scale = estimate if state.scale is None else max(estimate, state.scale / SCALE_SHRINK)
+            settled = scale == estimate
+        return state._replace(weights=robust_weights(state.distances, self.robust, scale), scale=scale,
+                              scale_settled=settled)
 
     def data_energy(self, state: FitState) -> float:
         """The robust data energy `sum rho(distance)` of `state` (least squares: `0.5 sum distance^2`)."""

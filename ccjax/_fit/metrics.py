@@ -15,6 +15,7 @@ import numpy as np
 from jaxtyping import Float
 from scipy.spatial import cKDTree
 
+from .._errors import InputError
 from .._inputs import check_points, check_positions
 from .._limit.masks import limit_masks
 from .._refinement.hierarchy import subdivide
@@ -138,6 +139,8 @@ def surface_distance(
     import trimesh
 
     targets = check_points(target_points)
+    if not np.ptp(targets, axis=0).any():
+        raise InputError(f"surface_distance: the {len(targets)} target points coincide (no diagonal to relate to)")
     surface = limit_surface_mesh(mesh, positions, levels)
     to_surface = point_mesh_distance(surface, targets)
     samples, _ = trimesh.sample.sample_surface(surface, int(n_samples), seed=seed)

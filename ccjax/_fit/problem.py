@@ -19,7 +19,7 @@ from jaxtyping import Array, Float, Int
 from scipy.spatial import cKDTree
 
 from .._errors import InputError
-from .._inputs import check_points, check_positions
+from .._inputs import check_integer, check_points, check_positions
 from .._limit.evaluator import LimitEvaluator
 from .._operators.stencil import StencilOperator, default_dtype
 from .._ptex import PtexCharts
@@ -103,10 +103,8 @@ class FitProblem:
     ):
         if not isinstance(mesh, Mesh):
             raise TypeError(f"mesh must be a ccjax.Mesh, got {type(mesh).__name__}")
-        if isinstance(levels, bool) or int(levels) != levels or levels < 1:
-            raise ValueError(f"levels must be an integer >= 1 (the refined surface of the KD-tree), got {levels!r}")
-        if int(samples_per_side) != samples_per_side or samples_per_side < 1:
-            raise ValueError(f"samples_per_side must be a positive integer, got {samples_per_side!r}")
+        levels = check_integer(levels, "levels (the refined surface of the KD-tree)", 1, integral_floats=True)
+        samples_per_side = check_integer(samples_per_side, "samples_per_side", 1, integral_floats=True)
         cage = check_positions(mesh, cage)
         if cage.shape[1] != 3:
             raise InputError(f"cage must have shape (n_vertices, 3), got {cage.shape}")

@@ -19,6 +19,8 @@ import dataclasses
 import numpy as np
 import scipy.sparse as sp
 
+from .._errors import InputError
+from .._inputs import check_number
 from .._topology.mesh import Mesh
 
 __all__ = ["Regularization", "resolve_regularization", "thin_plate_factors", "umbrella_laplacian"]
@@ -46,15 +48,10 @@ class Regularization:
 
     def __post_init__(self):
         for name in ("smoothness", "pull"):
-            value = getattr(self, name)
-            if not np.isfinite(value) or value < 0:
-                raise ValueError(f"regularization {name} must be finite and >= 0, got {value!r}")
-        if self.initial_smoothness is not None and (
-            not np.isfinite(self.initial_smoothness) or self.initial_smoothness < 0
-        ):
-            raise ValueError(f"regularization initial_smoothness must be finite and >= 0, got {self.initial_smoothness!r}")
-        if not 0 < self.decay <= 1:
-            raise ValueError(f"regularization decay must be in (0, 1], got {self.decay!r}")
+            check_number(getattr(self, name), f"regularization {name}", minimum=0.0)
+        if self.initial_smoothness is not None:
+            check_number(self.initial_smoothness, "regularization initial_smoothness", minimum=0.0)
+        check_number(self.decay, "regularization decay", minimum=0.0, strict_minimum=True, maximum=1.0)
 
     def smoothness_at(self, iteration: int) -> float:
         """The smoothness weight used in outer iteration `iteration` (0-based)."""
@@ -71,6 +68,10 @@ def resolve_regularization(value: "Regularization | float | dict | None") -> Reg
     if isinstance(value, Regularization):
         return value
     if isinstance(value, dict):
+        unknown = set(value) - {f.name for f in dataclasses.fields(Regularization)}
+        if unknown:
+            raise InputError(f"regularization has no fields {sorted(unknown)}; it has smoothness, pull, "
+                             "initial_smoothness and decay")
         return Regularization(**value)
     if isinstance(value, (int, float, np.floating, np.integer)) and not isinstance(value, bool):
         return Regularization(float(value), 0.0, None)

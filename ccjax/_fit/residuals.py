@@ -20,6 +20,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float, Int
 
+from .._errors import InputError
 from .._limit.evaluator import LimitEvaluator
 from .._operators.stencil import StencilOperator
 
@@ -142,7 +143,7 @@ def robust_weights(distances: Float[np.ndarray, " n"], loss: str | None, scale: 
         return np.where(e <= scale, 1.0, scale / np.maximum(e, 1e-300))
     if loss == "cauchy":
         return 1.0 / (1.0 + (e / scale) ** 2)
-    raise ValueError(f"robust must be one of {ROBUST_LOSSES}, got {loss!r}")
+    raise InputError(f"robust must be one of {ROBUST_LOSSES}, got {loss!r}")
 
 
 def robust_scale(distances: Float[np.ndarray, " n"], floor: float) -> float:

@@ -17,6 +17,7 @@ import jax.tree_util as jtu
 import lineax as lx
 from jaxtyping import Array, Float, PyTree
 
+from .._errors import InputError
 from .linear import AbstractDampedSolver, zeros_of
 
 __all__ = ["SchurCG"]
@@ -46,7 +47,7 @@ class SchurCG(AbstractDampedSolver):
         del options
         structure = operator.in_structure()
         if not (isinstance(structure, tuple) and len(structure) == 2 and structure[1].shape[-1:] == (2,)):
-            raise ValueError(
+            raise InputError(
                 "SchurCG solves the lifted fit's steps: its unknowns must be (cage (V, 3), uv (n, 2)), got "
                 f"{jtu.tree_map(lambda s: s.shape, structure)}; use CGLS for other problems"
             )

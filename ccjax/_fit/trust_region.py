@@ -22,6 +22,8 @@ import jax.tree_util as jtu
 import optimistix as optx
 from jaxtyping import Array, Bool, Float, PyTree
 
+from .._errors import InputError
+
 __all__ = ["CarriedTrustRegion"]
 
 
@@ -55,9 +57,9 @@ class CarriedTrustRegion(optx.AbstractSearch):
 
     def __check_init__(self):
         if not 0 <= self.low_cutoff <= self.high_cutoff:
-            raise ValueError(f"need 0 <= low_cutoff <= high_cutoff, got {self.low_cutoff}, {self.high_cutoff}")
+            raise InputError(f"need 0 <= low_cutoff <= high_cutoff, got {self.low_cutoff}, {self.high_cutoff}")
         if not (0 < self.low_constant <= 1 <= self.high_constant):
-            raise ValueError(
+            raise InputError(
                 f"need 0 < low_constant <= 1 <= high_constant, got {self.low_constant}, {self.high_constant}"
             )
 
