@@ -16,7 +16,7 @@ import jax.numpy as jnp
 from jax.extend.core import Primitive
 from jax.interpreters import ad, batching, mlir
 
-from .tables import ChainLayout, TableLayout
+from .tables import ChainLayout, Copy, Gather, Stage, TableLayout
 
 __all__ = ["stencil_apply", "stencil_apply_p"]
 
@@ -30,21 +30,50 @@ def stencil_apply(x: jax.Array, arrays: tuple, layout: ChainLayout, t_arrays: tu
     return stencil_apply_p.bind(x, *arrays, *t_arrays, layout=layout, t_layout=t_layout)
 
 
-def _apply_table(x, arrays, layout: TableLayout):
-    perm, cols, weights = layout.split(arrays)
-    flat = x.reshape(x.shape[0], -1)
-    parts = []
-    for c, w in zip(cols, weights):
-        w = w.astype(x.dtype)
-        acc = jnp.zeros((c.shape[1], flat.shape[1]), x.dtype)
-        for k in range(c.shape[0]):
-            term = w[k][:, None] * flat.at[c[k]].get(mode="promise_in_bounds")
-            acc = term if k == 0 else acc + term
-        parts.append(acc)
-    out = parts[0] if len(parts) == 1 else jnp.concatenate(parts, axis=0)
+def _apply_table(x, arrays, table: TableLayout):
+    x = jnp.asarray(x)  # a JVP may hand the rule a numpy-backed literal
+    sources = [x.reshape(x.shape[0], -1)]
+    for stage, group in zip(table.stages, table.split(arrays)):
+        sources.append(_apply_stage(sources, group, stage))
+    return sources[-1].reshape((table.n_out,) + x.shape[1:])
+
+
+def _apply_stage(sources, arrays, stage: Stage):
+    perm, groups = stage.split(arrays)
+    dtype = sources[0].dtype
+    outs = []
+    for part, group in zip(stage.parts, groups):
+        if isinstance(part, Copy):
+            outs.append(sources[part.source][part.start : part.stop])
+        else:
+            outs.append(_gather_rows(sources, group, part, dtype))
+    out = outs[0] if len(outs) == 1 else jnp.concatenate(outs, axis=0)
     if perm is not None:
         out = out.at[perm].get(mode="promise_in_bounds")
-    return out.reshape((layout.n_out,) + x.shape[1:])
+    return out
+
+
+def _gather_rows(sources, arrays, part: Gather, dtype):
+    """`sum_k w[k] * source_k[cols[k]]`: `K` contiguous row gathers, fused by XLA into one loop."""
+    cols = arrays[0]
+    if part.weights == "uniform":
+        weights = arrays[1].astype(dtype)
+        weight = lambda k: weights[k]  # noqa: E731
+    elif part.weights == "coded":
+        codes, lut = arrays[1], arrays[2].astype(dtype)
+        weight = lambda k: lut[k].at[codes].get(mode="promise_in_bounds")[:, None]  # noqa: E731
+    else:
+        weights = arrays[1].astype(dtype)
+        weight = lambda k: weights[k][:, None]  # noqa: E731
+    acc, k = None, 0
+    for source, count in zip(sources, part.counts):
+        for _ in range(count):
+            term = weight(k) * source.at[cols[k]].get(mode="promise_in_bounds")
+            acc = term if acc is None else acc + term
+            k += 1
+    if acc is None:
+        acc = jnp.zeros((part.rows, sources[0].shape[1]), dtype)
+    return acc
 
 
 def _apply_chain(x, arrays, chain: ChainLayout):
@@ -89,7 +118,15 @@ def _batch(batched_args, batch_dims, *, layout, t_layout):
     return stencil_apply_p.bind(x, *arrays, layout=layout, t_layout=t_layout), 1
 
 
-stencil_apply_p.def_impl(_impl)
+_compiled_impl = jax.jit(_impl, static_argnames=("layout", "t_layout"))
+
+
+def _eager_impl(x, *arrays, layout, t_layout):
+    """Outside `jit`, the whole chain runs as one compiled computation (cached per layout and shape)."""
+    return _compiled_impl(x, *arrays[: layout.n_arrays], layout=layout, t_layout=t_layout)
+
+
+stencil_apply_p.def_impl(_eager_impl)
 stencil_apply_p.def_abstract_eval(_abstract_eval)
 mlir.register_lowering(stencil_apply_p, mlir.lower_fun(_impl, multiple_results=False))
 ad.primitive_jvps[stencil_apply_p] = _jvp

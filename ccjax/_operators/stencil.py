@@ -15,14 +15,14 @@ from jaxtyping import Array, Float
 
 from .._errors import InputError
 from .kernels import stencil_apply
-from .tables import ChainLayout, bucket_rows, table_to_scipy
+from .tables import ChainLayout, TableLayout, bucket_rows, chain_to_scipy
 
 __all__ = ["StencilOperator", "default_dtype"]
 
 
 def default_dtype() -> np.dtype:
     """JAX's default float dtype (float32, or float64 under `jax_enable_x64`)."""
-    return jnp.zeros((), dtype=float).dtype
+    return np.dtype(jax.dtypes.canonicalize_dtype(np.float64))
 
 
 class StencilOperator(eqx.Module):
@@ -55,10 +55,17 @@ class StencilOperator(eqx.Module):
         """
         dtype = np.dtype(dtype or default_dtype())
         forward, transpose = [_as_csr(m) for m in forward], [_as_csr(m) for m in transpose]
-        layouts, arrays = _bucket_chain(forward, dtype, min_bucket_rows)
-        t_layouts, t_arrays = _bucket_chain(transpose, dtype, min_bucket_rows)
-        nnz, t_nnz = sum(m.nnz for m in forward), sum(m.nnz for m in transpose)
-        return cls(arrays, t_arrays, layouts, t_layouts, nnz, t_nnz)
+        tables = [bucket_rows(m, min_bucket_rows=min_bucket_rows, dtype=dtype) for m in forward]
+        t_tables = [bucket_rows(m, min_bucket_rows=min_bucket_rows, dtype=dtype) for m in transpose]
+        return cls.from_tables(tables, t_tables, sum(m.nnz for m in forward), sum(m.nnz for m in transpose))
+
+    @classmethod
+    def from_tables(cls, tables: list, t_tables: list, nnz: int, t_nnz: int) -> "StencilOperator":
+        """An operator from host tables `[(TableLayout, arrays), ...]` (see `tables`), applied in order, and
+        the tables of its transpose; `nnz`, `t_nnz` count their stencil entries."""
+        layouts, arrays = _chain(tables)
+        t_layouts, t_arrays = _chain(t_tables)
+        return cls(arrays, t_arrays, layouts, t_layouts, int(nnz), int(t_nnz))
 
     @property
     def shape(self) -> tuple[int, int]:
@@ -71,7 +78,8 @@ class StencilOperator(eqx.Module):
 
     @property
     def dtype(self):
-        return self.arrays[-1].dtype
+        """The dtype of the stored weights."""
+        return next(a.dtype for a in reversed(self.arrays) if jnp.issubdtype(a.dtype, jnp.floating))
 
     def __call__(self, x: Float[Array, "*batch n_in d"]) -> Float[Array, "*batch n_out d"]:
         """Applies the operator along the vertex axis: `(n_in,)`, `(n_in, d)` or `(*batch, n_in, d)`."""
@@ -92,12 +100,7 @@ class StencilOperator(eqx.Module):
 
     def to_scipy(self) -> sp.csr_array:
         """The matrix as a scipy CSR array (float64), rebuilt from the device tables."""
-        groups = self.layout.split([np.asarray(a) for a in self.arrays])
-        product = None
-        for group, table in zip(groups, self.layout.tables):
-            factor = table_to_scipy(group, table, product.shape[0] if product is not None else self.shape[1])
-            product = factor if product is None else factor @ product
-        return sp.csr_array(product)
+        return chain_to_scipy([np.asarray(a) for a in self.arrays], self.layout)
 
     def as_dense(self) -> np.ndarray:
         """The matrix as a dense numpy array (for tests and small meshes only)."""
@@ -113,10 +116,9 @@ def _as_csr(matrix) -> sp.csr_array:
     return matrix
 
 
-def _bucket_chain(matrices: list[sp.csr_array], dtype, min_bucket_rows: int) -> tuple[ChainLayout, tuple]:
+def _chain(tables: list[tuple[TableLayout, list]]) -> tuple[ChainLayout, tuple]:
     layouts, arrays = [], []
-    for matrix in matrices:
-        layout, table = bucket_rows(matrix, min_bucket_rows=min_bucket_rows, dtype=dtype)
+    for layout, table in tables:
         layouts.append(layout)
         arrays += [jnp.asarray(a) for a in table]
     return ChainLayout(tuple(layouts)), tuple(arrays)

@@ -1,9 +1,11 @@
 """`subdivision_operator(mesh, levels)`: `levels` Catmull-Clark refinements as one JAX operator.
 
-The composite table from the control points to level `k` is built on the host with scipy (as OpenSubdiv's
-factorized `StencilTable`) and applied in one gather pass; reverse mode chains the per-level transposes, which
-hold fewer weights in all than the composite's transpose and are cheaper to build. The operator holds only its
-tables (pytree leaves) and small static sizes, so operators of equal topology share compiled code.
+The operator applies the levels one after the other, each as two gather stages (face points, then vertex and
+edge points reading the face points; see `levels`), and reverse mode applies the per-level transposed tables
+in the opposite order. On the torus benchmark this streams 17M table entries (mostly indices only) where the
+composite level-3 table holds 33.6M weights, and the tables are built straight from the meshes, without
+sparse products or transposes. The operator holds only its tables (pytree leaves) and small static sizes, so
+operators of equal topology share compiled code.
 """
 
 import equinox as eqx
@@ -12,8 +14,10 @@ import scipy.sparse as sp
 from jaxtyping import Array, Float
 
 from .._refinement.hierarchy import Hierarchy, hierarchy
+from .._refinement.refine import stencil_masks
 from .._topology.mesh import Mesh
-from .stencil import StencilOperator
+from .levels import level_tables
+from .stencil import StencilOperator, default_dtype
 
 __all__ = ["SubdivisionOperator", "subdivision_operator"]
 
@@ -26,8 +30,8 @@ class SubdivisionOperator(eqx.Module):
     float64. The level-`k` topology is `ccjax.hierarchy(mesh, levels).mesh` (host side; pass that hierarchy to
     `subdivision_operator` to refine only once).
 
-    **Attributes:** `composite` (the `StencilOperator`), `levels` (int). `op.T`, `op.shape`, `op.nnz`,
-    `op.to_scipy()`, `op.as_dense()` refer to the composite.
+    **Attributes:** `composite` (the `StencilOperator` applying all levels), `levels` (int). `op.T`, `op.shape`,
+    `op.nnz`, `op.to_scipy()`, `op.as_dense()` refer to the composite matrix from level 0 to level `k`.
     """
 
     composite: StencilOperator
@@ -48,8 +52,9 @@ class SubdivisionOperator(eqx.Module):
 
     @property
     def nnz(self) -> int:
-        """Number of stencil weights of the composite table."""
-        return self.composite.nnz
+        """Number of nonzeros of the composite matrix (host side: multiplies the levels out on each call; the
+        device tables hold `op.composite.nnz` entries)."""
+        return self.to_scipy().nnz
 
     @property
     def dtype(self):
@@ -91,12 +96,18 @@ def subdivision_operator(mesh: Mesh | Hierarchy, levels: int | None = None, *, d
     elif isinstance(mesh, Mesh):
         if levels is None:
             raise TypeError("subdivision_operator(mesh, levels): levels is required with a Mesh")
-        refinement = hierarchy(mesh, levels)
+        refinement = hierarchy(mesh, levels)  # the meshes only: the tables come from them
     else:
         raise TypeError(f"subdivision_operator takes a ccjax.Mesh or ccjax.Hierarchy, got {type(mesh).__name__}")
-    matrices = refinement.matrices
-    composite = refinement.composite()
-    # Forward: the composite table (one gather pass). Reverse: the per-level transposes.
-    transposes = [m.T for m in reversed(matrices)] if matrices else [composite.T]
-    operator = StencilOperator.from_factors([composite], transposes, dtype=dtype)
+    dtype = np.dtype(dtype or default_dtype())
+    if refinement.levels == 0:
+        identity = sp.identity(refinement.mesh.n_vertices, format="csr")
+        return SubdivisionOperator(StencilOperator.from_scipy(identity, dtype=dtype), 0)
+    tables, t_tables, nnz, t_nnz = [], [], 0, 0
+    for level_mesh in refinement.meshes[:-1]:
+        forward, transpose, n, t_n = level_tables(level_mesh, stencil_masks(level_mesh), dtype=dtype)
+        tables.append(forward)
+        t_tables.append(transpose)
+        nnz, t_nnz = nnz + n, t_nnz + t_n
+    operator = StencilOperator.from_tables(tables, t_tables[::-1], nnz, t_nnz)
     return SubdivisionOperator(operator, refinement.levels)

@@ -1,9 +1,21 @@
 """Stencil tables in their device layout, built on the host (numpy only).
 
-A table is stored per *bucket* of rows of equal width `K`: `cols (K, rows)` int32 and `weights (K, rows)`,
-so that the device kernel (`kernels`) applies it as `K` contiguous row gathers. Narrow buckets with few rows
-are padded into the next wider one (weight 0, column 0), so a mesh produces a handful of kernels. When the
-buckets reorder the rows, `perm (n_out,)` puts them back in order with one more gather.
+A *table* maps `(n_in, d)` points to `(n_out, d)` points. It runs as one or more *stages*: stage `j` reads
+the *sources* `(input, output of stage 0, ..., output of stage j - 1)`, and the table's output is its last
+stage's. (A level of Catmull-Clark refinement is two stages: the face points, then the vertex and edge
+points from the parent points and the face points.) A stage's output rows are its *parts*, in order:
+
+- `Gather(rows, counts, weights)`: `rows` consecutive output rows, `out[i] = sum_k w[k, i] * src_k[cols[k, i]]`,
+  which the device kernel runs as `K = sum(counts)` contiguous row gathers: the first `counts[0]` slots read
+  source 0, the next `counts[1]` source 1, and so on. `cols (K, rows)` are uint32. The weights are stored as
+  `"uniform"` (one `(K,)` pattern shared by every row: the table is indices only), `"coded"` (`codes (rows,)`
+  uint8 into `lut (K, P)`, `P <= 256` patterns) or `"full"` (`(K, rows)`).
+- `Copy(source, start, stop)`: rows `start:stop` of a source, unchanged.
+
+Tables built from a scipy matrix (`bucket_rows`) put rows of equal width together and undo the reordering with
+one gather by `perm (n_out,)`. Tables built from blocks of rows (`stage_from_blocks`, used by the refinement
+levels) keep the rows in order instead: long runs of rows of one kind become their own parts, short runs
+between them one padded part, so that no permutation is needed.
 """
 
 import dataclasses
@@ -11,91 +23,101 @@ import dataclasses
 import numpy as np
 import scipy.sparse as sp
 
-__all__ = ["TableLayout", "ChainLayout", "bucket_rows", "table_to_scipy"]
+__all__ = [
+    "Block",
+    "ChainLayout",
+    "Copy",
+    "Gather",
+    "Stage",
+    "TableLayout",
+    "bucket_rows",
+    "chain_to_scipy",
+    "stage_from_blocks",
+    "table_to_scipy",
+]
+
+INDEX_DTYPE = np.uint32
+MAX_PATTERNS = 256
+
+
+@dataclasses.dataclass(frozen=True)
+class Gather:
+    """Static description of one gather part: `rows` output rows, `counts[s]` slots per source `s`."""
+
+    rows: int
+    counts: tuple[int, ...]
+    weights: str  # "uniform", "coded" or "full"
+
+    @property
+    def width(self) -> int:
+        return sum(self.counts)
+
+    @property
+    def n_arrays(self) -> int:
+        return 3 if self.weights == "coded" else 2
+
+
+@dataclasses.dataclass(frozen=True)
+class Copy:
+    """Static description of a copied range `start:stop` of source `source`."""
+
+    source: int
+    start: int
+    stop: int
+
+    @property
+    def rows(self) -> int:
+        return self.stop - self.start
+
+    n_arrays = 0
+
+
+@dataclasses.dataclass(frozen=True)
+class Stage:
+    """Static description of one stage: its `parts` in output order, and whether a `perm` reorders them."""
+
+    n_out: int
+    parts: tuple
+    has_perm: bool = False
+
+    @property
+    def n_arrays(self) -> int:
+        return int(self.has_perm) + sum(part.n_arrays for part in self.parts)
+
+    def split(self, arrays) -> tuple:
+        """`(perm or None, [arrays of each part])` of this stage's flat array list."""
+        perm = arrays[0] if self.has_perm else None
+        start, groups = int(self.has_perm), []
+        for part in self.parts:
+            groups.append(tuple(arrays[start : start + part.n_arrays]))
+            start += part.n_arrays
+        return perm, groups
 
 
 @dataclasses.dataclass(frozen=True)
 class TableLayout:
-    """Static description of one bucketed table: `n_out` rows, bucket `widths`, whether a `perm` is used."""
+    """Static description of one table: `n_in -> n_out` through its `stages` (see the module docstring)."""
 
+    n_in: int
     n_out: int
-    widths: tuple[int, ...]
-    has_perm: bool
+    stages: tuple[Stage, ...]
 
     @property
     def n_arrays(self) -> int:
-        return int(self.has_perm) + 2 * len(self.widths)
+        return sum(stage.n_arrays for stage in self.stages)
 
-    def split(self, arrays) -> tuple:
-        """`(perm or None, cols per bucket, weights per bucket)` of this table's flat array list."""
-        perm = arrays[0] if self.has_perm else None
-        rest = arrays[int(self.has_perm) :]
-        n = len(self.widths)
-        return perm, tuple(rest[:n]), tuple(rest[n : 2 * n])
+    @property
+    def widths(self) -> tuple[int, ...]:
+        """The width of every gather part, stage by stage."""
+        return tuple(part.width for stage in self.stages for part in stage.parts if isinstance(part, Gather))
 
-
-def bucket_rows(
-    matrix: sp.csr_array, *, min_bucket_rows: int = 2048, dtype=np.float32
-) -> tuple[TableLayout, list[np.ndarray]]:
-    """Splits a CSR matrix into buckets of rows of equal width.
-
-    Widths whose bucket would hold fewer than `min_bucket_rows` rows are padded up into the next wider
-    bucket (padding has weight 0 and column 0), so a mesh produces a handful of kernels, not dozens.
-
-    **Returns:** `(layout, arrays)`, `arrays = [perm] + cols_per_bucket + weights_per_bucket`, with
-    `cols (K, rows)` int32 and `weights (K, rows)` of `dtype`.
-    """
-    matrix = sp.csr_array(matrix)
-    n_out = matrix.shape[0]
-    row_width = np.diff(matrix.indptr)
-    widths = _merged_widths(row_width, min_bucket_rows)
-    bucket_of_row = np.searchsorted(widths, row_width)
-    order = np.argsort(bucket_of_row, kind="stable")
-    bounds = np.searchsorted(bucket_of_row[order], np.arange(len(widths) + 1))
-    indices, data = (matrix.indices, matrix.data) if matrix.nnz else (np.zeros(1, np.int32), np.zeros(1))
-    cols, weights = [], []
-    for b, width in enumerate(widths):
-        rows = order[bounds[b] : bounds[b + 1]]
-        start, row_nnz = matrix.indptr[rows], row_width[rows]
-        bucket_cols = np.empty((int(width), len(rows)), dtype=np.int32)
-        bucket_weights = np.empty((int(width), len(rows)), dtype=dtype)
-        k = np.arange(int(width))
-        for lo in range(0, len(rows), _CHUNK_ROWS):  # row chunks keep each gather inside the cache
-            hi = min(lo + _CHUNK_ROWS, len(rows))
-            at = start[lo:hi, None] + k
-            padding = k >= row_nnz[lo:hi, None]
-            if padding.any():
-                at[padding] = 0
-            chunk_cols, chunk_weights = indices[at], data[at]
-            if padding.any():
-                chunk_cols[padding] = 0
-                chunk_weights[padding] = 0
-            bucket_cols[:, lo:hi] = chunk_cols.T
-            bucket_weights[:, lo:hi] = chunk_weights.T
-        cols.append(bucket_cols)
-        weights.append(bucket_weights)
-    has_perm = not np.array_equal(order, np.arange(n_out))
-    arrays = cols + weights
-    if has_perm:
-        perm = np.empty(n_out, dtype=np.int32)
-        perm[order] = np.arange(n_out, dtype=np.int32)
-        arrays = [perm] + arrays
-    return TableLayout(n_out, tuple(int(w) for w in widths), has_perm), arrays
-
-
-_CHUNK_ROWS = 16384
-
-
-def _merged_widths(row_width: np.ndarray, min_bucket_rows: int) -> np.ndarray:
-    values, counts = np.unique(row_width, return_counts=True)
-    keep = []
-    pending = 0
-    for value, count in zip(values[::-1], counts[::-1]):  # widest first: a bucket absorbs narrower stragglers
-        pending += count
-        if not keep or pending >= min_bucket_rows:
-            keep.append(value)
-            pending = 0
-    return np.asarray(sorted(keep), dtype=np.int64)
+    def split(self, arrays) -> list[tuple]:
+        """The flat array list cut into one group per stage."""
+        groups, start = [], 0
+        for stage in self.stages:
+            groups.append(tuple(arrays[start : start + stage.n_arrays]))
+            start += stage.n_arrays
+        return groups
 
 
 @dataclasses.dataclass(frozen=True)
@@ -121,14 +143,304 @@ class ChainLayout:
         return groups
 
 
-def table_to_scipy(arrays, table: TableLayout, n_in: int) -> sp.csr_array:
-    """The `(table.n_out, n_in)` scipy CSR matrix of one bucketed table (padding dropped)."""
-    perm, cols, weights = table.split(list(arrays))
-    rows = np.arange(table.n_out)
-    order = np.argsort(perm, kind="stable") if perm is not None else rows
-    row_parts = np.split(order, np.cumsum([c.shape[1] for c in cols])[:-1])
-    r = np.concatenate([np.broadcast_to(part, c.shape).ravel() for part, c in zip(row_parts, cols)])
-    c = np.concatenate([c.ravel() for c in cols])
-    w = np.concatenate([w.ravel() for w in weights]).astype(np.float64)
-    keep = w != 0
-    return sp.csr_array((w[keep], (r[keep], c[keep])), shape=(table.n_out, n_in))
+# ------------------------------------------------------------------------------------------ from scipy
+
+
+def bucket_rows(
+    matrix: sp.csr_array, *, min_bucket_rows: int = 2048, dtype=np.float32
+) -> tuple[TableLayout, list[np.ndarray]]:
+    """The one-stage table of a CSR matrix, its rows bucketed by width.
+
+    Widths whose bucket would hold fewer than `min_bucket_rows` rows are padded up into the next wider
+    bucket (padding has weight 0 and column 0), so a matrix produces a handful of kernels, not dozens. The
+    weights are stored in full.
+
+    **Returns:** `(layout, arrays)`: `arrays = [perm] + [cols, weights] per bucket` (no `perm` when the
+    buckets keep the rows in order).
+    """
+    matrix = sp.csr_array(matrix)
+    n_out, n_in = matrix.shape
+    row_width = np.diff(matrix.indptr)
+    widths = _merged_widths(row_width, min_bucket_rows)
+    bucket_of_row = np.searchsorted(widths, row_width)
+    order = np.argsort(bucket_of_row, kind="stable")
+    bounds = np.searchsorted(bucket_of_row[order], np.arange(len(widths) + 1))
+    indices, data = (matrix.indices, matrix.data) if matrix.nnz else (np.zeros(1, np.int32), np.zeros(1))
+    parts, arrays = [], []
+    for b, width in enumerate(widths):
+        rows = order[bounds[b] : bounds[b + 1]]
+        start, row_nnz = matrix.indptr[rows], row_width[rows]
+        bucket_cols = np.empty((int(width), len(rows)), dtype=INDEX_DTYPE)
+        bucket_weights = np.empty((int(width), len(rows)), dtype=dtype)
+        k = np.arange(int(width))
+        for lo in range(0, len(rows), _CHUNK_ROWS):  # row chunks keep each gather inside the cache
+            hi = min(lo + _CHUNK_ROWS, len(rows))
+            at = start[lo:hi, None] + k
+            padding = k >= row_nnz[lo:hi, None]
+            if padding.any():
+                at[padding] = 0
+            chunk_cols, chunk_weights = indices[at], data[at]
+            if padding.any():
+                chunk_cols[padding] = 0
+                chunk_weights[padding] = 0
+            bucket_cols[:, lo:hi] = chunk_cols.T
+            bucket_weights[:, lo:hi] = chunk_weights.T
+        parts.append(Gather(len(rows), (int(width),), "full"))
+        arrays += [bucket_cols, bucket_weights]
+    has_perm = not np.array_equal(order, np.arange(n_out))
+    if has_perm:
+        perm = np.empty(n_out, dtype=INDEX_DTYPE)
+        perm[order] = np.arange(n_out, dtype=INDEX_DTYPE)
+        arrays = [perm] + arrays
+    return TableLayout(n_in, n_out, (Stage(n_out, tuple(parts), has_perm),)), arrays
+
+
+_CHUNK_ROWS = 16384
+
+
+def _merged_widths(row_width: np.ndarray, min_bucket_rows: int) -> np.ndarray:
+    values, counts = np.unique(row_width, return_counts=True)
+    keep = []
+    pending = 0
+    for value, count in zip(values[::-1], counts[::-1]):  # widest first: a bucket absorbs narrower stragglers
+        pending += count
+        if not keep or pending >= min_bucket_rows:
+            keep.append(value)
+            pending = 0
+    return np.asarray(sorted(keep), dtype=np.int64)
+
+
+# ------------------------------------------------------------------------------------------ from blocks
+
+
+@dataclasses.dataclass
+class Block:
+    """Rows of one kind for `stage_from_blocks`.
+
+    `rows (r,)`: the output rows (increasing); `counts`: slots per source; `cols (K, r)`: their columns;
+    `weights`: float64 `(K, r)`, or a list of `(count, value)` groups of consecutive slots sharing one value per
+    row (a scalar or `(r,)`), which tells uniform rows apart without building `(K, r)` weights. A block made by
+    `Block.copy_of` copies a range of one source (its columns are only built if its rows end up padded).
+    """
+
+    rows: np.ndarray
+    counts: tuple[int, ...]
+    cols: np.ndarray | None = None
+    weights: "np.ndarray | list | None" = None
+    copy: tuple[int, int] | None = None
+
+    @classmethod
+    def copy_of(cls, rows: np.ndarray, source: int, start: int, n_sources: int) -> "Block":
+        """Rows `rows` copying `source[start:start + len(rows)]`."""
+        counts = tuple(int(s == source) for s in range(n_sources))
+        return cls(rows, counts, copy=(source, start))
+
+    def counts_for(self, n_sources: int) -> np.ndarray:
+        return np.asarray(tuple(self.counts) + (0,) * (n_sources - len(self.counts)), dtype=np.int64)
+
+    def take(self, at) -> tuple[np.ndarray, "np.ndarray | list"]:
+        """`(cols, weights)` of the block's rows `at` (a slice or an index array)."""
+        if self.cols is None:  # a copy as a width-1 gather
+            start = self.copy[1]
+            self.cols = (start + np.arange(len(self.rows))).astype(INDEX_DTYPE)[None]
+            self.weights = [(1, 1.0)]
+        weights = self.weights
+        if isinstance(weights, list):
+            weights = [(count, value if np.ndim(value) == 0 else value[at]) for count, value in weights]
+        else:
+            weights = weights[:, at]
+        return self.cols[:, at], weights
+
+
+def dense_weights(weights, rows: int) -> np.ndarray:
+    """Weights given as `(count, value)` groups (see `Block`) as a float64 `(K, rows)` array."""
+    if not isinstance(weights, list):
+        return np.asarray(weights, dtype=np.float64)
+    out = np.empty((sum(count for count, _ in weights), rows))
+    k = 0
+    for count, value in weights:
+        out[k : k + count] = np.asarray(value, dtype=np.float64)
+        k += count
+    return out
+
+
+def stage_from_blocks(
+    n_out: int, blocks: list[Block], n_sources: int, *, dtype=np.float32, min_run: int = 2048, max_runs: int = 8
+) -> tuple[Stage, list[np.ndarray]]:
+    """A stage whose output rows are given by `blocks` (which cover `0..n_out - 1` exactly once).
+
+    Rows stay in order (no `perm`): a run of consecutive rows from one block becomes its own part if it is at
+    least `min_run` rows long (and among the `max_runs` longest); the rows between such runs make one part,
+    padded to the widest of its rows. Each part stores its weights uniform, coded or in full, whichever is
+    exact and smallest.
+    """
+    if len(blocks) == 1 and n_out >= min_run:  # one kind of row, one part: no bookkeeping
+        starts, stops, block_of_row, position = np.array([0]), np.array([n_out]), None, None
+        run_block = np.array([0])
+    else:
+        block_of_row = np.empty(n_out, dtype=np.int64)
+        position = np.empty(n_out, dtype=np.int64)
+        for b, block in enumerate(blocks):
+            block_of_row[block.rows] = b
+            position[block.rows] = np.arange(len(block.rows))
+        starts = np.flatnonzero(np.diff(block_of_row, prepend=-1))
+        stops = np.append(starts[1:], n_out)
+        run_block = block_of_row[starts]
+    lengths = stops - starts
+    long = np.flatnonzero(lengths >= min_run)
+    long = np.sort(long[np.argsort(-lengths[long], kind="stable")[:max_runs]])
+    parts, arrays = [], []
+    cursor = 0
+    for run in list(long) + [None]:
+        lo = n_out if run is None else int(starts[run])
+        if lo > cursor:  # the rows between long runs: one padded part
+            part, part_arrays = _mixed_part(blocks, block_of_row, position, cursor, lo, n_sources, dtype)
+            parts.append(part)
+            arrays += part_arrays
+        if run is None:
+            break
+        hi = int(stops[run])
+        block = blocks[int(run_block[run])]
+        first = 0 if position is None else int(position[lo])
+        if block.copy is not None:
+            source, start = block.copy
+            parts.append(Copy(source, start + first, start + first + hi - lo))
+        else:
+            cols, weights = block.take(slice(first, first + hi - lo))
+            part, part_arrays = _gather_part(cols, weights, block.counts_for(n_sources), dtype)
+            parts.append(part)
+            arrays += part_arrays
+        cursor = hi
+    return Stage(n_out, tuple(parts)), arrays
+
+
+def _mixed_part(blocks, block_of_row, position, lo, hi, n_sources, dtype):
+    """The rows `lo:hi` (from several blocks) as one gather part padded to their widest counts."""
+    present = np.unique(block_of_row[lo:hi])
+    counts = np.zeros(n_sources, dtype=np.int64)
+    for b in present:
+        counts = np.maximum(counts, blocks[b].counts_for(n_sources))
+    offsets = np.concatenate([[0], np.cumsum(counts)])
+    width = int(offsets[-1])
+    cols = np.zeros((width, hi - lo), dtype=INDEX_DTYPE)
+    weights = np.zeros((width, hi - lo))
+    for b in present:
+        block = blocks[b]
+        at = np.flatnonzero(block_of_row[lo:hi] == b)
+        block_cols, block_weights = block.take(position[lo + at])
+        block_weights = dense_weights(block_weights, len(at))
+        block_counts = block.counts_for(n_sources)
+        block_offsets = np.concatenate([[0], np.cumsum(block_counts)])
+        for s in range(n_sources):
+            n = int(block_counts[s])
+            if n:
+                src = slice(int(block_offsets[s]), int(block_offsets[s]) + n)
+                dst = slice(int(offsets[s]), int(offsets[s]) + n)
+                cols[dst, at] = block_cols[src]
+                weights[dst, at] = block_weights[src]
+    return _gather_part(cols, weights, counts, dtype)
+
+
+def _gather_part(cols, weights, counts, dtype) -> tuple[Gather, list[np.ndarray]]:
+    kind, weight_arrays = encode_weights(weights, cols.shape[1], dtype)
+    part = Gather(int(cols.shape[1]), tuple(int(c) for c in counts), kind)
+    return part, [np.ascontiguousarray(cols, dtype=INDEX_DTYPE)] + weight_arrays
+
+
+def encode_weights(weights, rows: int, dtype) -> tuple[str, list[np.ndarray]]:
+    """The smallest exact storage of weights (`(K, rows)` float64 or `(count, value)` groups, see `Block`):
+    `("uniform", [(K,)])`, `("coded", [codes (rows,) uint8, lut (K, P)])` or `("full", [(K, rows)])`."""
+    if isinstance(weights, list):
+        if rows == 0 or all(np.ndim(v) == 0 or (v == v[0]).all() for _, v in weights):
+            pattern = [np.full(count, float(np.ravel(value)[0]) if rows else 0.0) for count, value in weights]
+            return "uniform", [np.concatenate(pattern).astype(dtype) if pattern else np.zeros(0, dtype)]
+        weights = dense_weights(weights, rows)
+    width = weights.shape[0]
+    if rows == 0 or width == 0:
+        return "uniform", [np.zeros(width, dtype=dtype)]
+    first = weights[:, 0]
+    other = np.flatnonzero((weights != first[:, None]).any(axis=0))
+    if other.size == 0:
+        return "uniform", [first.astype(dtype)]
+    if rows > 4 * width:  # codes cost a byte a row, full weights K floats
+        probe = np.random.default_rng(0).uniform(1.0, 2.0, size=width)
+        keys, first_row, codes = np.unique(weights[:, other].T @ probe, return_index=True, return_inverse=True)
+        if len(keys) < MAX_PATTERNS:
+            lut = np.concatenate([first[:, None], weights[:, other[first_row]]], axis=1)
+            all_codes = np.zeros(rows, dtype=np.uint8)
+            all_codes[other] = codes.reshape(-1) + 1
+            if np.array_equal(lut[:, all_codes], weights):  # exact (a probe collision falls back to full)
+                return "coded", [all_codes, np.ascontiguousarray(lut, dtype=dtype)]
+    return "full", [np.ascontiguousarray(weights, dtype=dtype)]
+
+
+# --------------------------------------------------------------------------------------------- to scipy
+
+
+def stage_parts_to_scipy(stage: Stage, arrays, n_sources_rows: list[int]) -> list[sp.csr_array]:
+    """The stage as one `(stage.n_out, n_rows of source s)` matrix per source."""
+    perm, groups = stage.split(list(arrays))
+    rows_of, cols_of, weights_of = [[] for _ in n_sources_rows], [[] for _ in n_sources_rows], [
+        [] for _ in n_sources_rows
+    ]
+    start = 0
+    for part, group in zip(stage.parts, groups):
+        rows = np.arange(start, start + part.rows)
+        if isinstance(part, Copy):
+            rows_of[part.source].append(rows)
+            cols_of[part.source].append(np.arange(part.start, part.stop))
+            weights_of[part.source].append(np.ones(part.rows))
+        else:
+            cols = np.asarray(group[0], dtype=np.int64)
+            weights = _decode_weights(part, group)
+            slot = 0
+            for s, count in enumerate(part.counts):
+                for _ in range(count):
+                    rows_of[s].append(rows)
+                    cols_of[s].append(cols[slot])
+                    weights_of[s].append(weights[slot])
+                    slot += 1
+        start += part.rows
+    matrices = []
+    order = None if perm is None else np.asarray(perm, dtype=np.int64)
+    for s, n in enumerate(n_sources_rows):
+        r = np.concatenate(rows_of[s]) if rows_of[s] else np.zeros(0, np.int64)
+        c = np.concatenate(cols_of[s]) if cols_of[s] else np.zeros(0, np.int64)
+        w = np.concatenate(weights_of[s]) if weights_of[s] else np.zeros(0)
+        keep = w != 0
+        m = sp.csr_array((w[keep], (r[keep], c[keep])), shape=(stage.n_out, n))
+        matrices.append(m if order is None else sp.csr_array(m[order]))
+    return matrices
+
+
+def _decode_weights(part: Gather, group) -> np.ndarray:
+    if part.weights == "uniform":
+        return np.broadcast_to(np.asarray(group[1], np.float64)[:, None], (part.width, part.rows))
+    if part.weights == "coded":
+        codes, lut = np.asarray(group[1], np.int64), np.asarray(group[2], np.float64)
+        return lut[:, codes]
+    return np.asarray(group[1], np.float64)
+
+
+def table_to_scipy(arrays, table: TableLayout) -> sp.csr_array:
+    """The `(table.n_out, table.n_in)` scipy CSR matrix of one table (padding dropped)."""
+    groups = table.split(list(arrays))
+    sources = [sp.identity(table.n_in, format="csr")]
+    for stage, group in zip(table.stages, groups):
+        factors = stage_parts_to_scipy(stage, group, [m.shape[0] for m in sources])
+        out = None
+        for factor, source in zip(factors, sources):
+            if factor.nnz:
+                term = factor @ source
+                out = term if out is None else out + term
+        sources.append(sp.csr_array(out if out is not None else sp.csr_array((stage.n_out, table.n_in))))
+    return sp.csr_array(sources[-1])
+
+
+def chain_to_scipy(arrays, chain: ChainLayout) -> sp.csr_array:
+    """The product of a chain's tables as one scipy CSR matrix (float64)."""
+    product = None
+    for group, table in zip(chain.split(list(arrays)), chain.tables):
+        factor = table_to_scipy(group, table)
+        product = factor if product is None else factor @ product
+    return sp.csr_array(product)

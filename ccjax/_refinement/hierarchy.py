@@ -1,7 +1,7 @@
 """Several levels of refinement on the host: the meshes of every level, the per-level stencil matrices and
 their product, and refining positions with numpy/scipy alone (no JAX)."""
 
-from typing import NamedTuple
+import functools
 
 import numpy as np
 import scipy.sparse as sp
@@ -9,24 +9,43 @@ from jaxtyping import Float
 
 from .._inputs import check_positions
 from .._topology.mesh import Mesh
-from .refine import refine
+from .refine import child_mesh, stencils
 
 __all__ = ["Hierarchy", "compose", "hierarchy", "subdivide"]
 
 
-class Hierarchy(NamedTuple):
+class Hierarchy:
     """`levels` refinements of a mesh (host only). Unpacks as `(meshes, matrices)`.
 
     **Attributes:** `meshes`, the `levels + 1` meshes of levels `0..levels`; `matrices`, the `levels` per-level
-    stencil matrices (scipy CSR, `matrices[l]` maps level-`l` points to level `l + 1`).
+    stencil matrices (scipy CSR, `matrices[l]` maps level-`l` points to level `l + 1`), assembled on first use
+    (many uses need only the meshes, and `subdivision_operator` builds its device tables from the meshes).
     """
 
-    meshes: tuple[Mesh, ...]
-    matrices: tuple[sp.csr_array, ...]
+    def __init__(self, meshes: tuple[Mesh, ...], matrices: tuple[sp.csr_array, ...] | None = None):
+        self.meshes = tuple(meshes)
+        if matrices is not None:
+            self.__dict__["matrices"] = tuple(matrices)
+
+    @functools.cached_property
+    def matrices(self) -> tuple[sp.csr_array, ...]:
+        return tuple(stencils(mesh) for mesh in self.meshes[:-1])
+
+    def __iter__(self):
+        return iter((self.meshes, self.matrices))
+
+    def __len__(self) -> int:
+        return 2
+
+    def __getitem__(self, index):
+        return (self.meshes, self.matrices)[index]
+
+    def __repr__(self) -> str:
+        return f"Hierarchy(levels={self.levels}, mesh={self.mesh!r})"
 
     @property
     def levels(self) -> int:
-        return len(self.matrices)
+        return len(self.meshes) - 1
 
     @property
     def mesh(self) -> Mesh:
@@ -40,15 +59,14 @@ class Hierarchy(NamedTuple):
 
 
 def hierarchy(mesh: Mesh, levels: int) -> Hierarchy:
-    """Refines `mesh` `levels` times on the host: the meshes of every level and the per-level matrices."""
+    """Refines `mesh` `levels` times on the host: the meshes of every level (the per-level matrices follow on
+    first use of `Hierarchy.matrices`)."""
     if isinstance(levels, bool) or not isinstance(levels, (int, np.integer)) or levels < 0:
         raise ValueError(f"levels must be a non-negative integer, got {levels!r}")
-    meshes, matrices = [mesh], []
+    meshes = [mesh]
     for _ in range(int(levels)):
-        child, matrix = refine(meshes[-1])
-        meshes.append(child)
-        matrices.append(matrix)
-    return Hierarchy(tuple(meshes), tuple(matrices))
+        meshes.append(child_mesh(meshes[-1]))
+    return Hierarchy(tuple(meshes))
 
 
 def compose(matrices, n_in: int) -> sp.csr_array:

@@ -38,10 +38,11 @@ nobody reads.
 """
 
 import functools
+from typing import NamedTuple
 
 import numpy as np
 import scipy.sparse as sp
-from jaxtyping import Int, UInt8
+from jaxtyping import Float, Int, UInt8
 
 from .._topology.mesh import Mesh, effective_holes, offsets_from_counts
 from .rules import (
@@ -54,9 +55,27 @@ from .rules import (
     vertex_rules,
 )
 
-__all__ = ["child_faces", "child_mesh", "refine", "vertex_rules_of"]
+__all__ = ["StencilMasks", "child_faces", "child_mesh", "refine", "stencil_masks", "stencils", "vertex_rules_of"]
 
 SMOOTH_TRIANGLE_FACE_WEIGHT = 0.47  # OpenSubdiv's CATMARK_SMOOTH_TRI_EDGE_WEIGHT (from Hbr)
+
+
+class StencilMasks(NamedTuple):
+    """The coefficients of one level's rules, per edge and per vertex (what the stencils are made of).
+
+    An edge point is `end[e] * (a + b) + face[e] * (sum of the face points of e's faces)`. A vertex point is
+    `smooth[v] * ((n - 2) v + (sum of neighbours + sum of face points) / n) / n + self_weight[v] * v`
+    (`n` the valence) plus `crease_weights[i] * crease_cols[i]` in rows `crease_rows[i]`. Face points are the
+    averages of their faces' vertices.
+    """
+
+    end: Float[np.ndarray, " n_edges"]
+    face: Float[np.ndarray, " n_edges"]
+    smooth: Float[np.ndarray, " n_vertices"]
+    self_weight: Float[np.ndarray, " n_vertices"]
+    crease_rows: Int[np.ndarray, " k"]
+    crease_cols: Int[np.ndarray, " k"]
+    crease_weights: Float[np.ndarray, " k"]
 
 
 def refine(mesh: Mesh) -> tuple[Mesh, sp.csr_array]:
@@ -65,14 +84,27 @@ def refine(mesh: Mesh) -> tuple[Mesh, sp.csr_array]:
     **Returns:** `(child, stencils)`: the child `Mesh` and a `(n_child_vertices, n_vertices)` CSR matrix
     with `child_positions = stencils @ positions`.
     """
-    if _has_crease_rules(mesh):
-        creases = _Creases(mesh)
+    creases = _Creases(mesh) if _has_crease_rules(mesh) else None
+    return child_mesh(mesh, creases), _assemble(mesh, _masks(mesh, creases))
+
+
+def stencils(mesh: Mesh) -> sp.csr_array:
+    """The `(n_child_vertices, n_vertices)` CSR stencil matrix of one refinement of `mesh` (no child mesh)."""
+    return _assemble(mesh, stencil_masks(mesh))
+
+
+def stencil_masks(mesh: Mesh) -> StencilMasks:
+    """The per-edge and per-vertex coefficients of `mesh`'s refinement rules (see `StencilMasks`)."""
+    return _masks(mesh, _Creases(mesh) if _has_crease_rules(mesh) else None)
+
+
+def _masks(mesh: Mesh, creases: "_Creases | None") -> StencilMasks:
+    if creases is not None:
         edge_masks, vertex_masks = creases.edge_masks(), creases.vertex_masks()
     else:
-        creases = None
         edge_masks, vertex_masks = _topological_edge_masks(mesh), _topological_vertex_masks(mesh)
-    stencils = _assemble(mesh, edge_masks, vertex_masks)
-    return child_mesh(mesh, creases), stencils
+    smooth, self_weight, (rows, cols, weights) = vertex_masks
+    return StencilMasks(*edge_masks, smooth, self_weight, rows, cols, weights)
 
 
 def vertex_rules_of(mesh: Mesh) -> UInt8[np.ndarray, " n_vertices"]:
@@ -229,7 +261,7 @@ def _offset_in_group(mesh: Mesh, block: np.ndarray | int) -> np.ndarray:
     return offset
 
 
-def _assemble(mesh: Mesh, edge_masks, vertex_masks) -> sp.csr_array:
+def _assemble(mesh: Mesh, masks: StencilMasks) -> sp.csr_array:
     """The `(V + F + E, V)` stencil matrix from the per-edge and per-vertex mask coefficients.
 
     The CSR arrays are written in place, row by row: vertex rows `[v, smooth-rule blocks of v's corners,
@@ -239,8 +271,7 @@ def _assemble(mesh: Mesh, edge_masks, vertex_masks) -> sp.csr_array:
     quads = bool((mesh.face_sizes == 4).all())
     size = mesh.face_sizes[mesh.corner_face]
     inv_size = np.full(n_c, 0.25) if quads else 1.0 / size
-    end_weight, face_weight = edge_masks
-    smooth, self_weight, (crease_rows, crease_cols, crease_weights) = vertex_masks
+    end_weight, face_weight, smooth, self_weight, crease_rows, crease_cols, crease_weights = masks
     verts, twin, corner_edge = mesh.face_verts, mesh.corner_twin, mesh.corner_edge
 
     # Row lengths: a block of `k - 2` entries per smooth corner of a vertex, and per face of an edge.

@@ -1,0 +1,238 @@
+"""One level of Catmull-Clark refinement as a two-stage table, and the table of its transpose (host, numpy).
+
+Forward, from the parent points `P (V, d)`, in OpenSubdiv's order of evaluation:
+
+1. the face points `F (F, d)`, each face's average;
+2. the child points `[vertex points (V); F; edge points (E)]` from `P` and `F`: a vertex point reads its
+   vertex, (smooth rule) its neighbours and its faces' points, and crease neighbours; an edge point reads
+   its two ends and its faces' points.
+
+Reverse mode, from the child cotangent `C = [C_V; C_F; C_E]`:
+
+1. `G (F, d)`, the cotangent of the face points: `C_F[f]` plus what the vertex and edge points around `f`
+   took from `F[f]`;
+2. the parent cotangent from `C` and `G`: what each child point took from each parent vertex.
+
+Every row is written per kind of row straight into the `(K, rows)` device layout (see `tables`): no sparse
+products, no transposes, no sorting. Rows whose weights follow from the topology alone (regular interior
+vertices, smooth edges, quads) share one weight pattern, so in regular regions the tables are indices only.
+Compared with the plain per-level matrix, reading the face points saves the face-point terms of every edge and
+vertex row: 21 entries per vertex instead of 25 on a quad mesh, and as few in reverse mode.
+"""
+
+import numpy as np
+
+from .._refinement.refine import StencilMasks
+from .._topology.mesh import Mesh
+from .tables import INDEX_DTYPE, Block, Stage, TableLayout, stage_from_blocks
+
+__all__ = ["level_tables"]
+
+
+def level_tables(mesh: Mesh, masks: StencilMasks, *, dtype=np.float32, min_run: int = 2048):
+    """The forward and transposed tables of one refinement of `mesh` with rules `masks`.
+
+    **Returns:** `((layout, arrays), (t_layout, t_arrays), nnz, t_nnz)`: the `(V + F + E, V)` table, the
+    `(V, V + F + E)` table of its transpose, and their numbers of stencil entries.
+    """
+    n_v, n_f, n_e = mesh.n_vertices, mesh.n_faces, mesh.n_edges
+    n_child = n_v + n_f + n_e
+    rel = _Relations(mesh, masks)
+    options = dict(dtype=dtype, min_run=min_run)
+    faces, faces_arrays = stage_from_blocks(n_f, rel.face_point_blocks(), 1, **options)
+    child_blocks = rel.vertex_point_blocks() + [Block.copy_of(np.arange(n_v, n_v + n_f), 1, 0, 2)]
+    child_blocks += rel.edge_point_blocks()
+    child, child_arrays = stage_from_blocks(n_child, child_blocks, 2, **options)
+    g, g_arrays = stage_from_blocks(n_f, rel.face_cotangent_blocks(), 1, **options)
+    parent, parent_arrays = stage_from_blocks(n_v, rel.parent_cotangent_blocks(), 2, **options)
+    forward = (TableLayout(n_v, n_child, (faces, child)), faces_arrays + child_arrays)
+    transpose = (TableLayout(n_child, n_v, (g, parent)), g_arrays + parent_arrays)
+    return forward, transpose, _entries(faces, child), _entries(g, parent)
+
+
+def _entries(*stages: Stage) -> int:
+    return sum(part.width * part.rows for stage in stages for part in stage.parts if hasattr(part, "counts"))
+
+
+class _Relations:
+    """The arrays of one level that the four stages read, computed once."""
+
+    def __init__(self, mesh: Mesh, masks: StencilMasks):
+        self.mesh, self.masks = mesh, masks
+        self.n_v, self.n_f = mesh.n_vertices, mesh.n_faces
+        self.edge_base = mesh.n_vertices + mesh.n_faces  # child index of the first edge point
+        valence = mesh.vertex_valence.astype(np.float64)
+        n = np.maximum(valence, 1.0)
+        self.scale = np.where(masks.smooth > 0.0, masks.smooth / n**2, 0.0)  # neighbour and face weight
+        self.self_weight = masks.smooth * (valence - 2.0) / n + masks.self_weight
+        self.smooth_faces = np.where(masks.smooth > 0.0, mesh.vertex_n_faces, 0)
+
+    # ------------------------------------------------------------------------------------------ forward
+
+    def face_point_blocks(self) -> list[Block]:
+        mesh = self.mesh
+        blocks = []
+        for size, rows in _kinds(mesh.face_sizes):
+            cols = _slots(mesh.face_verts, mesh.face_offsets[rows], size)
+            blocks.append(Block(rows, (size,), cols, [(size, 1.0 / size)]))
+        return blocks
+
+    def vertex_point_blocks(self) -> list[Block]:
+        mesh, masks = self.mesh, self.masks
+        crease_count = np.bincount(masks.crease_rows, minlength=self.n_v)
+        crease_slot = _rank_in_rows(masks.crease_rows, self.n_v)
+        kinds = self.smooth_faces * (int(crease_count.max(initial=0)) + 1) + crease_count
+        blocks = []
+        for _, rows in _kinds(kinds):
+            nf, nc = int(self.smooth_faces[rows[0]]), int(crease_count[rows[0]])
+            cols = np.empty((1 + nf + nc + nf, len(rows)), dtype=INDEX_DTYPE)
+            cols[0] = rows
+            weights = [(1, self.self_weight[rows])]
+            if nf:
+                corners = _slots(mesh.corners_by_vertex, mesh.vertex_corner_offsets[rows], nf)
+                cols[1 : 1 + nf] = mesh.face_verts[mesh.corner_next[corners]]
+                cols[1 + nf + nc :] = mesh.corner_face[corners]
+                weights.append((nf, self.scale[rows]))
+            if nc:
+                cols[1 + nf : 1 + nf + nc], crease_weights = _crease_slots(
+                    masks.crease_rows, masks.crease_cols, masks.crease_weights, crease_slot, rows, nc, self.n_v
+                )
+                weights += [(1, w) for w in crease_weights]
+            if nf:
+                weights.append((nf, self.scale[rows]))
+            blocks.append(Block(rows, (1 + nf + nc, nf), cols, weights))
+        return blocks
+
+    def edge_point_blocks(self) -> list[Block]:
+        mesh, masks = self.mesh, self.masks
+        first, second = _edge_corners(mesh)
+        with_faces = np.where(masks.face != 0.0, mesh.edge_n_faces, 0)
+        blocks = []
+        for nf, edges in _kinds(with_faces):
+            cols = np.empty((2 + nf, len(edges)), dtype=INDEX_DTYPE)
+            cols[0], cols[1] = mesh.edges[edges, 0], mesh.edges[edges, 1]
+            weights = [(2, masks.end[edges])]
+            if nf:
+                cols[2] = mesh.corner_face[first[edges]]
+                if nf == 2:
+                    cols[3] = mesh.corner_face[second[edges]]
+                weights.append((nf, masks.face[edges]))
+            blocks.append(Block(self.edge_base + edges, (2, nf), cols, weights))
+        return blocks
+
+    # ------------------------------------------------------------------------------------------ reverse
+
+    def face_cotangent_blocks(self) -> list[Block]:
+        """`G[f] = C_F[f] + sum over f's corners c of scale(v_c) C_V[v_c] + face(e_c) C_E[e_c]`."""
+        mesh, masks = self.mesh, self.masks
+        blocks = []
+        for size, rows in _kinds(mesh.face_sizes):
+            corners = mesh.face_offsets[rows][None] + np.arange(size)[:, None]
+            verts = mesh.face_verts[corners]
+            edges = mesh.corner_edge[corners]
+            cols = np.empty((1 + 2 * size, len(rows)), dtype=INDEX_DTYPE)
+            cols[0] = self.n_v + rows
+            cols[1 : 1 + size] = verts
+            cols[1 + size :] = self.edge_base + edges
+            weights = np.empty((1 + 2 * size, len(rows)))
+            weights[0] = 1.0
+            weights[1 : 1 + size] = self.scale[verts]
+            weights[1 + size :] = masks.face[edges]
+            blocks.append(Block(rows, (1 + 2 * size,), cols, _grouped(weights)))
+        return blocks
+
+    def parent_cotangent_blocks(self) -> list[Block]:
+        """Row `p`: `C_V[p]`, `C_V` of the neighbours whose smooth rule reads `p`, `C_E` of `p`'s edges and the
+        crease neighbours that read `p` (`C` slots), then `G` of `p`'s faces (`G` slots)."""
+        mesh, masks = self.mesh, self.masks
+        n_v = self.n_v
+        # Extra C slots: the incoming boundary edge of each boundary corner, and the transposed crease entries.
+        prev = mesh.corner_prev
+        boundary_corner = np.flatnonzero(mesh.corner_twin[prev] < 0)
+        extra_rows = np.concatenate([mesh.face_verts[boundary_corner], masks.crease_cols])
+        extra_cols = np.concatenate([self.edge_base + mesh.corner_edge[prev[boundary_corner]], masks.crease_rows])
+        extra_weights = np.concatenate([masks.end[mesh.corner_edge[prev[boundary_corner]]], masks.crease_weights])
+        extra_count = np.bincount(extra_rows, minlength=n_v)
+        extra_slot = _rank_in_rows(extra_rows, n_v)
+        n_faces = mesh.vertex_n_faces
+        kinds = n_faces * (int(extra_count.max(initial=0)) + 1) + extra_count
+        blocks = []
+        for _, rows in _kinds(kinds):
+            nf, nx = int(n_faces[rows[0]]), int(extra_count[rows[0]])
+            width = 1 + 2 * nf + nx
+            cols = np.empty((width + nf, len(rows)), dtype=INDEX_DTYPE)
+            weights = np.empty((width + nf, len(rows)))
+            cols[0], weights[0] = rows, self.self_weight[rows]
+            if nf:
+                corners = _slots(mesh.corners_by_vertex, mesh.vertex_corner_offsets[rows], nf)
+                neighbours = mesh.face_verts[prev[corners]]
+                edges = mesh.corner_edge[corners]
+                faces = mesh.corner_face[corners]
+                cols[1 : 1 + nf], weights[1 : 1 + nf] = neighbours, self.scale[neighbours]
+                cols[1 + nf : 1 + 2 * nf], weights[1 + nf : 1 + 2 * nf] = self.edge_base + edges, masks.end[edges]
+                cols[width:], weights[width:] = faces, 1.0 / mesh.face_sizes[faces]
+            if nx:
+                extra_c, extra_w = _crease_slots(extra_rows, extra_cols, extra_weights, extra_slot, rows, nx, n_v)
+                cols[1 + 2 * nf : width] = extra_c
+                weights[1 + 2 * nf : width] = np.stack(extra_w)
+            blocks.append(Block(rows, (width, nf), cols, _grouped(weights)))
+        return blocks
+
+
+# ------------------------------------------------------------------------------------------------ helpers
+
+
+def _kinds(keys: np.ndarray):
+    """`(key, rows)` for each distinct small non-negative `keys` value, rows increasing."""
+    if keys.size and keys[0] == keys[-1] and (keys == keys[0]).all():
+        yield int(keys[0]), np.arange(len(keys))
+        return
+    for key in np.flatnonzero(np.bincount(keys)):
+        yield int(key), np.flatnonzero(keys == key)
+
+
+def _slots(values: np.ndarray, starts: np.ndarray, width: int) -> np.ndarray:
+    """`(width, r)`: `values[starts[i] + k]` at `[k, i]`."""
+    out = np.empty((width, len(starts)), dtype=values.dtype)
+    for k in range(width):
+        np.take(values, starts + k, out=out[k])
+    return out
+
+
+def _rank_in_rows(rows: np.ndarray, n: int) -> np.ndarray:
+    """The rank of each entry among the entries of its row (in the given order)."""
+    if rows.size == 0:
+        return np.zeros(0, dtype=np.int64)
+    order = np.argsort(rows, kind="stable")
+    first = np.zeros(n + 1, dtype=np.int64)
+    np.cumsum(np.bincount(rows, minlength=n), out=first[1:])
+    rank = np.empty(rows.size, dtype=np.int64)
+    rank[order] = np.arange(rows.size) - first[rows[order]]
+    return rank
+
+
+def _crease_slots(entry_rows, entry_cols, entry_weights, entry_slot, rows, count, n):
+    """Columns `(count, r)` and the `count` weight rows of the entries `(entry_rows, ...)` of `rows`."""
+    where = np.full(n, -1, dtype=np.int64)
+    where[rows] = np.arange(len(rows))
+    mine = np.flatnonzero(where[entry_rows] >= 0)
+    cols = np.empty((count, len(rows)), dtype=INDEX_DTYPE)
+    weights = np.empty((count, len(rows)))
+    cols[entry_slot[mine], where[entry_rows[mine]]] = entry_cols[mine]
+    weights[entry_slot[mine], where[entry_rows[mine]]] = entry_weights[mine]
+    return cols, list(weights)
+
+
+def _edge_corners(mesh: Mesh) -> tuple[np.ndarray, np.ndarray]:
+    """`(first, second)`, `(E,)` each: a corner of each edge and its twin (-1 on the boundary)."""
+    twin = mesh.corner_twin
+    corners = np.arange(mesh.n_corners)
+    first_of_edge = (twin < 0) | (corners < twin)
+    first = np.empty(mesh.n_edges, dtype=np.int64)
+    first[mesh.corner_edge[first_of_edge]] = corners[first_of_edge]
+    return first, twin[first]
+
+
+def _grouped(weights: np.ndarray) -> list:
+    """`(K, r)` weights as one-slot groups (cheap uniformity checks in `tables.encode_weights`)."""
+    return [(1, row) for row in weights]
