@@ -30,12 +30,38 @@ def stencil_apply(x: jax.Array, arrays: tuple, layout: ChainLayout, t_arrays: tu
     return stencil_apply_p.bind(x, *arrays, *t_arrays, layout=layout, t_layout=t_layout)
 
 
-def _apply_table(x, arrays, table: TableLayout):
+def _apply_table(x, arrays, table: TableLayout, token):
     x = jnp.asarray(x)  # a JVP may hand the rule a numpy-backed literal
     sources = [x.reshape(x.shape[0], -1)]
     for stage, group in zip(table.stages, table.split(arrays)):
-        sources.append(_apply_stage(sources, group, stage))
+        sources.append(_separately(token, _apply_stage, sources, group, stage))
     return sources[-1].reshape((table.n_out,) + x.shape[1:])
+
+
+def _separately(token, apply, sources, group, stage: Stage):
+    """`apply(sources, group, stage)` as a computation of its own, behind a `cond` on `token` (always true).
+
+    XLA:CPU fuses a gather stage into every gather that reads it, recomputing it per read (measured twice as
+    slow on a level of the torus); `optimization_barrier` is gone before fusion there, a conditional is not.
+    """
+    if token is None:
+        return apply(sources, group, stage)
+    width = sources[0].shape[1]
+    return jax.lax.cond(
+        token,
+        lambda s, g: apply(s, g, stage),
+        lambda s, g: jnp.zeros((stage.n_out, width), s[0].dtype),
+        sources,
+        group,
+    )
+
+
+def _token(arrays):
+    """A traced `True` XLA cannot fold: no stored index is `2**32 - 1` (see `_separately`)."""
+    for a in arrays:
+        if a.dtype == jnp.uint32 and a.size:
+            return a.reshape(-1)[0] != jnp.uint32(0xFFFFFFFF)
+    return None
 
 
 def _apply_stage(sources, arrays, stage: Stage):
@@ -77,8 +103,9 @@ def _gather_rows(sources, arrays, part: Gather, dtype):
 
 
 def _apply_chain(x, arrays, chain: ChainLayout):
+    token = _token(arrays)
     for group, table in zip(chain.split(arrays), chain.tables):
-        x = _apply_table(x, group, table)
+        x = _apply_table(x, group, table, token)
     return x
 
 

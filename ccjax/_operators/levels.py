@@ -24,7 +24,7 @@ import numpy as np
 
 from .._refinement.refine import StencilMasks
 from .._topology.mesh import Mesh
-from .tables import INDEX_DTYPE, Block, Stage, TableLayout, stage_from_blocks
+from .tables import INDEX_DTYPE, Block, Stage, TableLayout, aligned_empty, stage_from_blocks
 
 __all__ = ["level_tables"]
 
@@ -55,7 +55,11 @@ def _entries(*stages: Stage) -> int:
 
 
 class _Relations:
-    """The arrays of one level that the four stages read, computed once."""
+    """The arrays of one level that the four stages read, computed once.
+
+    `corner (C, 4)` int32 packs, per corner, the vertex after it and before it in its face, its face and its
+    edge, so that a vertex row fetches all it needs about one of its corners with one random access.
+    """
 
     def __init__(self, mesh: Mesh, masks: StencilMasks):
         self.mesh, self.masks = mesh, masks
@@ -66,6 +70,31 @@ class _Relations:
         self.scale = np.where(masks.smooth > 0.0, masks.smooth / n**2, 0.0)  # neighbour and face weight
         self.self_weight = masks.smooth * (valence - 2.0) / n + masks.self_weight
         self.smooth_faces = np.where(masks.smooth > 0.0, mesh.vertex_n_faces, 0)
+        self.quads = bool((mesh.face_sizes == 4).all())
+        corner = np.empty((mesh.n_corners, 4), dtype=np.int32)
+        if self.quads:  # neighbours within a face without the corner_next/prev tables
+            verts = mesh.face_verts.reshape(-1, 4)
+            corner[:, 0].reshape(-1, 4)[:] = np.roll(verts, -1, axis=1)
+            corner[:, 1].reshape(-1, 4)[:] = np.roll(verts, 1, axis=1)
+            corner[:, 2].reshape(-1, 4)[:] = np.arange(mesh.n_faces)[:, None]
+        else:
+            corner[:, 0] = mesh.face_verts[mesh.corner_next]
+            corner[:, 1] = mesh.face_verts[mesh.corner_prev]
+            corner[:, 2] = mesh.corner_face
+        corner[:, 3] = mesh.corner_edge
+        self.corner = corner
+        self.uniform_end = _constant(masks.end)
+        self.uniform_face = _constant(masks.face)
+        self.uniform_scale = _constant(self.scale)
+
+    def vertex_corners(self, rows: np.ndarray, count: int) -> np.ndarray:
+        """`(count, r, 4)`: the packed corners of vertices `rows` (each with `count` faces)."""
+        mesh = self.mesh
+        corners = _slots(mesh.corners_by_vertex, mesh.vertex_corner_offsets[rows], count)
+        return self.corner[corners]
+
+    def _values(self, uniform, values, at):
+        return uniform if uniform is not None else values[at]
 
     # ------------------------------------------------------------------------------------------ forward
 
@@ -73,50 +102,53 @@ class _Relations:
         mesh = self.mesh
         blocks = []
         for size, rows in _kinds(mesh.face_sizes):
-            cols = _slots(mesh.face_verts, mesh.face_offsets[rows], size)
+            if self.quads:
+                cols = aligned_empty((4, mesh.n_faces), INDEX_DTYPE)
+                cols[:] = mesh.face_verts.reshape(-1, 4).T
+            else:
+                cols = _slots(mesh.face_verts, mesh.face_offsets[rows], size, INDEX_DTYPE)
             blocks.append(Block(rows, (size,), cols, [(size, 1.0 / size)]))
         return blocks
 
     def vertex_point_blocks(self) -> list[Block]:
-        mesh, masks = self.mesh, self.masks
+        masks = self.masks
         crease_count = np.bincount(masks.crease_rows, minlength=self.n_v)
         crease_slot = _rank_in_rows(masks.crease_rows, self.n_v)
         kinds = self.smooth_faces * (int(crease_count.max(initial=0)) + 1) + crease_count
         blocks = []
         for _, rows in _kinds(kinds):
             nf, nc = int(self.smooth_faces[rows[0]]), int(crease_count[rows[0]])
-            cols = np.empty((1 + nf + nc + nf, len(rows)), dtype=INDEX_DTYPE)
+            cols = aligned_empty((1 + nf + nc + nf, len(rows)), INDEX_DTYPE)
             cols[0] = rows
+            scale = self._values(self.uniform_scale, self.scale, rows)
             weights = [(1, self.self_weight[rows])]
             if nf:
-                corners = _slots(mesh.corners_by_vertex, mesh.vertex_corner_offsets[rows], nf)
-                cols[1 : 1 + nf] = mesh.face_verts[mesh.corner_next[corners]]
-                cols[1 + nf + nc :] = mesh.corner_face[corners]
-                weights.append((nf, self.scale[rows]))
+                corners = self.vertex_corners(rows, nf)
+                cols[1 : 1 + nf] = corners[..., 0]
+                cols[1 + nf + nc :] = corners[..., 2]
+                weights.append((nf, scale))
             if nc:
                 cols[1 + nf : 1 + nf + nc], crease_weights = _crease_slots(
                     masks.crease_rows, masks.crease_cols, masks.crease_weights, crease_slot, rows, nc, self.n_v
                 )
-                weights += [(1, w) for w in crease_weights]
+                weights.append((nc, crease_weights))
             if nf:
-                weights.append((nf, self.scale[rows]))
+                weights.append((nf, scale))
             blocks.append(Block(rows, (1 + nf + nc, nf), cols, weights))
         return blocks
 
     def edge_point_blocks(self) -> list[Block]:
         mesh, masks = self.mesh, self.masks
-        first, second = _edge_corners(mesh)
+        faces = _edge_faces(mesh, self.corner[:, 2])
         with_faces = np.where(masks.face != 0.0, mesh.edge_n_faces, 0)
         blocks = []
         for nf, edges in _kinds(with_faces):
-            cols = np.empty((2 + nf, len(edges)), dtype=INDEX_DTYPE)
-            cols[0], cols[1] = mesh.edges[edges, 0], mesh.edges[edges, 1]
-            weights = [(2, masks.end[edges])]
+            cols = aligned_empty((2 + nf, len(edges)), INDEX_DTYPE)
+            cols[:2] = mesh.edges[edges].T
+            weights = [(2, self._values(self.uniform_end, masks.end, edges))]
             if nf:
-                cols[2] = mesh.corner_face[first[edges]]
-                if nf == 2:
-                    cols[3] = mesh.corner_face[second[edges]]
-                weights.append((nf, masks.face[edges]))
+                cols[2:] = faces[edges, :nf].T
+                weights.append((nf, self._values(self.uniform_face, masks.face, edges)))
             blocks.append(Block(self.edge_base + edges, (2, nf), cols, weights))
         return blocks
 
@@ -127,18 +159,20 @@ class _Relations:
         mesh, masks = self.mesh, self.masks
         blocks = []
         for size, rows in _kinds(mesh.face_sizes):
-            corners = mesh.face_offsets[rows][None] + np.arange(size)[:, None]
-            verts = mesh.face_verts[corners]
-            edges = mesh.corner_edge[corners]
-            cols = np.empty((1 + 2 * size, len(rows)), dtype=INDEX_DTYPE)
+            if self.quads:
+                verts = mesh.face_verts.reshape(-1, 4).T
+                edges = self.corner[:, 3].reshape(-1, 4).T
+            else:
+                corners = mesh.face_offsets[rows][None] + np.arange(size)[:, None]
+                verts, edges = mesh.face_verts[corners], self.corner[corners, 3]
+            cols = aligned_empty((1 + 2 * size, len(rows)), INDEX_DTYPE)
             cols[0] = self.n_v + rows
             cols[1 : 1 + size] = verts
-            cols[1 + size :] = self.edge_base + edges
-            weights = np.empty((1 + 2 * size, len(rows)))
-            weights[0] = 1.0
-            weights[1 : 1 + size] = self.scale[verts]
-            weights[1 + size :] = masks.face[edges]
-            blocks.append(Block(rows, (1 + 2 * size,), cols, _grouped(weights)))
+            cols[1 + size :] = edges
+            cols[1 + size :] += self.edge_base
+            weights = [(1, 1.0), (size, self._values(self.uniform_scale, self.scale, verts)),
+                       (size, self._values(self.uniform_face, masks.face, edges))]
+            blocks.append(Block(rows, (1 + 2 * size,), cols, weights))
         return blocks
 
     def parent_cotangent_blocks(self) -> list[Block]:
@@ -147,36 +181,47 @@ class _Relations:
         mesh, masks = self.mesh, self.masks
         n_v = self.n_v
         # Extra C slots: the incoming boundary edge of each boundary corner, and the transposed crease entries.
-        prev = mesh.corner_prev
-        boundary_corner = np.flatnonzero(mesh.corner_twin[prev] < 0)
+        prev = mesh.corner_prev if self.extra_needed else None
+        boundary_corner = np.flatnonzero(mesh.corner_twin[prev] < 0) if prev is not None else np.zeros(0, int)
+        in_edge = mesh.corner_edge[prev[boundary_corner]] if prev is not None else np.zeros(0, int)
         extra_rows = np.concatenate([mesh.face_verts[boundary_corner], masks.crease_cols])
-        extra_cols = np.concatenate([self.edge_base + mesh.corner_edge[prev[boundary_corner]], masks.crease_rows])
-        extra_weights = np.concatenate([masks.end[mesh.corner_edge[prev[boundary_corner]]], masks.crease_weights])
+        extra_cols = np.concatenate([self.edge_base + in_edge, masks.crease_rows])
+        extra_weights = np.concatenate([masks.end[in_edge], masks.crease_weights])
         extra_count = np.bincount(extra_rows, minlength=n_v)
         extra_slot = _rank_in_rows(extra_rows, n_v)
         n_faces = mesh.vertex_n_faces
         kinds = n_faces * (int(extra_count.max(initial=0)) + 1) + extra_count
+        inv_size = None if self.quads else 1.0 / mesh.face_sizes
         blocks = []
         for _, rows in _kinds(kinds):
             nf, nx = int(n_faces[rows[0]]), int(extra_count[rows[0]])
             width = 1 + 2 * nf + nx
-            cols = np.empty((width + nf, len(rows)), dtype=INDEX_DTYPE)
-            weights = np.empty((width + nf, len(rows)))
-            cols[0], weights[0] = rows, self.self_weight[rows]
+            cols = aligned_empty((width + nf, len(rows)), INDEX_DTYPE)
+            cols[0] = rows
+            weights = [(1, self.self_weight[rows])]
             if nf:
-                corners = _slots(mesh.corners_by_vertex, mesh.vertex_corner_offsets[rows], nf)
-                neighbours = mesh.face_verts[prev[corners]]
-                edges = mesh.corner_edge[corners]
-                faces = mesh.corner_face[corners]
-                cols[1 : 1 + nf], weights[1 : 1 + nf] = neighbours, self.scale[neighbours]
-                cols[1 + nf : 1 + 2 * nf], weights[1 + nf : 1 + 2 * nf] = self.edge_base + edges, masks.end[edges]
-                cols[width:], weights[width:] = faces, 1.0 / mesh.face_sizes[faces]
+                corners = self.vertex_corners(rows, nf)
+                neighbours, edges, faces = corners[..., 1], corners[..., 3], corners[..., 2]
+                cols[1 : 1 + nf] = neighbours
+                cols[1 + nf : 1 + 2 * nf] = edges
+                cols[1 + nf : 1 + 2 * nf] += self.edge_base
+                cols[width:] = faces
+                weights += [(nf, self._values(self.uniform_scale, self.scale, neighbours)),
+                            (nf, self._values(self.uniform_end, masks.end, edges))]
             if nx:
-                extra_c, extra_w = _crease_slots(extra_rows, extra_cols, extra_weights, extra_slot, rows, nx, n_v)
-                cols[1 + 2 * nf : width] = extra_c
-                weights[1 + 2 * nf : width] = np.stack(extra_w)
-            blocks.append(Block(rows, (width, nf), cols, _grouped(weights)))
+                cols[1 + 2 * nf : width], extra_w = _crease_slots(
+                    extra_rows, extra_cols, extra_weights, extra_slot, rows, nx, n_v
+                )
+                weights.append((nx, extra_w))
+            if nf:
+                weights.append((nf, 0.25 if inv_size is None else inv_size[faces]))
+            blocks.append(Block(rows, (width, nf), cols, weights))
         return blocks
+
+    @property
+    def extra_needed(self) -> bool:
+        """Whether any vertex has an incoming boundary edge (else no corner_prev / corner_twin lookups)."""
+        return bool((self.mesh.edge_n_faces == 1).any())
 
 
 # ------------------------------------------------------------------------------------------------ helpers
@@ -191,12 +236,20 @@ def _kinds(keys: np.ndarray):
         yield int(key), np.flatnonzero(keys == key)
 
 
-def _slots(values: np.ndarray, starts: np.ndarray, width: int) -> np.ndarray:
+def _slots(values: np.ndarray, starts: np.ndarray, width: int, dtype=None) -> np.ndarray:
     """`(width, r)`: `values[starts[i] + k]` at `[k, i]`."""
-    out = np.empty((width, len(starts)), dtype=values.dtype)
+    out = np.empty((width, len(starts)), dtype=values.dtype) if dtype is None else aligned_empty(
+        (width, len(starts)), dtype)
     for k in range(width):
-        np.take(values, starts + k, out=out[k])
+        out[k] = values[starts + k]
     return out
+
+
+def _constant(values: np.ndarray):
+    """The value of an array whose entries are all equal (None if they are not, or it is empty)."""
+    if values.size and values.flat[0] == values.flat[-1] and (values == values.flat[0]).all():
+        return float(values.flat[0])
+    return None
 
 
 def _rank_in_rows(rows: np.ndarray, n: int) -> np.ndarray:
@@ -212,7 +265,7 @@ def _rank_in_rows(rows: np.ndarray, n: int) -> np.ndarray:
 
 
 def _crease_slots(entry_rows, entry_cols, entry_weights, entry_slot, rows, count, n):
-    """Columns `(count, r)` and the `count` weight rows of the entries `(entry_rows, ...)` of `rows`."""
+    """Columns `(count, r)` and weights `(count, r)` of the entries `(entry_rows, ...)` of `rows`."""
     where = np.full(n, -1, dtype=np.int64)
     where[rows] = np.arange(len(rows))
     mine = np.flatnonzero(where[entry_rows] >= 0)
@@ -220,19 +273,17 @@ def _crease_slots(entry_rows, entry_cols, entry_weights, entry_slot, rows, count
     weights = np.empty((count, len(rows)))
     cols[entry_slot[mine], where[entry_rows[mine]]] = entry_cols[mine]
     weights[entry_slot[mine], where[entry_rows[mine]]] = entry_weights[mine]
-    return cols, list(weights)
+    return cols, weights
 
 
-def _edge_corners(mesh: Mesh) -> tuple[np.ndarray, np.ndarray]:
-    """`(first, second)`, `(E,)` each: a corner of each edge and its twin (-1 on the boundary)."""
+def _edge_faces(mesh: Mesh, corner_face: np.ndarray) -> np.ndarray:
+    """`(E, 2)`: the faces of each edge (the second is -1 on the boundary)."""
+    faces = np.full((mesh.n_edges, 2), -1, dtype=np.int64)
     twin = mesh.corner_twin
     corners = np.arange(mesh.n_corners)
-    first_of_edge = (twin < 0) | (corners < twin)
-    first = np.empty(mesh.n_edges, dtype=np.int64)
-    first[mesh.corner_edge[first_of_edge]] = corners[first_of_edge]
-    return first, twin[first]
-
-
-def _grouped(weights: np.ndarray) -> list:
-    """`(K, r)` weights as one-slot groups (cheap uniformity checks in `tables.encode_weights`)."""
-    return [(1, row) for row in weights]
+    first = (twin < 0) | (corners < twin)
+    edge = mesh.corner_edge
+    faces[edge[first], 0] = corner_face[first]
+    second = ~first
+    faces[edge[second], 1] = corner_face[second]
+    return faces

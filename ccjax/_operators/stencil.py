@@ -120,5 +120,5 @@ def _chain(tables: list[tuple[TableLayout, list]]) -> tuple[ChainLayout, tuple]:
     layouts, arrays = [], []
     for layout, table in tables:
         layouts.append(layout)
-        arrays += [jnp.asarray(a) for a in table]
+        arrays += [jax.device_put(a) for a in table]  # no copy of aligned tables; jnp.asarray would compile
     return ChainLayout(tuple(layouts)), tuple(arrays)

@@ -170,8 +170,8 @@ def bucket_rows(
     for b, width in enumerate(widths):
         rows = order[bounds[b] : bounds[b + 1]]
         start, row_nnz = matrix.indptr[rows], row_width[rows]
-        bucket_cols = np.empty((int(width), len(rows)), dtype=INDEX_DTYPE)
-        bucket_weights = np.empty((int(width), len(rows)), dtype=dtype)
+        bucket_cols = aligned_empty((int(width), len(rows)), INDEX_DTYPE)
+        bucket_weights = aligned_empty((int(width), len(rows)), dtype)
         k = np.arange(int(width))
         for lo in range(0, len(rows), _CHUNK_ROWS):  # row chunks keep each gather inside the cache
             hi = min(lo + _CHUNK_ROWS, len(rows))
@@ -189,7 +189,7 @@ def bucket_rows(
         arrays += [bucket_cols, bucket_weights]
     has_perm = not np.array_equal(order, np.arange(n_out))
     if has_perm:
-        perm = np.empty(n_out, dtype=INDEX_DTYPE)
+        perm = aligned_empty(n_out, INDEX_DTYPE)
         perm[order] = np.arange(n_out, dtype=INDEX_DTYPE)
         arrays = [perm] + arrays
     return TableLayout(n_in, n_out, (Stage(n_out, tuple(parts), has_perm),)), arrays
@@ -218,9 +218,10 @@ class Block:
     """Rows of one kind for `stage_from_blocks`.
 
     `rows (r,)`: the output rows (increasing); `counts`: slots per source; `cols (K, r)`: their columns;
-    `weights`: float64 `(K, r)`, or a list of `(count, value)` groups of consecutive slots sharing one value per
-    row (a scalar or `(r,)`), which tells uniform rows apart without building `(K, r)` weights. A block made by
-    `Block.copy_of` copies a range of one source (its columns are only built if its rows end up padded).
+    `weights`: float64 `(K, r)`, or a list of `(count, value)` groups of `count` consecutive slots whose value
+    is a scalar, `(r,)` (one per row) or `(count, r)`; groups tell uniform rows apart without building `(K, r)`
+    weights. A block made by `Block.copy_of` copies a range of one source (its columns are built only if its
+    rows end up in a padded part).
     """
 
     rows: np.ndarray
@@ -238,15 +239,15 @@ class Block:
     def counts_for(self, n_sources: int) -> np.ndarray:
         return np.asarray(tuple(self.counts) + (0,) * (n_sources - len(self.counts)), dtype=np.int64)
 
-    def take(self, at) -> tuple[np.ndarray, "np.ndarray | list"]:
-        """`(cols, weights)` of the block's rows `at` (a slice or an index array)."""
+    def take(self, at: slice) -> tuple[np.ndarray, "np.ndarray | list"]:
+        """`(cols, weights)` of the block's rows `at`."""
         if self.cols is None:  # a copy as a width-1 gather
             start = self.copy[1]
             self.cols = (start + np.arange(len(self.rows))).astype(INDEX_DTYPE)[None]
             self.weights = [(1, 1.0)]
         weights = self.weights
         if isinstance(weights, list):
-            weights = [(count, value if np.ndim(value) == 0 else value[at]) for count, value in weights]
+            weights = [(count, value if np.ndim(value) == 0 else value[..., at]) for count, value in weights]
         else:
             weights = weights[:, at]
         return self.cols[:, at], weights
@@ -259,7 +260,8 @@ def dense_weights(weights, rows: int) -> np.ndarray:
     out = np.empty((sum(count for count, _ in weights), rows))
     k = 0
     for count, value in weights:
-        out[k : k + count] = np.asarray(value, dtype=np.float64)
+        value = np.asarray(value, dtype=np.float64)
+        out[k : k + count] = value if value.ndim < 2 else value.reshape(count, rows)
         k += count
     return out
 
@@ -274,18 +276,7 @@ def stage_from_blocks(
     padded to the widest of its rows. Each part stores its weights uniform, coded or in full, whichever is
     exact and smallest.
     """
-    if len(blocks) == 1 and n_out >= min_run:  # one kind of row, one part: no bookkeeping
-        starts, stops, block_of_row, position = np.array([0]), np.array([n_out]), None, None
-        run_block = np.array([0])
-    else:
-        block_of_row = np.empty(n_out, dtype=np.int64)
-        position = np.empty(n_out, dtype=np.int64)
-        for b, block in enumerate(blocks):
-            block_of_row[block.rows] = b
-            position[block.rows] = np.arange(len(block.rows))
-        starts = np.flatnonzero(np.diff(block_of_row, prepend=-1))
-        stops = np.append(starts[1:], n_out)
-        run_block = block_of_row[starts]
+    starts, stops, owner, first = _runs(blocks)
     lengths = stops - starts
     long = np.flatnonzero(lengths >= min_run)
     long = np.sort(long[np.argsort(-lengths[long], kind="stable")[:max_runs]])
@@ -294,19 +285,17 @@ def stage_from_blocks(
     for run in list(long) + [None]:
         lo = n_out if run is None else int(starts[run])
         if lo > cursor:  # the rows between long runs: one padded part
-            part, part_arrays = _mixed_part(blocks, block_of_row, position, cursor, lo, n_sources, dtype)
+            part, part_arrays = _mixed_part(blocks, cursor, lo, n_sources, dtype)
             parts.append(part)
             arrays += part_arrays
         if run is None:
             break
-        hi = int(stops[run])
-        block = blocks[int(run_block[run])]
-        first = 0 if position is None else int(position[lo])
+        hi, block, at = int(stops[run]), blocks[int(owner[run])], int(first[run])
         if block.copy is not None:
             source, start = block.copy
-            parts.append(Copy(source, start + first, start + first + hi - lo))
+            parts.append(Copy(source, start + at, start + at + hi - lo))
         else:
-            cols, weights = block.take(slice(first, first + hi - lo))
+            cols, weights = block.take(slice(at, at + hi - lo))
             part, part_arrays = _gather_part(cols, weights, block.counts_for(n_sources), dtype)
             parts.append(part)
             arrays += part_arrays
@@ -314,21 +303,44 @@ def stage_from_blocks(
     return Stage(n_out, tuple(parts)), arrays
 
 
-def _mixed_part(blocks, block_of_row, position, lo, hi, n_sources, dtype):
+def _runs(blocks: list[Block]):
+    """`(start, stop, block, first position in the block)` of every run of consecutive rows of one block."""
+    starts, stops, owner, first = [], [], [], []
+    for b, block in enumerate(blocks):
+        rows = block.rows
+        if len(rows) == 0:
+            continue
+        if int(rows[-1]) - int(rows[0]) + 1 == len(rows):  # contiguous (rows increase)
+            breaks = np.zeros(0, dtype=np.int64)
+        else:
+            breaks = np.flatnonzero(np.diff(rows) != 1) + 1
+        begin = np.concatenate([[0], breaks])
+        end = np.concatenate([breaks, [len(rows)]])
+        starts.append(rows[begin])
+        stops.append(rows[end - 1] + 1)
+        owner.append(np.full(len(begin), b))
+        first.append(begin)
+    starts, stops, owner, first = (np.concatenate(a).astype(np.int64) for a in (starts, stops, owner, first))
+    order = np.argsort(starts, kind="stable")
+    return starts[order], stops[order], owner[order], first[order]
+
+
+def _mixed_part(blocks, lo, hi, n_sources, dtype):
     """The rows `lo:hi` (from several blocks) as one gather part padded to their widest counts."""
-    present = np.unique(block_of_row[lo:hi])
+    pieces = []
     counts = np.zeros(n_sources, dtype=np.int64)
-    for b in present:
-        counts = np.maximum(counts, blocks[b].counts_for(n_sources))
+    for block in blocks:
+        i0, i1 = np.searchsorted(block.rows, [lo, hi])
+        if i1 > i0:
+            pieces.append((block, slice(int(i0), int(i1))))
+            counts = np.maximum(counts, block.counts_for(n_sources))
     offsets = np.concatenate([[0], np.cumsum(counts)])
-    width = int(offsets[-1])
-    cols = np.zeros((width, hi - lo), dtype=INDEX_DTYPE)
-    weights = np.zeros((width, hi - lo))
-    for b in present:
-        block = blocks[b]
-        at = np.flatnonzero(block_of_row[lo:hi] == b)
-        block_cols, block_weights = block.take(position[lo + at])
-        block_weights = dense_weights(block_weights, len(at))
+    cols = np.zeros((int(offsets[-1]), hi - lo), dtype=INDEX_DTYPE)
+    weights = np.zeros((int(offsets[-1]), hi - lo))
+    for block, at in pieces:
+        where = block.rows[at] - lo
+        block_cols, block_weights = block.take(at)
+        block_weights = dense_weights(block_weights, len(where))
         block_counts = block.counts_for(n_sources)
         block_offsets = np.concatenate([[0], np.cumsum(block_counts)])
         for s in range(n_sources):
@@ -336,42 +348,63 @@ def _mixed_part(blocks, block_of_row, position, lo, hi, n_sources, dtype):
             if n:
                 src = slice(int(block_offsets[s]), int(block_offsets[s]) + n)
                 dst = slice(int(offsets[s]), int(offsets[s]) + n)
-                cols[dst, at] = block_cols[src]
-                weights[dst, at] = block_weights[src]
+                cols[dst, where] = block_cols[src]
+                weights[dst, where] = block_weights[src]
     return _gather_part(cols, weights, counts, dtype)
 
 
 def _gather_part(cols, weights, counts, dtype) -> tuple[Gather, list[np.ndarray]]:
     kind, weight_arrays = encode_weights(weights, cols.shape[1], dtype)
     part = Gather(int(cols.shape[1]), tuple(int(c) for c in counts), kind)
-    return part, [np.ascontiguousarray(cols, dtype=INDEX_DTYPE)] + weight_arrays
+    return part, [device_ready(cols, INDEX_DTYPE)] + weight_arrays
 
 
 def encode_weights(weights, rows: int, dtype) -> tuple[str, list[np.ndarray]]:
     """The smallest exact storage of weights (`(K, rows)` float64 or `(count, value)` groups, see `Block`):
     `("uniform", [(K,)])`, `("coded", [codes (rows,) uint8, lut (K, P)])` or `("full", [(K, rows)])`."""
     if isinstance(weights, list):
-        if rows == 0 or all(np.ndim(v) == 0 or (v == v[0]).all() for _, v in weights):
+        if rows == 0 or all(np.ndim(v) == 0 or (v == v.flat[0]).all() for _, v in weights):
             pattern = [np.full(count, float(np.ravel(value)[0]) if rows else 0.0) for count, value in weights]
-            return "uniform", [np.concatenate(pattern).astype(dtype) if pattern else np.zeros(0, dtype)]
+            return "uniform", [device_ready(np.concatenate(pattern) if pattern else np.zeros(0), dtype)]
         weights = dense_weights(weights, rows)
     width = weights.shape[0]
     if rows == 0 or width == 0:
-        return "uniform", [np.zeros(width, dtype=dtype)]
+        return "uniform", [device_ready(np.zeros(width), dtype)]
     first = weights[:, 0]
     other = np.flatnonzero((weights != first[:, None]).any(axis=0))
     if other.size == 0:
-        return "uniform", [first.astype(dtype)]
+        return "uniform", [device_ready(first, dtype)]
     if rows > 4 * width:  # codes cost a byte a row, full weights K floats
         probe = np.random.default_rng(0).uniform(1.0, 2.0, size=width)
         keys, first_row, codes = np.unique(weights[:, other].T @ probe, return_index=True, return_inverse=True)
         if len(keys) < MAX_PATTERNS:
             lut = np.concatenate([first[:, None], weights[:, other[first_row]]], axis=1)
-            all_codes = np.zeros(rows, dtype=np.uint8)
+            all_codes = aligned_empty(rows, np.uint8)
+            all_codes[:] = 0
             all_codes[other] = codes.reshape(-1) + 1
             if np.array_equal(lut[:, all_codes], weights):  # exact (a probe collision falls back to full)
-                return "coded", [all_codes, np.ascontiguousarray(lut, dtype=dtype)]
-    return "full", [np.ascontiguousarray(weights, dtype=dtype)]
+                return "coded", [device_ready(all_codes, np.uint8), device_ready(lut, dtype)]
+    return "full", [device_ready(weights, dtype)]
+
+
+def aligned_empty(shape, dtype) -> np.ndarray:
+    """`np.empty` on a 64-byte boundary: JAX's CPU client then uses the memory as is (no copy to device)."""
+    dtype = np.dtype(dtype)
+    size = int(np.prod(shape)) * dtype.itemsize
+    raw = np.empty(size + 64, dtype=np.uint8)
+    offset = (-raw.ctypes.data) % 64
+    return raw[offset : offset + size].view(dtype).reshape(shape)
+
+
+def device_ready(array, dtype) -> np.ndarray:
+    """`array` as a C-contiguous, 64-byte aligned, read-only array of `dtype` (copied only if it is not)."""
+    array = np.asarray(array)
+    if not (array.dtype == dtype and array.flags.c_contiguous and array.ctypes.data % 64 == 0):
+        out = aligned_empty(array.shape, dtype)
+        out[...] = array
+        array = out
+    array.setflags(write=False)
+    return array
 
 
 # --------------------------------------------------------------------------------------------- to scipy
