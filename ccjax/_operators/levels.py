@@ -20,6 +20,8 @@ Compared with the plain per-level matrix, reading the face points saves the face
 vertex row: 21 entries per vertex instead of 25 on a quad mesh, and as few in reverse mode.
 """
 
+import functools
+
 import numpy as np
 
 from .._refinement.refine import StencilMasks
@@ -57,8 +59,9 @@ def _entries(*stages: Stage) -> int:
 class _Relations:
     """The arrays of one level that the four stages read, computed once.
 
-    `corner (C, 4)` int32 packs, per corner, the vertex after it and before it in its face, its face and its
-    edge, so that a vertex row fetches all it needs about one of its corners with one random access.
+    `corner_by_vertex (C, 4)` int32 packs, for the corners grouped by vertex, the vertex after and before each
+    corner in its face, its face and its edge: a vertex row fetches what it needs about one of its corners in
+    one place, and both directions share it.
     """
 
     def __init__(self, mesh: Mesh, masks: StencilMasks):
@@ -71,27 +74,40 @@ class _Relations:
         self.self_weight = masks.smooth * (valence - 2.0) / n + masks.self_weight
         self.smooth_faces = np.where(masks.smooth > 0.0, mesh.vertex_n_faces, 0)
         self.quads = bool((mesh.face_sizes == 4).all())
-        corner = np.empty((mesh.n_corners, 4), dtype=np.int32)
-        if self.quads:  # neighbours within a face without the corner_next/prev tables
-            verts = mesh.face_verts.reshape(-1, 4)
-            corner[:, 0].reshape(-1, 4)[:] = np.roll(verts, -1, axis=1)
-            corner[:, 1].reshape(-1, 4)[:] = np.roll(verts, 1, axis=1)
-            corner[:, 2].reshape(-1, 4)[:] = np.arange(mesh.n_faces)[:, None]
-        else:
-            corner[:, 0] = mesh.face_verts[mesh.corner_next]
-            corner[:, 1] = mesh.face_verts[mesh.corner_prev]
-            corner[:, 2] = mesh.corner_face
-        corner[:, 3] = mesh.corner_edge
-        self.corner = corner
         self.uniform_end = _constant(masks.end)
         self.uniform_face = _constant(masks.face)
         self.uniform_scale = _constant(self.scale)
 
+    @functools.cached_property
+    def corner_by_vertex(self) -> np.ndarray:
+        mesh = self.mesh
+        corners = mesh.corners_by_vertex
+        packed = np.empty((mesh.n_corners, 4), dtype=np.int32)
+        if self.quads:  # the corners of face f are 4 f .. 4 f + 3
+            base = corners & ~3
+            packed[:, 0] = mesh.face_verts[base | ((corners + 1) & 3)]
+            packed[:, 1] = mesh.face_verts[base | ((corners + 3) & 3)]
+            np.right_shift(corners, 2, out=packed[:, 2], casting="unsafe")
+        else:
+            packed[:, 0] = mesh.face_verts[mesh.corner_next[corners]]
+            packed[:, 1] = mesh.face_verts[mesh.corner_prev[corners]]
+            packed[:, 2] = mesh.corner_face[corners]
+        packed[:, 3] = mesh.corner_edge[corners]
+        return packed
+
+    @functools.cached_property
+    def corner_face(self) -> np.ndarray:
+        mesh = self.mesh
+        return np.arange(mesh.n_corners) >> 2 if self.quads else mesh.corner_face
+
     def vertex_corners(self, rows: np.ndarray, count: int) -> np.ndarray:
         """`(count, r, 4)`: the packed corners of vertices `rows` (each with `count` faces)."""
-        mesh = self.mesh
-        corners = _slots(mesh.corners_by_vertex, mesh.vertex_corner_offsets[rows], count)
-        return self.corner[corners]
+        starts = self.mesh.vertex_corner_offsets[rows]
+        if rows[-1] - rows[0] + 1 == len(rows) and (np.diff(starts) == count).all():  # a contiguous range
+            first = int(starts[0])
+            grouped = self.corner_by_vertex[first : first + count * len(rows)]
+            return grouped.reshape(len(rows), count, 4).transpose(1, 0, 2)
+        return self.corner_by_vertex[starts[None] + np.arange(count)[:, None]]
 
     def _values(self, uniform, values, at):
         return uniform if uniform is not None else values[at]
@@ -139,7 +155,7 @@ class _Relations:
 
     def edge_point_blocks(self) -> list[Block]:
         mesh, masks = self.mesh, self.masks
-        faces = _edge_faces(mesh, self.corner[:, 2])
+        faces = _edge_faces(mesh, self.corner_face)
         with_faces = np.where(masks.face != 0.0, mesh.edge_n_faces, 0)
         blocks = []
         for nf, edges in _kinds(with_faces):
@@ -161,10 +177,10 @@ class _Relations:
         for size, rows in _kinds(mesh.face_sizes):
             if self.quads:
                 verts = mesh.face_verts.reshape(-1, 4).T
-                edges = self.corner[:, 3].reshape(-1, 4).T
+                edges = mesh.corner_edge.reshape(-1, 4).T
             else:
                 corners = mesh.face_offsets[rows][None] + np.arange(size)[:, None]
-                verts, edges = mesh.face_verts[corners], self.corner[corners, 3]
+                verts, edges = mesh.face_verts[corners], mesh.corner_edge[corners]
             cols = aligned_empty((1 + 2 * size, len(rows)), INDEX_DTYPE)
             cols[0] = self.n_v + rows
             cols[1 : 1 + size] = verts
@@ -277,13 +293,13 @@ def _crease_slots(entry_rows, entry_cols, entry_weights, entry_slot, rows, count
 
 
 def _edge_faces(mesh: Mesh, corner_face: np.ndarray) -> np.ndarray:
-    """`(E, 2)`: the faces of each edge (the second is -1 on the boundary)."""
-    faces = np.full((mesh.n_edges, 2), -1, dtype=np.int64)
+    """`(E, 2)` int32: the faces of each edge (the second is -1 on the boundary)."""
+    faces = np.full((mesh.n_edges, 2), -1, dtype=np.int32)
     twin = mesh.corner_twin
-    corners = np.arange(mesh.n_corners)
-    first = (twin < 0) | (corners < twin)
+    first = twin > np.arange(mesh.n_corners)  # the smaller corner of an interior edge ...
+    first |= twin < 0  # ... or the only one of a boundary edge
     edge = mesh.corner_edge
     faces[edge[first], 0] = corner_face[first]
-    second = ~first
-    faces[edge[second], 1] = corner_face[second]
+    np.logical_not(first, out=first)
+    faces[edge[first], 1] = corner_face[first]
     return faces

@@ -13,7 +13,7 @@ import numpy as np
 import scipy.sparse as sp
 from jaxtyping import Array, Float
 
-from .._refinement.hierarchy import Hierarchy, hierarchy
+from .._refinement.hierarchy import Hierarchy, check_levels, hierarchy
 from .._refinement.refine import stencil_masks
 from .._topology.mesh import Mesh
 from .levels import level_tables
@@ -92,22 +92,23 @@ def subdivision_operator(mesh: Mesh | Hierarchy, levels: int | None = None, *, d
     if isinstance(mesh, Hierarchy):
         if levels is not None and levels != mesh.levels:
             raise ValueError(f"levels={levels!r} disagrees with the hierarchy's {mesh.levels} levels")
-        refinement = mesh
+        meshes, levels = mesh.meshes[:-1], mesh.levels
     elif isinstance(mesh, Mesh):
         if levels is None:
             raise TypeError("subdivision_operator(mesh, levels): levels is required with a Mesh")
-        refinement = hierarchy(mesh, levels)  # the meshes only: the tables come from them
+        levels = check_levels(mesh, levels)
+        meshes = hierarchy(mesh, levels - 1).meshes if levels else ()  # the tables never read the finest mesh
     else:
         raise TypeError(f"subdivision_operator takes a ccjax.Mesh or ccjax.Hierarchy, got {type(mesh).__name__}")
     dtype = np.dtype(dtype or default_dtype())
-    if refinement.levels == 0:
-        identity = sp.identity(refinement.mesh.n_vertices, format="csr")
+    if levels == 0:
+        identity = sp.identity(mesh.n_vertices if isinstance(mesh, Mesh) else mesh.mesh.n_vertices, format="csr")
         return SubdivisionOperator(StencilOperator.from_scipy(identity, dtype=dtype), 0)
     tables, t_tables, nnz, t_nnz = [], [], 0, 0
-    for level_mesh in refinement.meshes[:-1]:
+    for level_mesh in meshes:
         forward, transpose, n, t_n = level_tables(level_mesh, stencil_masks(level_mesh), dtype=dtype)
         tables.append(forward)
         t_tables.append(transpose)
         nnz, t_nnz = nnz + n, t_nnz + t_n
     operator = StencilOperator.from_tables(tables, t_tables[::-1], nnz, t_nnz)
-    return SubdivisionOperator(operator, refinement.levels)
+    return SubdivisionOperator(operator, int(levels))

@@ -11,7 +11,7 @@ from .._inputs import check_positions
 from .._topology.mesh import Mesh
 from .refine import child_mesh, stencils
 
-__all__ = ["Hierarchy", "compose", "hierarchy", "subdivide"]
+__all__ = ["Hierarchy", "check_levels", "compose", "hierarchy", "subdivide"]
 
 
 class Hierarchy:
@@ -61,12 +61,18 @@ class Hierarchy:
 def hierarchy(mesh: Mesh, levels: int) -> Hierarchy:
     """Refines `mesh` `levels` times on the host: the meshes of every level (the per-level matrices follow on
     first use of `Hierarchy.matrices`)."""
-    if isinstance(levels, bool) or not isinstance(levels, (int, np.integer)) or levels < 0:
-        raise ValueError(f"levels must be a non-negative integer, got {levels!r}")
+    levels = check_levels(mesh, levels)
     meshes = [mesh]
     for _ in range(int(levels)):
         meshes.append(child_mesh(meshes[-1]))
     return Hierarchy(tuple(meshes))
+
+
+def check_levels(mesh: Mesh, levels) -> int:
+    """`levels` as an int, or a `ValueError` unless it is an integer `>= 0`."""
+    if isinstance(levels, (bool, np.bool_)) or not isinstance(levels, (int, np.integer)) or levels < 0:
+        raise ValueError(f"levels must be a non-negative integer, got {levels!r}")
+    return int(levels)
 
 
 def compose(matrices, n_in: int) -> sp.csr_array:

@@ -446,7 +446,12 @@ class _ChildRelations:
             mesh.n_corners,
         )
         self.n_child = mesh.n_vertices + mesh.n_faces + mesh.n_edges
-        self.rank_within_faces = _rank_within_faces(mesh)
+
+    @functools.cached_property
+    def rank_within_faces(self) -> np.ndarray:
+        """`(C,)`: the rank of each corner's outgoing edge id among its face's edge ids (only some relations
+        need it, so it is computed on first use)."""
+        return _rank_within_faces(self.face_sizes, self.face_offsets, self.corner_edge)
 
     def providers(self) -> dict:
         """`relation name -> function` for `Mesh.unchecked(relations=...)`."""
@@ -539,13 +544,13 @@ class _ChildRelations:
         return out
 
 
-def _rank_within_faces(mesh) -> np.ndarray:
+def _rank_within_faces(face_sizes, face_offsets, corner_edge) -> np.ndarray:
     """`(C,)` int64: the rank of each corner's outgoing edge id among its face's edge ids."""
-    rank = np.empty(mesh.n_corners, dtype=np.int64)
-    for size in np.unique(mesh.face_sizes):
-        faces = np.flatnonzero(mesh.face_sizes == size)
-        corners = mesh.face_offsets[faces][:, None] + np.arange(size)
-        order = np.argsort(mesh.corner_edge[corners], axis=1)
+    rank = np.empty(len(corner_edge), dtype=np.int64)
+    for size in np.unique(face_sizes):
+        faces = np.flatnonzero(face_sizes == size)
+        corners = face_offsets[faces][:, None] + np.arange(size)
+        order = np.argsort(corner_edge[corners], axis=1)
         ranks = np.empty_like(order)
         np.put_along_axis(ranks, order, np.arange(size)[None, :], axis=1)
         rank[corners] = ranks
