@@ -80,26 +80,39 @@ def _apply_stage(sources, arrays, stage: Stage):
 
 
 def _gather_rows(sources, arrays, part: Gather, dtype):
-    """`sum_k w[k] * source_k[cols[k]]`: `K` contiguous row gathers, fused by XLA into one loop."""
+    """`sum_k w[k] * source_k[cols[k]]`: `K` contiguous row gathers, fused by XLA into one loop (or, for a
+    small part, one gather per source and a sum: much less to compile)."""
     cols = arrays[0]
     if part.weights == "uniform":
-        weights = arrays[1].astype(dtype)
-        weight = lambda k: weights[k]  # noqa: E731
+        weights = arrays[1].astype(dtype)[:, None, None]
     elif part.weights == "coded":
         codes, lut = arrays[1], arrays[2].astype(dtype)
-        weight = lambda k: lut[k].at[codes].get(mode="promise_in_bounds")[:, None]  # noqa: E731
+        weights = lut.at[:, codes].get(mode="promise_in_bounds")[:, :, None]
     else:
-        weights = arrays[1].astype(dtype)
-        weight = lambda k: weights[k][:, None]  # noqa: E731
+        weights = arrays[1].astype(dtype)[:, :, None]
+    if part.rows * part.width <= _COMPACT_ENTRIES:  # one gather from the sources side by side
+        used = [(source, count) for source, count in zip(sources, part.counts) if count]
+        if len(used) > 1:
+            offsets, start = [], 0
+            for source, count in zip(sources, part.counts):
+                offsets += [start] * count
+                start += source.shape[0] if count else 0
+            cols = cols + jnp.asarray(offsets, cols.dtype)[:, None]
+        stacked = used[0][0] if len(used) == 1 else jnp.concatenate([source for source, _ in used])
+        block = stacked.at[cols].get(mode="promise_in_bounds")  # (K, rows, D)
+        return jnp.sum(weights * block, axis=0)
     acc, k = None, 0
     for source, count in zip(sources, part.counts):
         for _ in range(count):
-            term = weight(k) * source.at[cols[k]].get(mode="promise_in_bounds")
+            term = weights[k] * source.at[cols[k]].get(mode="promise_in_bounds")
             acc = term if acc is None else acc + term
             k += 1
     if acc is None:
         acc = jnp.zeros((part.rows, sources[0].shape[1]), dtype)
     return acc
+
+
+_COMPACT_ENTRIES = 1 << 16
 
 
 def _apply_chain(x, arrays, chain: ChainLayout):

@@ -267,18 +267,25 @@ def dense_weights(weights, rows: int) -> np.ndarray:
 
 
 def stage_from_blocks(
-    n_out: int, blocks: list[Block], n_sources: int, *, dtype=np.float32, min_run: int = 2048, max_runs: int = 8
+    n_out: int,
+    blocks: list[Block],
+    n_sources: int,
+    *,
+    dtype=np.float32,
+    min_run: int = 2048,
+    max_runs: int = 8,
+    small_stage: int = 16384,
 ) -> tuple[Stage, list[np.ndarray]]:
     """A stage whose output rows are given by `blocks` (which cover `0..n_out - 1` exactly once).
 
     Rows stay in order (no `perm`): a run of consecutive rows from one block becomes its own part if it is at
     least `min_run` rows long (and among the `max_runs` longest); the rows between such runs make one part,
-    padded to the widest of its rows. Each part stores its weights uniform, coded or in full, whichever is
+    padded to the widest of its rows. A stage of fewer than `small_stage` rows is one part (less to compile). Each part stores its weights uniform, coded or in full, whichever is
     exact and smallest.
     """
     starts, stops, owner, first = _runs(blocks)
     lengths = stops - starts
-    long = np.flatnonzero(lengths >= min_run)
+    long = np.flatnonzero(lengths >= min_run) if n_out >= small_stage else np.zeros(0, np.int64)
     long = np.sort(long[np.argsort(-lengths[long], kind="stable")[:max_runs]])
     parts, arrays = [], []
     cursor = 0
