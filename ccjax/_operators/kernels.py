@@ -90,7 +90,9 @@ def _gather_rows(sources, arrays, part: Gather, dtype):
         weights = lut.at[:, codes].get(mode="promise_in_bounds")[:, :, None]
     else:
         weights = arrays[1].astype(dtype)[:, :, None]
-    if part.rows * part.width <= _COMPACT_ENTRIES:  # one gather from the sources side by side
+    if part.width == 0:
+        return jnp.zeros((part.rows, sources[0].shape[1]), dtype)
+    if part.compact:  # one gather from the sources side by side
         used = [(source, count) for source, count in zip(sources, part.counts) if count]
         if len(used) > 1:
             offsets, start = [], 0
@@ -101,18 +103,20 @@ def _gather_rows(sources, arrays, part: Gather, dtype):
         stacked = used[0][0] if len(used) == 1 else jnp.concatenate([source for source, _ in used])
         block = stacked.at[cols].get(mode="promise_in_bounds")  # (K, rows, D)
         return jnp.sum(weights * block, axis=0)
-    acc, k = None, 0
+    acc, k, g = None, 0, 0
+    ranges = part.ranges or (-1,) * part.width
     for source, count in zip(sources, part.counts):
         for _ in range(count):
-            term = weights[k] * source.at[cols[k]].get(mode="promise_in_bounds")
+            if ranges[k] >= 0:  # consecutive rows: a slice, no indices
+                rows = source[ranges[k] : ranges[k] + part.rows]
+            else:
+                rows, g = source.at[cols[g]].get(mode="promise_in_bounds"), g + 1
+            term = weights[k] * rows
             acc = term if acc is None else acc + term
             k += 1
     if acc is None:
         acc = jnp.zeros((part.rows, sources[0].shape[1]), dtype)
     return acc
-
-
-_COMPACT_ENTRIES = 1 << 16
 
 
 def _apply_chain(x, arrays, chain: ChainLayout):

@@ -38,19 +38,29 @@ __all__ = [
 
 INDEX_DTYPE = np.uint32
 MAX_PATTERNS = 256
+COMPACT_ENTRIES = 1 << 16
+USE_RANGES = True
 
 
 @dataclasses.dataclass(frozen=True)
 class Gather:
-    """Static description of one gather part: `rows` output rows, `counts[s]` slots per source `s`."""
+    """Static description of one gather part: `rows` output rows, `counts[s]` slots per source `s`, the weight
+    storage, and the slots that read consecutive rows `start:start + rows` of their source (`ranges`, one
+    `start` or -1 per slot; such a slot has no row in `cols` and reads a slice, not a gather)."""
 
     rows: int
     counts: tuple[int, ...]
     weights: str  # "uniform", "coded" or "full"
+    ranges: tuple[int, ...] = ()
 
     @property
     def width(self) -> int:
         return sum(self.counts)
+
+    @property
+    def compact(self) -> bool:
+        """Small parts run as one gather from the sources side by side (much less to compile)."""
+        return self.rows * self.width <= COMPACT_ENTRIES
 
     @property
     def n_arrays(self) -> int:
@@ -362,7 +372,17 @@ def _mixed_part(blocks, lo, hi, n_sources, dtype):
 
 def _gather_part(cols, weights, counts, dtype) -> tuple[Gather, list[np.ndarray]]:
     kind, weight_arrays = encode_weights(weights, cols.shape[1], dtype)
-    part = Gather(int(cols.shape[1]), tuple(int(c) for c in counts), kind)
+    rows = int(cols.shape[1])
+    part = Gather(rows, tuple(int(c) for c in counts), kind)
+    ranges = [-1] * part.width
+    if not part.compact and USE_RANGES:  # slots reading consecutive rows become slices
+        step = np.arange(rows, dtype=np.int64)
+        for k in range(part.width):
+            if int(cols[k, -1]) - int(cols[k, 0]) == rows - 1 and np.array_equal(cols[k], cols[k, 0] + step):
+                ranges[k] = int(cols[k, 0])
+    if max(ranges, default=-1) >= 0:
+        part = dataclasses.replace(part, ranges=tuple(ranges))
+        cols = cols[[k for k in range(part.width) if ranges[k] < 0]]
     return part, [device_ready(cols, INDEX_DTYPE)] + weight_arrays
 
 
@@ -431,7 +451,7 @@ def stage_parts_to_scipy(stage: Stage, arrays, n_sources_rows: list[int]) -> lis
             cols_of[part.source].append(np.arange(part.start, part.stop))
             weights_of[part.source].append(np.ones(part.rows))
         else:
-            cols = np.asarray(group[0], dtype=np.int64)
+            cols = _all_cols(part, group[0])
             weights = _decode_weights(part, group)
             slot = 0
             for s, count in enumerate(part.counts):
@@ -451,6 +471,20 @@ def stage_parts_to_scipy(stage: Stage, arrays, n_sources_rows: list[int]) -> lis
         m = sp.csr_array((w[keep], (r[keep], c[keep])), shape=(stage.n_out, n))
         matrices.append(m if order is None else sp.csr_array(m[order]))
     return matrices
+
+
+def _all_cols(part: Gather, cols) -> np.ndarray:
+    """`(K, rows)` columns of a part, its ranged slots included."""
+    cols = np.asarray(cols, dtype=np.int64)
+    if not part.ranges:
+        return cols
+    out, g = np.empty((part.width, part.rows), dtype=np.int64), 0
+    for k, start in enumerate(part.ranges):
+        if start >= 0:
+            out[k] = start + np.arange(part.rows)
+        else:
+            out[k], g = cols[g], g + 1
+    return out
 
 
 def _decode_weights(part: Gather, group) -> np.ndarray:
