@@ -26,13 +26,14 @@ import numpy as np
 
 from .._refinement.refine import StencilMasks
 from .._topology.mesh import Mesh
-from .tables import INDEX_DTYPE, Block, Stage, TableLayout, aligned_empty, stage_from_blocks
+from .tables import INDEX_DTYPE, Block, TableLayout, aligned_empty, stage_from_blocks
 
 __all__ = ["level_tables"]
 
 
-def level_tables(mesh: Mesh, masks: StencilMasks, *, dtype=np.float32, min_run: int = 2048):
-    """The forward and transposed tables of one refinement of `mesh` with rules `masks`.
+def level_tables(mesh: Mesh, masks: StencilMasks, *, dtype=np.float32, **layout):
+    """The forward and transposed tables of one refinement of `mesh` with rules `masks` (`layout`: the options
+    of `tables.stage_from_blocks`).
 
     **Returns:** `((layout, arrays), (t_layout, t_arrays), nnz, t_nnz)`: the `(V + F + E, V)` table, the
     `(V, V + F + E)` table of its transpose, and their numbers of stencil entries.
@@ -40,20 +41,23 @@ def level_tables(mesh: Mesh, masks: StencilMasks, *, dtype=np.float32, min_run: 
     n_v, n_f, n_e = mesh.n_vertices, mesh.n_faces, mesh.n_edges
     n_child = n_v + n_f + n_e
     rel = _Relations(mesh, masks)
-    options = dict(dtype=dtype, min_run=min_run)
-    faces, faces_arrays = stage_from_blocks(n_f, rel.face_point_blocks(), 1, **options)
+    options = dict(dtype=dtype, **layout)
+    face_blocks = rel.face_point_blocks()
     child_blocks = rel.vertex_point_blocks() + [Block.copy_of(np.arange(n_v, n_v + n_f), 1, 0, 2)]
     child_blocks += rel.edge_point_blocks()
+    g_blocks, parent_blocks = rel.face_cotangent_blocks(), rel.parent_cotangent_blocks()
+    faces, faces_arrays = stage_from_blocks(n_f, face_blocks, 1, **options)
     child, child_arrays = stage_from_blocks(n_child, child_blocks, 2, **options)
-    g, g_arrays = stage_from_blocks(n_f, rel.face_cotangent_blocks(), 1, **options)
-    parent, parent_arrays = stage_from_blocks(n_v, rel.parent_cotangent_blocks(), 2, **options)
+    g, g_arrays = stage_from_blocks(n_f, g_blocks, 1, **options)
+    parent, parent_arrays = stage_from_blocks(n_v, parent_blocks, 2, **options)
     forward = (TableLayout(n_v, n_child, (faces, child)), faces_arrays + child_arrays)
     transpose = (TableLayout(n_child, n_v, (g, parent)), g_arrays + parent_arrays)
-    return forward, transpose, _entries(faces, child), _entries(g, parent)
+    return forward, transpose, _entries(face_blocks + child_blocks), _entries(g_blocks + parent_blocks)
 
 
-def _entries(*stages: Stage) -> int:
-    return sum(part.width * part.rows for stage in stages for part in stage.parts if hasattr(part, "counts"))
+def _entries(blocks: list[Block]) -> int:
+    """Stencil entries (gathered rows, copies and padding not counted)."""
+    return sum(sum(block.counts) * len(block.rows) for block in blocks if block.copy is None)
 
 
 class _Relations:

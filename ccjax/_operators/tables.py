@@ -401,10 +401,11 @@ def encode_weights(weights, rows: int, dtype) -> tuple[str, list[np.ndarray]]:
     other = np.flatnonzero((weights != first[:, None]).any(axis=0))
     if other.size == 0:
         return "uniform", [device_ready(first, dtype)]
-    if rows > 4 * width:  # codes cost a byte a row, full weights K floats
+    if rows > 4 * width:  # codes cost a byte a row and the table of patterns, full weights K floats a row
         probe = np.random.default_rng(0).uniform(1.0, 2.0, size=width)
         keys, first_row, codes = np.unique(weights[:, other].T @ probe, return_index=True, return_inverse=True)
-        if len(keys) < MAX_PATTERNS:
+        n_patterns = len(keys) + 1
+        if n_patterns <= MAX_PATTERNS and 4 * (n_patterns * width + rows // 4) < width * rows:
             lut = np.concatenate([first[:, None], weights[:, other[first_row]]], axis=1)
             all_codes = aligned_empty(rows, np.uint8)
             all_codes[:] = 0
