@@ -1,38 +1,28 @@
-"""Subdivision operator: build time, apply (forward) and VJP against scipy CSR and a naive JAX kernel.
+"""Subdivision operator: apply, reverse mode, build, first-call latency, memory and scaling.
 
-Run: `python benchmarks/bench_operator.py [--quick]`. Prints one table per mesh, levels 1 to 3, with
-ratios against scipy CSR applied to the same matrix in the same process (ratio < 1: ccjax is faster), a naive
-JAX kernel (gather all entries, `segment_sum`), and Blender's Subdivision Surface modifier (OpenSubdiv)
-when bpy is importable here or in `.venv-oracle`.
+Run: `python benchmarks/bench_operator.py [--quick] [--no-blender]`; `benchmarks/RESULTS.md` keeps the last full
+run. Every ratio compares timings taken in the same process: best of several runs after a warm-up, wall clock
+(`ms`) and, because the machine may be shared, process CPU time as well (`cpu ms`: both XLA threads counted,
+scipy is single-threaded). Load average and machine are printed first. Sections:
 
-Last run (2026-12-13, 2-core x86_64 VM, with two other jobs loading both cores, so times are pessimistic;
-unloaded, the level-3 torus forward apply measured 41 ms against scipy's 91 ms):
-
-x86_64, 2 cores, python 3.11.7, jax 0.10.2, numpy 2.4.6, scipy 1.17.1
-
-torus 200x200 (40,000 quads): 40000 control points, 40000 faces
-level |    rows |      nnz | build s | fwd ms | scipy ms | fwd/scipy | naive jax ms | vjp ms | vjp/fwd | scipy A.T ms | blender first s / update
-------+---------+----------+---------+--------+----------+-----------+--------------+--------+---------+--------------+-------------------------
-    1 |  160000 |  1000000 |   0.566 |   2.33 |     2.95 |      0.79 |         9.09 |   1.37 |   0.589 |         2.41 |          0.226 / 80.5 ms
-    2 |  640000 |  6760000 |    2.01 |   9.91 |     37.3 |     0.266 |          144 |   14.1 |    1.42 |           22 |            1.01 / 207 ms
-    3 | 2560000 | 33640000 |    11.8 |    134 |      149 |     0.901 |          713 |   64.1 |   0.477 |          136 |            4.14 / 666 ms
-
-icosphere(5) (20,480 triangles): 10242 control points, 20480 faces
-level |   rows |      nnz | build s | fwd ms | scipy ms | fwd/scipy | naive jax ms | vjp ms | vjp/fwd | scipy A.T ms | blender first s / update
-------+--------+----------+---------+--------+----------+-----------+--------------+--------+---------+--------------+-------------------------
-    1 |  61442 |   256002 |    0.24 |  0.773 |    0.638 |      1.21 |         2.38 |  0.474 |   0.613 |        0.691 |         0.0671 / 43.2 ms
-    2 | 245762 |  2098842 |   0.492 |   3.61 |     8.82 |      0.41 |           27 |   5.65 |    1.56 |         9.38 |           0.492 / 227 ms
-    3 | 983042 | 10207122 |     1.5 |   27.8 |     90.2 |     0.308 |          216 |   30.8 |    1.11 |         46.3 |            1.78 / 308 ms
-
-catmark_car (creased, 1,575 quads): 1642 control points, 1575 faces
-level |   rows |     nnz | build s | fwd ms | scipy ms | fwd/scipy | naive jax ms | vjp ms | vjp/fwd | scipy A.T ms | blender first s / update
-------+--------+---------+---------+--------+----------+-----------+--------------+--------+---------+--------------+-------------------------
-    1 |   6397 |   36150 |   0.245 |  0.119 |   0.0932 |      1.27 |         0.34 |  0.169 |    1.43 |       0.0936 |        0.00447 / 1.49 ms
-    2 |  25357 |  236802 |   0.298 |  0.675 |    0.595 |      1.13 |         2.16 |   0.74 |     1.1 |        0.526 |         0.0268 / 4.58 ms
-    3 | 101077 | 1164954 |   0.819 |   2.34 |     3.46 |     0.677 |         11.3 |   3.99 |     1.7 |         3.07 |          0.145 / 30.9 ms
+1. **Apply**: the 200x200 quad torus (40,000 quads; 33.6M composite weights at level 3), an icosphere and a
+   creased cage: ccjax forward and VJP against scipy CSR (the composite matrix, float32 and float64) and a naive
+   JAX kernel (gather every composite entry, `segment_sum`), and Blender's OpenSubdiv when bpy is importable.
+2. **Build**: refinement + device tables for the torus and for Spot's cage at level 3, in this process and
+   (Spot) first in a fresh process.
+3. **First-call latency** (fresh processes, without and with JAX's persistent compilation cache): import, first
+   `op(x)` and first gradient on Spot level 3, `LimitEvaluator` build and first evaluation, one fit iteration.
+4. **Memory**: peak resident memory of level 4 on a 100,000-face cage (build, apply, VJP) in a fresh process.
+5. **Scaling**: build, apply and VJP at level 3 for 10k, 40k and 160k faces.
 """
 
 import argparse
+import json
+import os
+import pathlib
+import subprocess
+import sys
+import tempfile
 import time
 
 import jax
@@ -41,10 +31,31 @@ import numpy as np
 import trimesh
 
 import ccjax
-from _common import SHARED, best_time, blender_times, machine_line, print_table, torus
+from _common import ROOT, SHARED, blender_times, machine_line, print_table, torus
 
 
-def naive_apply(rows, cols, weights, n_out):
+def timed(fn, *, repeats: int = 7, warmup: int = 1) -> tuple[float, float]:
+    """`(wall, cpu)`: best wall time and best process CPU time of `fn()` in seconds (JAX results blocked on)."""
+    for _ in range(warmup):
+        jax.block_until_ready(fn())
+    wall = cpu = float("inf")
+    for _ in range(repeats):
+        w, c = time.perf_counter(), time.process_time()
+        jax.block_until_ready(fn())
+        wall, cpu = min(wall, time.perf_counter() - w), min(cpu, time.process_time() - c)
+    return wall, cpu
+
+
+def load() -> str:
+    with open("/proc/loadavg") as f:
+        return "load average " + " ".join(f.read().split()[:3])
+
+
+def naive_apply(matrix, n_out):
+    """The composite matrix as a naive JAX kernel: gather every entry, multiply, `segment_sum` by row."""
+    coo = matrix.tocoo()
+    rows, cols, weights = (jnp.asarray(a) for a in (coo.row, coo.col, coo.data))
+
     @jax.jit
     def apply(x):
         return jax.ops.segment_sum(weights[:, None] * x[cols], rows, num_segments=n_out, indices_are_sorted=True)
@@ -52,61 +63,241 @@ def naive_apply(rows, cols, weights, n_out):
     return apply
 
 
-def bench_mesh(name, mesh, positions, levels_list, with_blender=True):
+# ------------------------------------------------------------------------------------------------- 1. apply
+
+
+def bench_apply(name, mesh, positions, levels_list, repeats, with_blender):
     rows = []
-    x = jnp.asarray(positions, jnp.float32)
+    apply = jax.jit(lambda o, x: o(x))
+    vjp = jax.jit(lambda o, x, c: jax.vjp(o, x)[1](c)[0])
     for levels in levels_list:
         start = time.perf_counter()
         op = ccjax.subdivision_operator(mesh, levels=levels)
         build = time.perf_counter() - start
-        apply = jax.jit(lambda o, x: o(x))
-        forward = best_time(lambda: apply(op, x))
+        x = jnp.asarray(positions, jnp.float32)
         cotangent = jnp.ones((op.shape[0], 3), jnp.float32)
-        vjp = jax.jit(lambda o, x, c: jax.vjp(o, x)[1](c)[0])
-        backward = best_time(lambda: vjp(op, x, cotangent))
-        matrix = op.to_scipy().astype(np.float32)
-        host = np.asarray(positions, np.float32)
-        scipy_time = best_time(lambda: matrix @ host)
-        scipy_t = matrix.T.tocsr()
-        host_ct = np.ones((op.shape[0], 3), np.float32)
-        scipy_vjp = best_time(lambda: scipy_t @ host_ct)
-        coo = matrix.tocoo()
-        naive = naive_apply(jnp.asarray(coo.row), jnp.asarray(coo.col), jnp.asarray(coo.data), op.shape[0])
-        naive_time = best_time(lambda: naive(x))
+        fwd = timed(lambda: apply(op, x), repeats=repeats)
+        bwd = timed(lambda: vjp(op, x, cotangent), repeats=repeats)
+        composite = op.to_scipy()
+        matrix, host = composite.astype(np.float32), np.asarray(positions, np.float32)
+        scipy_fwd = timed(lambda: matrix @ host, repeats=repeats)
+        naive = naive_apply(matrix, op.shape[0])
+        naive_fwd = timed(lambda: naive(x), repeats=repeats)
+        del naive
+        with jax.enable_x64(True):
+            op64 = ccjax.subdivision_operator(mesh, levels=levels, dtype=np.float64)
+            x64 = jnp.asarray(positions, jnp.float64)
+            fwd64 = timed(lambda: apply(op64, x64), repeats=repeats)
+            del op64
+        host64 = np.asarray(positions, np.float64)
+        scipy64 = timed(lambda: composite @ host64, repeats=repeats)
         blender = blender_times(positions, mesh.faces_list(), levels, mesh.boundary) if with_blender else None
         rows.append([
-            levels, op.shape[0], op.nnz, build, forward * 1e3, scipy_time * 1e3, forward / scipy_time,
-            naive_time * 1e3, backward * 1e3, backward / forward, scipy_vjp * 1e3,
-            "n/a" if blender is None else f"{blender[0]:.3g} / {blender[1] * 1e3:.3g} ms",
+            levels, op.shape[0], composite.nnz, op.composite.nnz, build, fwd[0] * 1e3, fwd[1] * 1e3,
+            scipy_fwd[0] * 1e3, fwd[0] / scipy_fwd[0], fwd[1] / scipy_fwd[1], naive_fwd[0] * 1e3,
+            fwd[0] / naive_fwd[0], bwd[0] * 1e3, bwd[0] / fwd[0], bwd[1] / fwd[1], fwd64[0] * 1e3,
+            scipy64[0] * 1e3, fwd64[0] / scipy64[0],
+            "n/a" if blender is None else f"{blender[0]:.3g} s / {blender[1] * 1e3:.3g} ms",
         ])
+        del op, composite, matrix
     print_table(
-        f"{name}: {mesh.n_vertices} control points, {mesh.n_faces} faces",
-        ["level", "rows", "nnz", "build s", "fwd ms", "scipy ms", "fwd/scipy", "naive jax ms", "vjp ms",
-         "vjp/fwd", "scipy A.T ms", "blender first s / update"],
+        f"{name}: {mesh.n_vertices} control points, {mesh.n_faces} faces ({load()})",
+        ["level", "rows", "composite nnz", "table entries", "build s", "fwd ms", "fwd cpu ms", "scipy ms",
+         "fwd/scipy", "cpu/scipy", "naive jax ms", "fwd/naive", "vjp ms", "vjp/fwd", "vjp/fwd cpu",
+         "f64 fwd ms", "f64 scipy ms", "f64 fwd/scipy", "blender first / update"],
+        rows,
+    )
+
+
+# ------------------------------------------------------------------------------------------------- 2. build
+
+
+def bench_build(repeats):
+    faces, _ = torus(200, 200)
+    cases = [("torus 200x200", ccjax.Mesh(faces), 3), ("Spot", ccjax.bundled_cage("spot")[0], 3)]
+    rows = []
+    for name, mesh, levels in cases:
+        times, cpus = [], []
+        for _ in range(repeats):
+            fresh = ccjax.Mesh(mesh.face_verts.reshape(-1, 4)) if name.startswith("torus") else mesh
+            w, c = time.perf_counter(), time.process_time()
+            op = ccjax.subdivision_operator(fresh, levels=levels)
+            times.append(time.perf_counter() - w)
+            cpus.append(time.process_time() - c)
+            del op
+        hierarchy = timed(lambda: ccjax.hierarchy(mesh, levels).meshes[-1].face_verts, repeats=2, warmup=0)
+        rows.append([name, levels, times[0], min(times), min(cpus), hierarchy[0]])
+    print_table(
+        f"build: refinement + device tables of subdivision_operator(mesh, levels) ({load()})",
+        ["mesh", "level", "first s", "best s", "best cpu s", "hierarchy only s"],
+        rows,
+    )
+
+
+# ------------------------------------------------------------------------------------ 3. first-call latency
+
+FRESH = r"""
+import json, sys, time
+t0 = time.perf_counter()
+import jax, jax.numpy as jnp, equinox  # ccjax imports these on first use; timed apart
+import ccjax
+out = {"import s": time.perf_counter() - t0}
+mesh, positions = ccjax.bundled_cage("spot")
+x = jax.device_put(positions.astype("float32"))
+what = sys.argv[1]
+if what == "operator":
+    t = time.perf_counter(); op = ccjax.subdivision_operator(mesh, levels=3); out["first build s"] = time.perf_counter() - t
+    t = time.perf_counter(); op = ccjax.subdivision_operator(mesh, levels=3); out["second build s"] = time.perf_counter() - t
+    t = time.perf_counter(); op(x).block_until_ready(); out["first op(x) s"] = time.perf_counter() - t
+    t = time.perf_counter(); op(x).block_until_ready(); out["second op(x) s"] = time.perf_counter() - t
+    grad = jax.jit(jax.grad(lambda p: jnp.sum(op(p) ** 2)))
+    t = time.perf_counter(); grad(x).block_until_ready(); out["first grad s"] = time.perf_counter() - t
+elif what == "evaluator":
+    import numpy as np
+    rng = np.random.default_rng(0)
+    chart = jax.device_put(rng.integers(0, mesh.n_ptex_faces, 1000).astype("int32"))
+    u, v = (jax.device_put(rng.random(1000).astype("float32")) for _ in range(2))
+    t = time.perf_counter(); ev = ccjax.LimitEvaluator(mesh); out["build s"] = time.perf_counter() - t
+    t = time.perf_counter(); ev(x, chart, u, v).block_until_ready(); out["first eval s"] = time.perf_counter() - t
+    t = time.perf_counter(); ev(x, chart, u, v).block_until_ready(); out["second eval s"] = time.perf_counter() - t
+elif what == "fit":
+    points, _ = ccjax.bundled_scan("spot-points")
+    t = time.perf_counter()
+    ccjax.fit_cage(mesh, positions, points[:5000], max_steps=1, progress=False, throw=False)
+    out["first fit iteration s"] = time.perf_counter() - t
+print(json.dumps(out))
+"""
+
+
+def fresh_process(what: str, cache_dir: str | None) -> dict:
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    env.pop("JAX_COMPILATION_CACHE_DIR", None)
+    if cache_dir is not None:
+        env.update(JAX_COMPILATION_CACHE_DIR=cache_dir, JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS="0",
+                   JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES="0")
+    result = subprocess.run([sys.executable, "-c", FRESH, what], capture_output=True, text=True, env=env, cwd=ROOT)
+    if result.returncode != 0:
+        return {"error": result.stderr.strip().splitlines()[-1] if result.stderr.strip() else "failed"}
+    return json.loads(result.stdout.strip().splitlines()[-1])
+
+
+def bench_latency(with_fit):
+    rows = []
+    kinds = ["operator", "evaluator"] + (["fit"] if with_fit else [])
+    with tempfile.TemporaryDirectory() as cache:
+        for label, cache_dir in [("no cache", None), ("cache, cold", cache), ("cache, warm", cache)]:
+            for what in kinds:
+                result = fresh_process(what, cache_dir)
+                rows.append([what, label, ", ".join(f"{k} {v:.3g}" if isinstance(v, float) else f"{k}: {v}"
+                                                   for k, v in result.items())])
+    print_table(
+        f"first-call latency on Spot's cage, fresh processes ({load()}); the operator is level 3",
+        ["what", "persistent cache", "seconds"],
+        rows,
+    )
+
+
+# ------------------------------------------------------------------------------------------------ 4. memory
+
+MEMORY = r"""
+import json, resource, sys, time
+sys.path.insert(0, sys.argv[3])
+import jax, jax.numpy as jnp, numpy as np
+import ccjax
+from _common import torus
+n, levels = int(sys.argv[1]), int(sys.argv[2])
+faces, positions = torus(n, n)
+mesh = ccjax.Mesh(faces)
+base = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+t = time.perf_counter(); op = ccjax.subdivision_operator(mesh, levels=levels); build = time.perf_counter() - t
+after_build = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+x = jax.device_put(positions.astype(np.float32))
+apply = jax.jit(lambda o, x: o(x))
+vjp = jax.jit(lambda o, x, c: jax.vjp(o, x)[1](c)[0])
+y = apply(op, x).block_until_ready()
+t = time.perf_counter(); y = apply(op, x).block_until_ready(); fwd = time.perf_counter() - t
+g = vjp(op, x, y).block_until_ready()
+t = time.perf_counter(); g = vjp(op, x, y).block_until_ready(); bwd = time.perf_counter() - t
+peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+print(json.dumps(dict(faces=mesh.n_faces, rows=op.shape[0], entries=op.composite.nnz + op.composite.t_nnz,
+                      build=build, fwd=fwd, bwd=bwd, base=base / 2**20, after_build=after_build / 2**20,
+                      peak=peak / 2**20)))
+"""
+
+
+def bench_memory(n: int, levels: int):
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    result = subprocess.run([sys.executable, "-c", MEMORY, str(n), str(levels), str(ROOT / "benchmarks")],
+                            capture_output=True, text=True, env=env, cwd=ROOT)
+    if result.returncode != 0:
+        print(f"\nmemory: level {levels} on a {n}x{n} torus failed: {result.stderr.strip()[-500:]}")
+        return
+    r = json.loads(result.stdout.strip().splitlines()[-1])
+    print_table(
+        f"memory: level {levels} on a {n}x{n} torus cage, fresh process, peak resident memory ({load()})",
+        ["faces", "rows", "table entries (fwd + rev)", "build s", "fwd s", "vjp s", "GB after import",
+         "GB after build", "peak GB"],
+        [[r["faces"], r["rows"], r["entries"], r["build"], r["fwd"], r["bwd"], r["base"], r["after_build"],
+          r["peak"]]],
+    )
+
+
+# ----------------------------------------------------------------------------------------------- 5. scaling
+
+
+def bench_scaling(sizes, levels, repeats):
+    rows, first = [], None
+    apply = jax.jit(lambda o, x: o(x))
+    vjp = jax.jit(lambda o, x, c: jax.vjp(o, x)[1](c)[0])
+    for n in sizes:
+        faces, positions = torus(n, n)
+        mesh = ccjax.Mesh(faces)
+        start = time.perf_counter()
+        op = ccjax.subdivision_operator(mesh, levels=levels)
+        build = time.perf_counter() - start
+        x = jnp.asarray(positions, jnp.float32)
+        cotangent = jnp.ones((op.shape[0], 3), jnp.float32)
+        fwd = timed(lambda: apply(op, x), repeats=repeats)
+        bwd = timed(lambda: vjp(op, x, cotangent), repeats=repeats)
+        per_face = [build / mesh.n_faces * 1e9, fwd[0] / mesh.n_faces * 1e9, bwd[0] / mesh.n_faces * 1e9]
+        first = first or per_face
+        rows.append([mesh.n_faces, op.shape[0], build, fwd[0] * 1e3, fwd[1] * 1e3, bwd[0] * 1e3, *per_face,
+                     " / ".join(f"{a / b:.2f}" for a, b in zip(per_face, first))])
+        del op
+    print_table(
+        f"scaling: tori at level {levels} ({load()}); per-face times relative to the first row (1.00 = linear)",
+        ["faces", "rows", "build s", "fwd ms", "fwd cpu ms", "vjp ms", "build ns/face", "fwd ns/face",
+         "vjp ns/face", "relative build / fwd / vjp"],
         rows,
     )
 
 
 def main():
     parser = argparse.ArgumentParser()
-    parser.add_argument("--quick", action="store_true", help="levels 1-2 only, no Blender")
+    parser.add_argument("--quick", action="store_true",
+                        help="torus level 3 and Spot only, fewer repeats, smaller memory and scaling runs, no fit")
     parser.add_argument("--no-blender", action="store_true")
     args = parser.parse_args()
-    levels = [1, 2] if args.quick else [1, 2, 3]
-    blender = not (args.quick or args.no_blender)
+    repeats = 3 if args.quick else 7
     print(machine_line())
+    print(f"devices: {', '.join(str(d) for d in jax.devices())}; {load()}")
     faces, positions = torus(200, 200)
-    bench_mesh("torus 200x200 (40,000 quads)", ccjax.Mesh(faces), positions, levels, blender)
-    sphere = trimesh.creation.icosphere(5)
-    mesh, points = ccjax.Mesh.from_trimesh(sphere)
-    bench_mesh("icosphere(5) (20,480 triangles)", mesh, points, levels, blender)
-    car = SHARED / "opensubdiv" / "catmark_car.obj"
-    if car.exists():
-        mesh, points = ccjax.load_obj(car)
-        try:
-            bench_mesh("catmark_car (creased, 1,575 quads)", mesh, points, levels, blender)
-        except NotImplementedError as error:
-            print(f"\ncatmark_car: not supported yet: {error}")
+    with_blender = not (args.quick or args.no_blender)
+    bench_apply("torus 200x200 (40,000 quads)", ccjax.Mesh(faces), positions, [3] if args.quick else [1, 2, 3],
+                repeats, with_blender)
+    if not args.quick:
+        mesh, points = ccjax.Mesh.from_trimesh(trimesh.creation.icosphere(5))
+        bench_apply("icosphere(5) (20,480 triangles)", mesh, points, [3], repeats, with_blender)
+        car = SHARED / "opensubdiv" / "catmark_car.obj"
+        if car.exists():
+            mesh, points = ccjax.load_obj(car)
+            bench_apply("catmark_car (creased, 1,575 quads)", mesh, points, [3], repeats, with_blender)
+    mesh, points = ccjax.bundled_cage("spot")
+    bench_apply("Spot", mesh, points, [3], repeats, with_blender)
+    bench_build(repeats=2 if args.quick else 4)
+    bench_latency(with_fit=not args.quick)
+    bench_memory(158 if args.quick else 316, 4)  # 25k or 100k faces
+    bench_scaling([100, 200] if args.quick else [100, 200, 400], 3, repeats)
 
 
 if __name__ == "__main__":

@@ -46,6 +46,7 @@ def level_tables(mesh: Mesh, masks: StencilMasks, *, dtype=np.float32, **layout)
     child_blocks = rel.vertex_point_blocks() + [Block.copy_of(np.arange(n_v, n_v + n_f), 1, 0, 2)]
     child_blocks += rel.edge_point_blocks()
     g_blocks, parent_blocks = rel.face_cotangent_blocks(), rel.parent_cotangent_blocks()
+    del rel  # the relations and masks of this level: only the blocks are needed from here on
     faces, faces_arrays = stage_from_blocks(n_f, face_blocks, 1, **options)
     child, child_arrays = stage_from_blocks(n_child, child_blocks, 2, **options)
     g, g_arrays = stage_from_blocks(n_f, g_blocks, 1, **options)
@@ -102,7 +103,7 @@ class _Relations:
     @functools.cached_property
     def corner_face(self) -> np.ndarray:
         mesh = self.mesh
-        return np.arange(mesh.n_corners) >> 2 if self.quads else mesh.corner_face
+        return np.arange(mesh.n_corners, dtype=np.int32) >> 2 if self.quads else mesh.corner_face
 
     def vertex_corners(self, rows: np.ndarray, count: int) -> np.ndarray:
         """`(count, r, 4)`: the packed corners of vertices `rows` (each with `count` faces)."""
@@ -250,7 +251,7 @@ class _Relations:
 def _kinds(keys: np.ndarray):
     """`(key, rows)` for each distinct small non-negative `keys` value, rows increasing."""
     if keys.size and keys[0] == keys[-1] and (keys == keys[0]).all():
-        yield int(keys[0]), np.arange(len(keys))
+        yield int(keys[0]), np.arange(len(keys), dtype=np.int32 if len(keys) < 2**31 else np.int64)
         return
     for key in np.flatnonzero(np.bincount(keys)):
         yield int(key), np.flatnonzero(keys == key)

@@ -13,8 +13,8 @@ import numpy as np
 import scipy.sparse as sp
 from jaxtyping import Array, Float
 
-from .._refinement.hierarchy import Hierarchy, check_levels, hierarchy
-from .._refinement.refine import stencil_masks
+from .._refinement.hierarchy import Hierarchy, check_levels
+from .._refinement.refine import child_mesh, stencil_masks
 from .._topology.mesh import Mesh
 from .levels import level_tables
 from .stencil import StencilOperator, default_dtype
@@ -97,7 +97,7 @@ def subdivision_operator(mesh: Mesh | Hierarchy, levels: int | None = None, *, d
         if levels is None:
             raise TypeError("subdivision_operator(mesh, levels): levels is required with a Mesh")
         levels = check_levels(mesh, levels)
-        meshes = hierarchy(mesh, levels - 1).meshes if levels else ()  # the tables never read the finest mesh
+        meshes = _refined(mesh, levels - 1)
     else:
         raise TypeError(f"subdivision_operator takes a ccjax.Mesh or ccjax.Hierarchy, got {type(mesh).__name__}")
     dtype = np.dtype(dtype or default_dtype())
@@ -105,10 +105,19 @@ def subdivision_operator(mesh: Mesh | Hierarchy, levels: int | None = None, *, d
         identity = sp.identity(mesh.n_vertices if isinstance(mesh, Mesh) else mesh.mesh.n_vertices, format="csr")
         return SubdivisionOperator(StencilOperator.from_scipy(identity, dtype=dtype), 0)
     tables, t_tables, nnz, t_nnz = [], [], 0, 0
-    for level_mesh in meshes:
+    for level_mesh in meshes:  # (a generator for a Mesh: each level is dropped once its child is built)
         forward, transpose, n, t_n = level_tables(level_mesh, stencil_masks(level_mesh), dtype=dtype)
+        del level_mesh
         tables.append(forward)
         t_tables.append(transpose)
         nnz, t_nnz = nnz + n, t_nnz + t_n
     operator = StencilOperator.from_tables(tables, t_tables[::-1], nnz, t_nnz)
     return SubdivisionOperator(operator, int(levels))
+
+
+def _refined(mesh: Mesh, levels: int):
+    """Yields `mesh` and its first `levels` refinements (the finest one is never built, no level is kept)."""
+    for level in range(levels + 1):
+        yield mesh
+        if level < levels:
+            mesh = child_mesh(mesh)

@@ -382,7 +382,11 @@ def _gather_part(cols, weights, counts, dtype) -> tuple[Gather, list[np.ndarray]
                 ranges[k] = int(cols[k, 0])
     if max(ranges, default=-1) >= 0:
         part = dataclasses.replace(part, ranges=tuple(ranges))
-        cols = cols[[k for k in range(part.width) if ranges[k] < 0]]
+        prefix = next(k for k, start in enumerate(ranges + [-1]) if start < 0)
+        if all(start < 0 for start in ranges[prefix:]):
+            cols = cols[prefix:]  # ranged slots first (the row's own point): a view, no copy
+        else:
+            cols = cols[[k for k in range(part.width) if ranges[k] < 0]]
     return part, [device_ready(cols, INDEX_DTYPE)] + weight_arrays
 
 
