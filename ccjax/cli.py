@@ -1,4 +1,11 @@
-"""The `ccjax` command line: `subdivide`, `info`, `fit` (and more subcommands as they land)."""
+"""The `ccjax` command line: `subdivide`, `info`, `fit` (and more subcommands as they land).
+
+The `ccjax` program turns on JAX's persistent compilation cache: compiled XLA programs are kept in
+`$CCJAX_CACHE_DIR` (default `$XDG_CACHE_HOME/ccjax/jax`, i.e. `~/.cache/ccjax/jax`), so a second run of the
+same command on meshes of the same topology skips most of its compile time. `--no-cache` or
+`CCJAX_NO_CACHE=1` turns it off; a directory set through JAX's own `JAX_COMPILATION_CACHE_DIR` is kept. In
+Python, `enable_compilation_cache()` does the same for a script or notebook.
+"""
 
 import argparse
 import os
@@ -6,7 +13,40 @@ import sys
 
 import numpy as np
 
-__all__ = ["main"]
+__all__ = ["compilation_cache_dir", "enable_compilation_cache", "main"]
+
+
+def compilation_cache_dir() -> str:
+    """Where the CLI keeps JAX's persistent compilation cache (`$CCJAX_CACHE_DIR`, else the user cache dir)."""
+    if os.environ.get("CCJAX_CACHE_DIR"):
+        return os.environ["CCJAX_CACHE_DIR"]
+    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    return os.path.join(base, "ccjax", "jax")
+
+
+def enable_compilation_cache(directory: str | None = None) -> str:
+    """Turns on JAX's persistent compilation cache for this process, caching every compilation.
+
+    Before JAX is imported this only sets JAX's environment variables (commands that never touch JAX do not
+    import it); afterwards it updates `jax.config`. A cache directory already configured for JAX is kept.
+
+    **Returns:** the cache directory in use.
+    """
+    directory = os.environ.get("JAX_COMPILATION_CACHE_DIR") or directory or compilation_cache_dir()
+    settings = {
+        "jax_compilation_cache_dir": directory,
+        "jax_persistent_cache_min_compile_time_secs": 0.0,  # the operator's compiles take 0.1-0.5 s each
+        "jax_persistent_cache_min_entry_size_bytes": 0,
+    }
+    if "jax" in sys.modules:
+        import jax
+
+        for name, value in settings.items():
+            jax.config.update(name, value)
+    else:
+        for name, value in settings.items():
+            os.environ.setdefault(name.upper(), str(value))
+    return directory
 
 
 def _fail(message: str) -> int:
@@ -161,11 +201,16 @@ def cmd_fit(args) -> int:
 
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="ccjax", description="Differentiable Catmull-Clark subdivision surfaces.")
+    common = argparse.ArgumentParser(add_help=False)
+    common.add_argument("--no-cache", action="store_true",
+                        help="do not use JAX's persistent compilation cache (also CCJAX_NO_CACHE=1; the cache "
+                        "lives in $CCJAX_CACHE_DIR, default ~/.cache/ccjax/jax)")
     sub = parser.add_subparsers(dest="command", required=True)
     boundary = dict(choices=["edge_only", "edge_and_corner", "none"], default=None,
                     help="override the file's boundary interpolation")
 
-    p = sub.add_parser("subdivide", help="refine a control cage (OBJ) and write the refined mesh (OBJ)")
+    p = sub.add_parser("subdivide", help="refine a control cage (OBJ) and write the refined mesh (OBJ)",
+                       parents=[common])
     p.add_argument("input", help="an OBJ file, or the name of a bundled cage (spot)")
     p.add_argument("output")
     p.add_argument("--levels", type=int, default=2)
@@ -173,13 +218,15 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--boundary", **boundary)
     p.set_defaults(func=cmd_subdivide)
 
-    p = sub.add_parser("info", help="describe a control cage: counts, valences, boundaries, tags, problems")
+    p = sub.add_parser("info", help="describe a control cage: counts, valences, boundaries, tags, problems",
+                       parents=[common])
     p.add_argument("input")
     p.add_argument("--boundary", **boundary)
     p.set_defaults(func=cmd_info)
 
     p = sub.add_parser(
         "fit",
+        parents=[common],
         help="fit a control cage's limit surface to a scan (PLY, OBJ, OFF, STL, XYZ, NPZ) and write the cage",
         description="Fit a control cage's Catmull-Clark limit surface to a scan. Try it with the bundled data: "
         "ccjax fit spot spot-points -o fitted.obj --plot fit.png",
@@ -209,9 +256,14 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    """Runs the command line `argv` (default `sys.argv[1:]`). Run as a program (no `argv`), it turns on JAX's
+    persistent compilation cache unless `--no-cache` or `CCJAX_NO_CACHE=1`; called from Python with an `argv`,
+    it leaves JAX's configuration alone."""
     args = build_parser().parse_args(argv)
     if getattr(args, "levels", 0) is not None and getattr(args, "levels", 0) < 0:
         return _fail("--levels must be >= 0")
+    if argv is None and not args.no_cache and os.environ.get("CCJAX_NO_CACHE", "") in ("", "0"):
+        enable_compilation_cache()
     import ccjax
 
     try:

@@ -61,3 +61,16 @@ def test_console_entry_point_runs_as_a_module(tmp_path):
                             env={"PYTHONPATH": str(DATA.parents[1]), "PATH": ""})
     assert result.returncode == 0, result.stderr
     assert "vertices: 8" in result.stdout
+
+
+def test_the_program_keeps_compiled_code_in_a_persistent_cache_unless_told_not_to(tmp_path):
+    cube = str(DATA / "catmark_cube.obj")
+    env = dict(__import__("os").environ, CCJAX_CACHE_DIR=str(tmp_path / "cache"))
+    env.pop("JAX_COMPILATION_CACHE_DIR", None)
+    env.pop("CCJAX_NO_CACHE", None)
+    command = [sys.executable, "-m", "ccjax", "subdivide", cube, str(tmp_path / "out.obj"), "--levels", "1", "--limit"]
+    subprocess.run(command, check=True, env=env, capture_output=True)
+    assert any((tmp_path / "cache").iterdir())
+    subprocess.run(command + ["--no-cache"], check=True, env=dict(env, CCJAX_CACHE_DIR=str(tmp_path / "none")),
+                   capture_output=True)
+    assert not (tmp_path / "none").exists()
