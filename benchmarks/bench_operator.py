@@ -200,7 +200,7 @@ def bench_latency(with_fit):
 # ------------------------------------------------------------------------------------------------ 4. memory
 
 MEMORY = r"""
-import json, resource, sys, time
+import json, sys, time
 sys.path.insert(0, sys.argv[3])
 import jax, jax.numpy as jnp, numpy as np
 import ccjax
@@ -208,9 +208,12 @@ from _common import torus
 n, levels = int(sys.argv[1]), int(sys.argv[2])
 faces, positions = torus(n, n)
 mesh = ccjax.Mesh(faces)
-base = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+def peak():  # VmHWM: the high-water mark of this process (ru_maxrss would include the parent's before exec)
+    with open("/proc/self/status") as f:
+        return next(int(line.split()[1]) for line in f if line.startswith("VmHWM")) / 2**20
+base = peak()
 t = time.perf_counter(); op = ccjax.subdivision_operator(mesh, levels=levels); build = time.perf_counter() - t
-after_build = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+after_build = peak()
 x = jax.device_put(positions.astype(np.float32))
 apply = jax.jit(lambda o, x: o(x))
 vjp = jax.jit(lambda o, x, c: jax.vjp(o, x)[1](c)[0])
@@ -218,10 +221,8 @@ y = apply(op, x).block_until_ready()
 t = time.perf_counter(); y = apply(op, x).block_until_ready(); fwd = time.perf_counter() - t
 g = vjp(op, x, y).block_until_ready()
 t = time.perf_counter(); g = vjp(op, x, y).block_until_ready(); bwd = time.perf_counter() - t
-peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
 print(json.dumps(dict(faces=mesh.n_faces, rows=op.shape[0], entries=op.composite.nnz + op.composite.t_nnz,
-                      build=build, fwd=fwd, bwd=bwd, base=base / 2**20, after_build=after_build / 2**20,
-                      peak=peak / 2**20)))
+                      build=build, fwd=fwd, bwd=bwd, base=base, after_build=after_build, peak=peak())))
 """
 
 

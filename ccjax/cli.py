@@ -38,11 +38,9 @@ def enable_compilation_cache(directory: str | None = None) -> str:
         "jax_persistent_cache_min_compile_time_secs": 0.0,  # the operator's compiles take 0.1-0.5 s each
         "jax_persistent_cache_min_entry_size_bytes": 0,
     }
-    if "jax" in sys.modules:
-        import jax
-
+    if "jax" in sys.modules:  # already imported (the CLI module itself stays JAX-free)
         for name, value in settings.items():
-            jax.config.update(name, value)
+            sys.modules["jax"].config.update(name, value)
     else:
         for name, value in settings.items():
             os.environ.setdefault(name.upper(), str(value))

@@ -24,29 +24,34 @@ import functools
 
 import numpy as np
 
-from .._refinement.refine import StencilMasks
+from .._refinement.refine import StencilMasks, stencil_masks
 from .._topology.mesh import Mesh
 from .tables import INDEX_DTYPE, Block, TableLayout, aligned_empty, stage_from_blocks
 
 __all__ = ["level_tables"]
 
 
-def level_tables(mesh: Mesh, masks: StencilMasks, *, dtype=np.float32, **layout):
-    """The forward and transposed tables of one refinement of `mesh` with rules `masks` (`layout`: the options
-    of `tables.stage_from_blocks`).
+def level_tables(
+    mesh: Mesh, masks: StencilMasks | None = None, *, dtype=np.float32, sharp: bool | None = None, **layout
+):
+    """The forward and transposed tables of one refinement of `mesh` with rules `masks` (default
+    `stencil_masks(mesh, sharp=sharp)`; `layout`: the options of `tables.stage_from_blocks`).
 
     **Returns:** `((layout, arrays), (t_layout, t_arrays), nnz, t_nnz)`: the `(V + F + E, V)` table, the
     `(V, V + F + E)` table of its transpose, and their numbers of stencil entries.
     """
     n_v, n_f, n_e = mesh.n_vertices, mesh.n_faces, mesh.n_edges
     n_child = n_v + n_f + n_e
-    rel = _Relations(mesh, masks)
+    rel = _Relations(mesh, stencil_masks(mesh, sharp=sharp) if masks is None else masks)
+    del masks
     options = dict(dtype=dtype, **layout)
-    face_blocks = rel.face_point_blocks()
-    child_blocks = rel.vertex_point_blocks() + [Block.copy_of(np.arange(n_v, n_v + n_f), 1, 0, 2)]
-    child_blocks += rel.edge_point_blocks()
-    g_blocks, parent_blocks = rel.face_cotangent_blocks(), rel.parent_cotangent_blocks()
-    del rel  # the relations and masks of this level: only the blocks are needed from here on
+    # The largest temporaries first (edges), then the two kinds of row that read the packed corners (dropped).
+    edge_blocks = rel.edge_point_blocks()
+    vertex_blocks, parent_blocks = rel.vertex_point_blocks(), rel.parent_cotangent_blocks()
+    rel.__dict__.pop("corner_by_vertex", None)
+    face_blocks, g_blocks = rel.face_point_blocks(), rel.face_cotangent_blocks()
+    child_blocks = vertex_blocks + [Block.copy_of(_row_range(n_v, n_v + n_f), 1, 0, 2)] + edge_blocks
+    del rel, vertex_blocks, edge_blocks  # the relations and masks: only the blocks are needed from here on
     faces, faces_arrays = stage_from_blocks(n_f, face_blocks, 1, **options)
     child, child_arrays = stage_from_blocks(n_child, child_blocks, 2, **options)
     g, g_arrays = stage_from_blocks(n_f, g_blocks, 1, **options)
@@ -77,27 +82,30 @@ class _Relations:
         n = np.maximum(valence, 1.0)
         self.scale = np.where(masks.smooth > 0.0, masks.smooth / n**2, 0.0)  # neighbour and face weight
         self.self_weight = masks.smooth * (valence - 2.0) / n + masks.self_weight
-        self.smooth_faces = np.where(masks.smooth > 0.0, mesh.vertex_n_faces, 0)
+        self.smooth_faces = np.where(masks.smooth > 0.0, mesh.vertex_n_faces, 0).astype(np.int32)
         self.quads = bool((mesh.face_sizes == 4).all())
         self.uniform_end = _constant(masks.end)
         self.uniform_face = _constant(masks.face)
         self.uniform_scale = _constant(self.scale)
+        self.uniform_self = _constant(self.self_weight)
 
     @functools.cached_property
     def corner_by_vertex(self) -> np.ndarray:
         mesh = self.mesh
-        corners = mesh.corners_by_vertex
         packed = np.empty((mesh.n_corners, 4), dtype=np.int32)
-        if self.quads:  # the corners of face f are 4 f .. 4 f + 3
-            base = corners & ~3
-            packed[:, 0] = mesh.face_verts[base | ((corners + 1) & 3)]
-            packed[:, 1] = mesh.face_verts[base | ((corners + 3) & 3)]
-            np.right_shift(corners, 2, out=packed[:, 2], casting="unsafe")
-        else:
-            packed[:, 0] = mesh.face_verts[mesh.corner_next[corners]]
-            packed[:, 1] = mesh.face_verts[mesh.corner_prev[corners]]
-            packed[:, 2] = mesh.corner_face[corners]
-        packed[:, 3] = mesh.corner_edge[corners]
+        for lo in range(0, mesh.n_corners, _CHUNK):  # chunks bound the temporaries
+            corners = mesh.corners_by_vertex[lo : lo + _CHUNK]
+            out = packed[lo : lo + _CHUNK]
+            if self.quads:  # the corners of face f are 4 f .. 4 f + 3
+                base = corners & ~3
+                out[:, 0] = mesh.face_verts[base | ((corners + 1) & 3)]
+                out[:, 1] = mesh.face_verts[base | ((corners + 3) & 3)]
+                np.right_shift(corners, 2, out=out[:, 2], casting="unsafe")
+            else:
+                out[:, 0] = mesh.face_verts[mesh.corner_next[corners]]
+                out[:, 1] = mesh.face_verts[mesh.corner_prev[corners]]
+                out[:, 2] = mesh.corner_face[corners]
+            out[:, 3] = mesh.corner_edge[corners]
         return packed
 
     @functools.cached_property
@@ -115,7 +123,7 @@ class _Relations:
         return self.corner_by_vertex[starts[None] + np.arange(count)[:, None]]
 
     def _values(self, uniform, values, at):
-        return uniform if uniform is not None else values[at]
+        return uniform if uniform is not None else _take(values, at) if at.ndim == 1 else values[at]
 
     # ------------------------------------------------------------------------------------------ forward
 
@@ -142,7 +150,7 @@ class _Relations:
             cols = aligned_empty((1 + nf + nc + nf, len(rows)), INDEX_DTYPE)
             cols[0] = rows
             scale = self._values(self.uniform_scale, self.scale, rows)
-            weights = [(1, self.self_weight[rows])]
+            weights = [(1, self._values(self.uniform_self, self.self_weight, rows))]
             if nf:
                 corners = self.vertex_corners(rows, nf)
                 cols[1 : 1 + nf] = corners[..., 0]
@@ -160,17 +168,24 @@ class _Relations:
 
     def edge_point_blocks(self) -> list[Block]:
         mesh, masks = self.mesh, self.masks
-        faces = _edge_faces(mesh, self.corner_face)
-        with_faces = np.where(masks.face != 0.0, mesh.edge_n_faces, 0)
+        with_faces = mesh.edge_n_faces.astype(np.int8)
+        with_faces[masks.face == 0.0] = 0
+        kinds = list(_kinds(with_faces))
+        if len(kinds) == 1 and kinds[0][0] == 2:  # every edge reads two faces: fill the table in place
+            faces = aligned_empty((4, mesh.n_edges), INDEX_DTYPE)
+            _edge_faces(mesh, self.corner_face, out=faces[2:])
+        else:
+            faces = _edge_faces(mesh, self.corner_face)
         blocks = []
-        for nf, edges in _kinds(with_faces):
-            cols = aligned_empty((2 + nf, len(edges)), INDEX_DTYPE)
-            cols[:2] = mesh.edges[edges].T
+        for nf, edges in kinds:
+            cols = faces if faces.dtype == INDEX_DTYPE else aligned_empty((2 + nf, len(edges)), INDEX_DTYPE)
+            cols[:2] = _take(mesh.edges, edges).T
             weights = [(2, self._values(self.uniform_end, masks.end, edges))]
             if nf:
-                cols[2:] = faces[edges, :nf].T
+                if cols is not faces:
+                    cols[2:] = faces[:nf, edges]
                 weights.append((nf, self._values(self.uniform_face, masks.face, edges)))
-            blocks.append(Block(self.edge_base + edges, (2, nf), cols, weights))
+            blocks.append(Block((self.edge_base + edges).astype(np.int32), (2, nf), cols, weights))
         return blocks
 
     # ------------------------------------------------------------------------------------------ reverse
@@ -219,7 +234,7 @@ class _Relations:
             width = 1 + 2 * nf + nx
             cols = aligned_empty((width + nf, len(rows)), INDEX_DTYPE)
             cols[0] = rows
-            weights = [(1, self.self_weight[rows])]
+            weights = [(1, self._values(self.uniform_self, self.self_weight, rows))]
             if nf:
                 corners = self.vertex_corners(rows, nf)
                 neighbours, edges, faces = corners[..., 1], corners[..., 3], corners[..., 2]
@@ -251,10 +266,22 @@ class _Relations:
 def _kinds(keys: np.ndarray):
     """`(key, rows)` for each distinct small non-negative `keys` value, rows increasing."""
     if keys.size and keys[0] == keys[-1] and (keys == keys[0]).all():
-        yield int(keys[0]), np.arange(len(keys), dtype=np.int32 if len(keys) < 2**31 else np.int64)
+        yield int(keys[0]), _row_range(0, len(keys))
         return
     for key in np.flatnonzero(np.bincount(keys)):
-        yield int(key), np.flatnonzero(keys == key)
+        yield int(key), np.flatnonzero(keys == key).astype(np.int32)
+
+
+def _take(values: np.ndarray, rows: np.ndarray) -> np.ndarray:
+    """`values[rows]`, a view when `rows` is every row in order."""
+    if len(rows) == len(values) and (len(rows) == 0 or (rows[0] == 0 and rows[-1] == len(rows) - 1)):
+        return values  # rows are increasing and unique: all of them
+    return values[rows]
+
+
+def _row_range(start: int, stop: int) -> np.ndarray:
+    """`start:stop` as int32 row ids (levels never reach 2**31 rows: see `check_levels`)."""
+    return np.arange(start, stop, dtype=np.int32)
 
 
 def _slots(values: np.ndarray, starts: np.ndarray, width: int, dtype=None) -> np.ndarray:
@@ -297,14 +324,19 @@ def _crease_slots(entry_rows, entry_cols, entry_weights, entry_slot, rows, count
     return cols, weights
 
 
-def _edge_faces(mesh: Mesh, corner_face: np.ndarray) -> np.ndarray:
-    """`(E, 2)` int32: the faces of each edge (the second is -1 on the boundary)."""
-    faces = np.full((mesh.n_edges, 2), -1, dtype=np.int32)
-    twin = mesh.corner_twin
-    first = twin > np.arange(mesh.n_corners)  # the smaller corner of an interior edge ...
-    first |= twin < 0  # ... or the only one of a boundary edge
-    edge = mesh.corner_edge
-    faces[edge[first], 0] = corner_face[first]
-    np.logical_not(first, out=first)
-    faces[edge[first], 1] = corner_face[first]
-    return faces
+def _edge_faces(mesh: Mesh, corner_face: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
+    """`(2, E)`: the faces of each edge (the second is -1, or left as it is in `out`, on the boundary)."""
+    if out is None:
+        out = np.full((2, mesh.n_edges), -1, dtype=np.int32)
+    for lo in range(0, mesh.n_corners, _CHUNK):  # chunks bound the temporaries
+        twin = mesh.corner_twin[lo : lo + _CHUNK]
+        first = twin > np.arange(lo, lo + len(twin))  # the smaller corner of an interior edge ...
+        first |= twin < 0  # ... or the only one of a boundary edge
+        edge, face = mesh.corner_edge[lo : lo + _CHUNK], corner_face[lo : lo + _CHUNK]
+        out[0, edge[first]] = face[first]
+        np.logical_not(first, out=first)
+        out[1, edge[first]] = face[first]
+    return out
+
+
+_CHUNK = 1 << 20

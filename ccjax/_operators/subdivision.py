@@ -14,7 +14,7 @@ import scipy.sparse as sp
 from jaxtyping import Array, Float
 
 from .._refinement.hierarchy import Hierarchy, check_levels
-from .._refinement.refine import child_mesh, stencil_masks
+from .._refinement.refine import child_mesh
 from .._topology.mesh import Mesh
 from .levels import level_tables
 from .stencil import StencilOperator, default_dtype
@@ -92,7 +92,7 @@ def subdivision_operator(mesh: Mesh | Hierarchy, levels: int | None = None, *, d
     if isinstance(mesh, Hierarchy):
         if levels is not None and levels != mesh.levels:
             raise ValueError(f"levels={levels!r} disagrees with the hierarchy's {mesh.levels} levels")
-        meshes, levels = mesh.meshes[:-1], mesh.levels
+        meshes, levels = [(m, None) for m in mesh.meshes[:-1]], mesh.levels
     elif isinstance(mesh, Mesh):
         if levels is None:
             raise TypeError("subdivision_operator(mesh, levels): levels is required with a Mesh")
@@ -105,8 +105,8 @@ def subdivision_operator(mesh: Mesh | Hierarchy, levels: int | None = None, *, d
         identity = sp.identity(mesh.n_vertices if isinstance(mesh, Mesh) else mesh.mesh.n_vertices, format="csr")
         return SubdivisionOperator(StencilOperator.from_scipy(identity, dtype=dtype), 0)
     tables, t_tables, nnz, t_nnz = [], [], 0, 0
-    for level_mesh in meshes:  # (a generator for a Mesh: each level is dropped once its child is built)
-        forward, transpose, n, t_n = level_tables(level_mesh, stencil_masks(level_mesh), dtype=dtype)
+    for level_mesh, sharp in meshes:  # (for a Mesh, a generator: each level is dropped once its child is built)
+        forward, transpose, n, t_n = level_tables(level_mesh, dtype=dtype, sharp=sharp)
         del level_mesh
         tables.append(forward)
         t_tables.append(transpose)
@@ -116,8 +116,12 @@ def subdivision_operator(mesh: Mesh | Hierarchy, levels: int | None = None, *, d
 
 
 def _refined(mesh: Mesh, levels: int):
-    """Yields `mesh` and its first `levels` refinements (the finest one is never built, no level is kept)."""
+    """Yields `(mesh, sharp)` for `mesh` and its first `levels` refinements (none kept once its child is built),
+    `sharp=False` for the refinements of a mesh without sharpness (they have none either)."""
+    sharp = None
     for level in range(levels + 1):
-        yield mesh
+        yield mesh, sharp
         if level < levels:
+            if sharp is None:
+                sharp = None if (mesh.edge_sharpness.any() or mesh.vertex_sharpness.any()) else False
             mesh = child_mesh(mesh)

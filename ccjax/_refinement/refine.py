@@ -93,9 +93,17 @@ def stencils(mesh: Mesh) -> sp.csr_array:
     return _assemble(mesh, stencil_masks(mesh))
 
 
-def stencil_masks(mesh: Mesh) -> StencilMasks:
-    """The per-edge and per-vertex coefficients of `mesh`'s refinement rules (see `StencilMasks`)."""
-    return _masks(mesh, _Creases(mesh) if _has_crease_rules(mesh) else None)
+def stencil_masks(mesh: Mesh, *, sharp: bool | None = None) -> StencilMasks:
+    """The per-edge and per-vertex coefficients of `mesh`'s refinement rules (see `StencilMasks`).
+
+    `sharp=False` promises that `mesh` has no edge or vertex sharpness (e.g. a refinement of a mesh without
+    any), which spares building its all-zero sharpness arrays.
+    """
+    if sharp is False:
+        crease_rules = mesh.triangle_rule == "smooth" and bool((mesh.face_sizes == 3).any())
+    else:
+        crease_rules = _has_crease_rules(mesh)
+    return _masks(mesh, _Creases(mesh) if crease_rules else None)
 
 
 def _masks(mesh: Mesh, creases: "_Creases | None") -> StencilMasks:
@@ -516,13 +524,20 @@ class _ChildRelations:
     def corner_twin_of_child(self) -> np.ndarray:
         twin, prev, nxt = self.corner_twin, self.corner_prev, self.corner_next
         out = np.empty((self.n_corners, 4), dtype=np.int64)
-        out[:, 0] = np.where(twin >= 0, 4 * nxt[twin] + 3, -1)
-        np.multiply(nxt, 4, out=out[:, 1])
-        out[:, 1] += 2
-        np.multiply(prev, 4, out=out[:, 2])
-        out[:, 2] += 1
-        twin_prev = twin[prev]
-        out[:, 3] = np.where(twin_prev >= 0, 4 * twin_prev, -1)
+        for lo in range(0, self.n_corners, _CHUNK):  # chunks bound the temporaries
+            hi = min(lo + _CHUNK, self.n_corners)
+            block, t = out[lo:hi], twin[lo:hi]
+            boundary = t < 0
+            np.multiply(nxt[np.maximum(t, 0)], 4, out=block[:, 0])
+            block[:, 0] += 3
+            block[boundary, 0] = -1
+            np.multiply(nxt[lo:hi], 4, out=block[:, 1])
+            block[:, 1] += 2
+            np.multiply(prev[lo:hi], 4, out=block[:, 2])
+            block[:, 2] += 1
+            t = twin[prev[lo:hi]]
+            np.multiply(t, 4, out=block[:, 3])
+            block[t < 0, 3] = -1
         return out.reshape(-1)
 
     def corners_by_vertex_of_child(self) -> np.ndarray:
@@ -542,6 +557,9 @@ class _ChildRelations:
         edge_part[at] = 4 * corners + 1
         edge_part[at + 1] = 4 * self.corner_next + 3
         return out
+
+
+_CHUNK = 1 << 20
 
 
 def _rank_within_faces(face_sizes, face_offsets, corner_edge) -> np.ndarray:
