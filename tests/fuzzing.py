@@ -839,6 +839,8 @@ def case_cli(rng, tmp):
     except SystemExit as exit_:  # argparse
         code = exit_.code
     expect(code in (0, 2), f"ccjax {' '.join(argv)} exited with {code}")
+    if code == 2:  # counted as the clear error it is
+        raise ccjax.InputError(f"ccjax {' '.join(argv)} exited with 2")
     if code == 0 and argv[0] == "subdivide":
         mesh, positions = ccjax.load_obj(out)
         check_finite(positions, "subdivided positions")
