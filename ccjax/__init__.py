@@ -39,6 +39,19 @@ from .io import save_obj as save_obj
 from .io import to_trimesh as to_trimesh
 
 if TYPE_CHECKING:
+    from ._layers.geometry import Curvature as Curvature
+    from ._layers.geometry import curvature as curvature
+    from ._layers.geometry import enclosed_volume as enclosed_volume
+    from ._layers.geometry import face_normals as face_normals
+    from ._layers.geometry import laplacian_energy as laplacian_energy
+    from ._layers.geometry import surface_area as surface_area
+    from ._layers.geometry import vertex_normals as vertex_normals
+    from ._layers.limit_surface import LimitSurface as LimitSurface
+    from ._layers.limit_surface import SurfaceSamples as SurfaceSamples
+    from ._layers.sharding import batch_map as batch_map
+    from ._layers.sharding import batch_mesh as batch_mesh
+    from ._layers.sharding import shard_batch as shard_batch
+    from ._layers.subdivide import Subdivide as Subdivide
     from ._fit.cgls import CGLS as CGLS
     from ._fit.closest_point import ClosestPoint as ClosestPoint
     from ._fit.fit import fit_cage as fit_cage
@@ -70,6 +83,19 @@ _DEVICE_NAMES = {
     "LimitSecondDerivatives": ("._limit.evaluator", "LimitSecondDerivatives"),
     "LimitOperator": ("._limit.limit_operator", "LimitOperator"),
     "limit_operator": ("._limit.limit_operator", "limit_operator"),
+    "Subdivide": ("._layers.subdivide", "Subdivide"),
+    "LimitSurface": ("._layers.limit_surface", "LimitSurface"),
+    "SurfaceSamples": ("._layers.limit_surface", "SurfaceSamples"),
+    "face_normals": ("._layers.geometry", "face_normals"),
+    "vertex_normals": ("._layers.geometry", "vertex_normals"),
+    "surface_area": ("._layers.geometry", "surface_area"),
+    "enclosed_volume": ("._layers.geometry", "enclosed_volume"),
+    "laplacian_energy": ("._layers.geometry", "laplacian_energy"),
+    "curvature": ("._layers.geometry", "curvature"),
+    "Curvature": ("._layers.geometry", "Curvature"),
+    "batch_mesh": ("._layers.sharding", "batch_mesh"),
+    "shard_batch": ("._layers.sharding", "shard_batch"),
+    "batch_map": ("._layers.sharding", "batch_map"),
     "fit_cage": ("._fit.fit", "fit_cage"),
     "Lifted": ("._fit.lifted", "Lifted"),
     "ClosestPoint": ("._fit.closest_point", "ClosestPoint"),

@@ -8,9 +8,10 @@ Layers, lowest first (`docs/architecture.md`); a module may import modules of it
 3. `_operators`: bucketed tables (numpy) and the JAX operators
 4. `_ptex`: Ptex charts (numpy)
 5. `_limit`: limit masks, patches, patch tables (numpy) and exact evaluation (JAX)
-6. `_fit`: fitting
-7. `io`: files, bundled data, pictures
-8. `cli`, `__main__`, `__init__`
+6. `_layers`: equinox layers for pipelines (`Subdivide`, `LimitSurface`, geometry, sharpness, sharding)
+7. `_fit`: fitting
+8. `io`: files, bundled data, pictures
+9. `cli`, `__main__`, `__init__`
 """
 
 import ast
@@ -28,6 +29,7 @@ LAYERS = [
     ("_operators",),
     ("_ptex",),
     ("_limit",),
+    ("_layers",),
     ("_fit",),
     ("io",),
     ("cli", "__main__", "__init__"),
