@@ -86,18 +86,20 @@ class LimitSurface(eqx.Module):
     Same transformations, dtypes, batching and pytree behaviour as `Subdivide`.
 
     Sharpness: the mesh's own semi-sharp tags are supported when `levels >= ceil(max sharpness)` (creases
-    have decayed by then); infinitely sharp tags raise `NotImplementedError` (the limit masks do not handle
-    creases yet), and so do the chart-based methods on any creased mesh (`LimitEvaluator` does not yet).
+    have decayed by then); otherwise, and for infinitely sharp tags (the limit masks do not handle creases
+    yet), `surf(x)` and `surf.normals(x)` raise `NotImplementedError` saying why, while the sharpness path
+    still works; the chart-based methods raise it on any creased mesh (`LimitEvaluator` does not handle
+    creases yet).
     Sharpness given at call time must be `<= levels`: concrete larger values raise `InputError`, traced
     ones are clamped to `levels`.
 
     **Attributes:** `limit` (`LimitOperator` of the mesh, tags baked in), `masks` (`LimitOperator` of the
     untagged level-`k` mesh, for the sharpness path), `sharpness` (`SharpnessRefinement` or `None`),
     `evaluator` (`LimitEvaluator` or `None`), `faces (n_faces_k, 4)` int32, quadrature points and weights,
-    `surface_charts` (the charts that are not holes), `levels`.
+    `surface_charts` (the charts that are not holes), `levels`, `n_vertices`.
     """
 
-    limit: LimitOperator
+    limit: LimitOperator | None
     masks: LimitOperator | None
     sharpness: SharpnessRefinement | None
     evaluator: LimitEvaluator | None
@@ -108,6 +110,8 @@ class LimitSurface(eqx.Module):
     quad_weight: Float[Array, " q"]
     surface_charts: Int[Array, " n_surface_charts"]
     levels: int = eqx.field(static=True)
+    n_vertices: int = eqx.field(static=True)
+    limit_error: str = eqx.field(static=True)
     unsupported: str = eqx.field(static=True)
 
     def __init__(
@@ -132,15 +136,21 @@ class LimitSurface(eqx.Module):
         if not isinstance(mesh, Mesh):
             raise TypeError(f"LimitSurface takes a ccjax.Mesh, got {type(mesh).__name__}")
         refinement = hierarchy(mesh, levels)
+        self.levels, self.n_vertices = refinement.levels, mesh.n_vertices
+        self.limit, self.limit_error = None, ""
         tags = np.concatenate([mesh.edge_sharpness, mesh.vertex_sharpness])
         semi = tags[(tags > 0) & (tags < INFINITE_SHARPNESS)]
-        if semi.size and semi.max() > levels:
-            raise InputError(
-                f"LimitSurface: the mesh has semi-sharp tags up to {semi.max()}; their limit needs "
-                f"levels >= {int(np.ceil(semi.max()))} (got levels={levels})"
+        if semi.size and semi.max() > self.levels:
+            self.limit_error = (
+                f"the mesh has semi-sharp tags up to {semi.max()}, whose limit needs levels >= "
+                f"{int(np.ceil(semi.max()))} (this surface has levels={self.levels}); give the sharpness explicitly "
+                "(edge_sharpness=, vertex_sharpness=) or build with more levels"
             )
-        self.limit = limit_operator(mesh, levels, dtype=dtype)
-        self.levels = refinement.levels
+        else:
+            try:
+                self.limit = limit_operator(mesh, levels, dtype=dtype)
+            except NotImplementedError as error:
+                self.limit_error = str(error)
         if sharpness:
             untagged = refinement.mesh.with_tags(edge_sharpness=None, vertex_sharpness=None)
             self.masks = limit_operator(untagged, 0, dtype=dtype)
@@ -163,11 +173,6 @@ class LimitSurface(eqx.Module):
         self.quad_u, self.quad_v, self.quad_weight = (jnp.asarray(a, dtype=dtype) for a in (u, v, w))
         self.surface_charts = jnp.asarray(charts, dtype=jnp.int32)
 
-    @property
-    def n_vertices(self) -> int:
-        """Number of control points."""
-        return self.limit.shape[1]
-
     # ----------------------------------------------------------------------------- at the level-k vertices
 
     def __call__(
@@ -184,7 +189,7 @@ class LimitSurface(eqx.Module):
         **Returns:** `(*batch, n_k, d)`, of `x`'s dtype.
         """
         if edge_sharpness is None and vertex_sharpness is None:
-            return self.limit.position(check_points_shape(x, self.n_vertices, "LimitSurface"))
+            return self._limit("__call__").position(check_points_shape(x, self.n_vertices, "LimitSurface"))
         return self.masks.position(self._sharp_points(x, edge_sharpness, vertex_sharpness))
 
     def normals(
@@ -198,7 +203,7 @@ class LimitSurface(eqx.Module):
         **Arguments:** as `__call__`, with `d = 3`. **Returns:** `(*batch, n_k, 3)`.
         """
         if edge_sharpness is None and vertex_sharpness is None:
-            return self.limit.normals(check_points_shape(x, self.n_vertices, "LimitSurface.normals"))
+            return self._limit("normals").normals(check_points_shape(x, self.n_vertices, "LimitSurface.normals"))
         return self.masks.normals(self._sharp_points(x, edge_sharpness, vertex_sharpness))
 
     def _sharp_points(self, x, edge_sharpness, vertex_sharpness):
@@ -297,6 +302,11 @@ class LimitSurface(eqx.Module):
         return jax.tree.map(lambda a: a.reshape(batch + a.shape[1:]), out)
 
     # ---------------------------------------------------------------------------------------- private
+
+    def _limit(self, what: str) -> LimitOperator:
+        if self.limit is None:
+            raise NotImplementedError(f"LimitSurface.{what}: {self.limit_error}")
+        return self.limit
 
     def _evaluator(self, what: str) -> LimitEvaluator:
         if self.evaluator is None:

@@ -43,10 +43,10 @@ def decay(s: Array) -> Array:
     return jnp.where(s >= INFINITE_SHARPNESS, INFINITE_SHARPNESS, jnp.where(s > 1.0, s - 1.0, 0.0))
 
 
-def _rule(sharpness: Array, sharp_edges: Array) -> Array:
-    """`Rule` values (int32) from a vertex's sharpness and its number of sharp incident edges."""
+def _rule(sharp: Array, sharp_edges: Array) -> Array:
+    """`Rule` values (int32) from whether a vertex is sharp and its number of sharp incident edges."""
     by_count = jnp.asarray([_SMOOTH, _DART, _CREASE, _CORNER], dtype=jnp.int32)[jnp.minimum(sharp_edges, 3)]
-    return jnp.where(sharpness > 0.0, _CORNER, by_count)
+    return jnp.where(sharp, _CORNER, by_count)
 
 
 def _clamp1(x: Array) -> Array:
@@ -213,11 +213,63 @@ class SharpnessLevel(eqx.Module):
         mask = self._incidence_mask()
         parent = jnp.where(mask, s_edge[self.vertex_edges], 0.0)
         child = jnp.where(mask, child_edge.reshape(-1)[2 * self.vertex_edges + self.vertex_ends], 0.0)
+        weights = self._vertex_weights(s_vertex, s_vertex > 0.0, parent, parent > 0.0, child)
+        smooth, self_weight, neighbour_weight = (
+            w + z for w, z in zip(weights, self._zero_side_terms(s_vertex, parent, child))
+        )
+
+        other = self.edge_verts[self.vertex_edges, 1 - self.vertex_ends]
+        neighbours = x[other]  # (V, K, d)
+        n = jnp.maximum(self.valence, 1).astype(dtype)[:, None]
+        ring = jnp.sum(jnp.where(mask[:, :, None], neighbours, 0.0), axis=1)
+        face_mask = jnp.arange(self.vertex_faces.shape[1])[None, :] < self.n_faces[:, None]
+        ring = ring + jnp.sum(jnp.where(face_mask[:, :, None], face_points[self.vertex_faces], 0.0), axis=1)
+        smooth_rule = ((n - 2.0) * x + ring / n) / n
+        creases = jnp.einsum("vk,vkd->vd", neighbour_weight.astype(dtype), neighbours)
+        return smooth[:, None].astype(dtype) * smooth_rule + self_weight[:, None].astype(dtype) * x + creases
+
+    def _zero_side_terms(self, s_vertex, parent, child):
+        """Weight terms of value zero whose derivatives are the positive side's at zero sharpness.
+
+        At `s = 0` a vertex or an edge is smooth (the values), but the derivative in its sharpness is taken
+        from `s > 0`, where the vertex (or the edge at it) counts as sharp and the new rule is blended in by
+        the transition weight, whose slope is `1 / (count + 1)` (one more decaying sharpness in the mean);
+        so a fit can start from zero sharpness. One sharpness at a time: the vertex's own, or each incident
+        edge's (uniform decay: its child stays smooth).
+        """
+        s_v, s_parent, s_child = jax.lax.stop_gradient((s_vertex, parent, child))
+        mask = self._incidence_mask()
+        sharp = s_parent > 0.0
+        child_vertex = decay(s_v)
+        child_rule = _rule(child_vertex > 0.0, jnp.sum(s_child > 0.0, axis=1))
+        vertex_decays = (s_v > 0.0) & (child_vertex <= 0.0)
+        edge_decays = sharp & (s_child <= 0.0)
+        total = jnp.where(vertex_decays, s_v, 0.0) + jnp.sum(jnp.where(edge_decays, s_parent, 0.0), axis=1)
+        count = vertex_decays.astype(jnp.int32) + jnp.sum(edge_decays, axis=1) + 1
+        slope = jnp.where((total / count < 1.0) & (self.n_faces > 0), 1.0 / count, 0.0)
+
+        live_vertex = slope * jnp.where(s_v == 0.0, s_vertex - s_v, 0.0)  # value 0, derivative d s_vertex
+        live_edges = slope[:, None] * jnp.where(mask & (s_parent == 0.0), parent - s_parent, 0.0)  # (V, K)
+        vertex_rule = jnp.full_like(child_rule, _CORNER)
+        edge_rule = _rule(s_v > 0.0, jnp.sum(sharp, axis=1) + 1)
+        out = [0.0, 0.0, 0.0]
+        for rule, live in ((vertex_rule, live_vertex), (edge_rule, jnp.sum(live_edges, axis=1))):
+            d_smooth, d_self, d_neighbour, d_crease = _transition_direction(rule, child_rule, sharp, s_child)
+            out[0] = out[0] + live * d_smooth
+            out[1] = out[1] + live * d_self
+            out[2] = out[2] + live[:, None] * d_neighbour
+        _, _, _, d_crease = _transition_direction(edge_rule, child_rule, sharp, s_child)
+        out[2] = out[2] + 0.125 * d_crease[:, None] * live_edges  # the edge itself now pulls as a crease
+        return tuple(out)
+
+    def _vertex_weights(self, s_vertex, vertex_sharp, parent, parent_sharp, child):
+        """`(smooth (V,), self (V,), neighbour (V, K))` weights of the vertex points (`refine`'s vertex masks),
+        given which vertices and incident edges count as sharp, and the edges' sharpness in parent and child."""
         child_vertex = decay(s_vertex)
-        parent_rule = _rule(s_vertex, jnp.sum(parent > 0.0, axis=1))
-        child_rule = _rule(child_vertex, jnp.sum(child > 0.0, axis=1))
-        vertex_decays = (s_vertex > 0.0) & (child_vertex <= 0.0)
-        edge_decays = (parent > 0.0) & (child <= 0.0)
+        parent_rule = _rule(vertex_sharp, jnp.sum(parent_sharp, axis=1))
+        child_rule = _rule(child_vertex > 0.0, jnp.sum(child > 0.0, axis=1))
+        vertex_decays = vertex_sharp & (child_vertex <= 0.0)
+        edge_decays = parent_sharp & (child <= 0.0)
         total = jnp.where(vertex_decays, s_vertex, 0.0) + jnp.sum(jnp.where(edge_decays, parent, 0.0), axis=1)
         count = vertex_decays.astype(jnp.int32) + jnp.sum(edge_decays, axis=1)
         transition = jnp.where(count > 0, _clamp1(total / jnp.maximum(count, 1)), 0.0)
@@ -235,18 +287,26 @@ class SharpnessLevel(eqx.Module):
         corner = corner + jnp.where(child_rule == _CORNER, child_weight, 0.0)
         self_weight = jnp.where(isolated, 1.0, 0.75 * (crease_parent + crease_child) + corner)
         neighbour_weight = 0.125 * (
-            jnp.where(parent > 0.0, crease_parent[:, None], 0.0) + jnp.where(child > 0.0, crease_child[:, None], 0.0)
+            jnp.where(parent_sharp, crease_parent[:, None], 0.0) + jnp.where(child > 0.0, crease_child[:, None], 0.0)
         )
+        return smooth, self_weight, neighbour_weight
 
-        other = self.edge_verts[self.vertex_edges, 1 - self.vertex_ends]
-        neighbours = x[other]  # (V, K, d)
-        n = jnp.maximum(self.valence, 1).astype(dtype)[:, None]
-        ring = jnp.sum(jnp.where(mask[:, :, None], neighbours, 0.0), axis=1)
-        face_mask = jnp.arange(self.vertex_faces.shape[1])[None, :] < self.n_faces[:, None]
-        ring = ring + jnp.sum(jnp.where(face_mask[:, :, None], face_points[self.vertex_faces], 0.0), axis=1)
-        smooth_rule = ((n - 2.0) * x + ring / n) / n
-        creases = jnp.einsum("vk,vkd->vd", neighbour_weight.astype(dtype), neighbours)
-        return smooth[:, None].astype(dtype) * smooth_rule + self_weight[:, None].astype(dtype) * x + creases
+
+def _transition_direction(parent_rule, child_rule, parent_sharp, child):
+    """Derivatives of the vertex weights `(smooth, self, neighbour (V, K), crease_parent)` with respect to the
+    transition weight `t` (`parent rule * t + child rule * (1 - t)`), for the given rules."""
+    blends = (parent_rule > _DART) & (parent_rule != child_rule)
+    d_parent = jnp.where(blends, 1.0, 0.0)
+    d_child = -d_parent
+    d_smooth = jnp.where(child_rule <= _DART, d_child, 0.0)
+    d_crease_parent = jnp.where(parent_rule == _CREASE, d_parent, 0.0)
+    d_crease_child = jnp.where(child_rule == _CREASE, d_child, 0.0)
+    d_corner = jnp.where(parent_rule == _CORNER, d_parent, 0.0) + jnp.where(child_rule == _CORNER, d_child, 0.0)
+    d_self = 0.75 * (d_crease_parent + d_crease_child) + d_corner
+    d_neighbour = 0.125 * (
+        jnp.where(parent_sharp, d_crease_parent[:, None], 0.0) + jnp.where(child > 0.0, d_crease_child[:, None], 0.0)
+    )
+    return d_smooth, d_self, d_neighbour, d_crease_parent
 
 
 def _smooth_edge_weights(mesh: Mesh) -> tuple[np.ndarray, np.ndarray]:

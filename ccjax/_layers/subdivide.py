@@ -30,6 +30,17 @@ def surface_faces(mesh: Mesh) -> Int[np.ndarray, "n_faces k"]:
     return surface.triangles()
 
 
+@eqx.filter_jit
+def _refine_folded(refinement: SharpnessRefinement, x, edges, vertices):
+    """Compiled once per shape, so eager calls do not dispatch hundreds of small ops."""
+    return fold_batch(lambda points: refinement(points, edges, vertices), x)
+
+
+@eqx.filter_jit
+def _refine_mapped(refinement: SharpnessRefinement, x, edges, vertices):
+    return map_batch(refinement, x, edges, vertices, sample_ndims=(1, 1))
+
+
 def sharp_refine(
     refinement: SharpnessRefinement,
     x: Float[Array, "*batch n_vertices d"],
@@ -47,9 +58,9 @@ def sharp_refine(
     edges = check_values(edges, refinement.n_edges, f"{what}: edge_sharpness", x.dtype)
     vertices = check_values(vertices, refinement.n_vertices, f"{what}: vertex_sharpness", x.dtype)
     if edges.ndim == 1 and vertices.ndim == 1:
-        out = fold_batch(lambda points: refinement(points, edges, vertices), x)
+        out = _refine_folded(refinement, x, edges, vertices)
     else:
-        out = map_batch(refinement, x, edges, vertices, sample_ndims=(1, 1))
+        out = _refine_mapped(refinement, x, edges, vertices)
     return out[:, 0] if flat else out
 
 
