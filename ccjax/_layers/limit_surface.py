@@ -63,6 +63,18 @@ def _quadrature(charts: np.ndarray, cells: int, order: int) -> tuple[np.ndarray,
             np.tile(w.reshape(-1), len(charts)))
 
 
+@eqx.filter_jit
+def _sample(surface: "LimitSurface", x, key, n: int, side: int) -> SurfaceSamples:
+    """`LimitSurface.sample`, compiled once per shape (so eager calls do not dispatch many small ops)."""
+    if x.ndim == 2:
+        return surface._sample_one(x, key, n, side)
+    batch = x.shape[:-2]
+    keys = jax.random.split(key, int(np.prod(batch)))
+    flat = x.reshape((-1,) + x.shape[-2:])
+    out = jax.vmap(lambda p, k: surface._sample_one(p, k, n, side))(flat, keys)
+    return jax.tree.map(lambda a: a.reshape(batch + a.shape[1:]), out)
+
+
 class LimitSurface(eqx.Module):
     """The limit surface of a fixed cage topology as an equinox layer: limit points, normals, exact
     derivatives and curvature, surface integrals and area-uniform sampling, all differentiable in the
@@ -190,7 +202,8 @@ class LimitSurface(eqx.Module):
         """
         if edge_sharpness is None and vertex_sharpness is None:
             return self._limit("__call__").position(check_points_shape(x, self.n_vertices, "LimitSurface"))
-        return self.masks.position(self._sharp_points(x, edge_sharpness, vertex_sharpness))
+        refined = self._sharp_points(x, edge_sharpness, vertex_sharpness)
+        return self.masks.position(refined)
 
     def normals(
         self,
@@ -204,7 +217,8 @@ class LimitSurface(eqx.Module):
         """
         if edge_sharpness is None and vertex_sharpness is None:
             return self._limit("normals").normals(check_points_shape(x, self.n_vertices, "LimitSurface.normals"))
-        return self.masks.normals(self._sharp_points(x, edge_sharpness, vertex_sharpness))
+        refined = self._sharp_points(x, edge_sharpness, vertex_sharpness)
+        return self.masks.normals(refined)
 
     def _sharp_points(self, x, edge_sharpness, vertex_sharpness):
         if self.sharpness is None:
@@ -290,16 +304,9 @@ class LimitSurface(eqx.Module):
 
         **Returns:** `SurfaceSamples` with `(*batch, n)` leading axes.
         """
-        evaluator = self._evaluator("sample")
+        self._evaluator("sample")
         x = check_points_shape(x, self.n_vertices, "LimitSurface.sample")
-        side = 2 ** int(resolution)
-        if x.ndim == 2:
-            return self._sample_one(evaluator, x, key, int(n), side)
-        batch = x.shape[:-2]
-        keys = jax.random.split(key, int(np.prod(batch)))
-        flat = x.reshape((-1,) + x.shape[-2:])
-        out = jax.vmap(lambda p, k: self._sample_one(evaluator, p, k, int(n), side))(flat, keys)
-        return jax.tree.map(lambda a: a.reshape(batch + a.shape[1:]), out)
+        return _sample(self, x, key, int(n), 2 ** int(resolution))
 
     # ---------------------------------------------------------------------------------------- private
 
@@ -323,7 +330,8 @@ class LimitSurface(eqx.Module):
         weight = jax.lax.stop_gradient(self.quad_weight).astype(values.dtype)
         return jnp.sum(values * jnp.broadcast_to(weight, values.shape), axis=-1)
 
-    def _sample_one(self, evaluator: LimitEvaluator, x, key, n: int, side: int) -> SurfaceSamples:
+    def _sample_one(self, x, key, n: int, side: int) -> SurfaceSamples:
+        evaluator = self.evaluator
         dtype = x.dtype
         per_chart = side * side
         cell = jnp.arange(self.surface_charts.shape[0] * per_chart)
