@@ -177,7 +177,7 @@ def test_recovers_cubes_semisharp_edge_sharpness_from_zero():
     def loss(s):
         return jnp.mean(jnp.sum((sub(x, edge_sharpness=s) - target) ** 2, axis=-1))
 
-    optimiser = optax.rprop(0.05)
+    optimiser = optax.rprop(0.05, eta_plus=1.1)
 
     @jax.jit
     def step(s, state):
