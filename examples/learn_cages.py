@@ -60,7 +60,7 @@ class CageNet(eqx.Module):
 
     def cages(self) -> jax.Array:
         offsets = jax.vmap(self.mlp)(self.codes).reshape((-1,) + self.rest.shape)
-        return jax.lax.stop_gradient(self.rest) + 0.1 * offsets
+        return jax.lax.stop_gradient(self.rest)[None] + 0.1 * offsets
 
     def __call__(self) -> jax.Array:
         return self.subdivide(self.cages())  # (n_shapes, n_fine, 3): one batched call
@@ -106,7 +106,7 @@ def main(argv=None) -> dict:
     @eqx.filter_jit
     def step(model, state):
         def loss(model):
-            offsets = model.cages() - model.rest
+            offsets = model.cages() - model.rest[None]
             smooth = jnp.mean(ccjax.laplacian_energy(offsets, triangles))  # a smooth displacement field
             return jnp.mean(chamfer(model(), targets)) + 1e-3 * smooth
 
