@@ -45,12 +45,17 @@ def test_gradients_match_finite_differences_and_batches(cube, x64):
     rng = np.random.default_rng(0)
     x = jnp.asarray(positions + 0.1 * rng.normal(size=positions.shape))
     direction = jnp.asarray(rng.normal(size=positions.shape))
-    for fn in (ccjax.surface_area, ccjax.enclosed_volume, ccjax.laplacian_energy,
-               lambda x, f: jnp.sum(ccjax.vertex_normals(x, f)[:, 0] * jnp.arange(8.0))):
-        grad = jax.jit(jax.grad(fn))(x, faces)
-        h, fn = 1e-6, jax.jit(fn)
-        fd = (fn(x + h * direction, faces) - fn(x - h * direction, faces)) / (2 * h)
-        np.testing.assert_allclose(float(jnp.sum(grad * direction)), float(fd), rtol=1e-7)
+    weights = rng.normal(size=4)
+
+    def combined(x, f):  # one compiled function for all four: a random combination
+        normal = jnp.sum(ccjax.vertex_normals(x, f)[:, 0] * jnp.arange(8.0))
+        return (weights[0] * ccjax.surface_area(x, f) + weights[1] * ccjax.enclosed_volume(x, f)
+                + weights[2] * ccjax.laplacian_energy(x, f) + weights[3] * normal)
+
+    grad = jax.jit(jax.grad(combined))(x, faces)
+    h, fn = 1e-6, jax.jit(combined)
+    fd = (fn(x + h * direction, faces) - fn(x - h * direction, faces)) / (2 * h)
+    np.testing.assert_allclose(float(jnp.sum(grad * direction)), float(fd), rtol=1e-7)
     xs = jnp.stack([x, 2.0 * x])
     np.testing.assert_allclose(np.asarray(ccjax.enclosed_volume(xs, faces)),
                                [float(ccjax.enclosed_volume(x, faces)), 8 * float(ccjax.enclosed_volume(x, faces))])

@@ -99,15 +99,12 @@ def _sharp_case(creased):
     return mesh, x, sub, s, w, loss
 
 
-def test_sharpness_path_under_jit_grad_and_vmap(creased, x64):
+def test_sharpness_path_under_jit_and_vmap(creased, x64):
+    """(`grad`, `jvp`: `test_sharpness.py`; the rest: the slow test below.)"""
     mesh, x, sub, s, w, loss = _sharp_case(creased)
     plain = sub(x, edge_sharpness=s)
     np.testing.assert_allclose(np.asarray(eqx.filter_jit(lambda l, x, s: l(x, edge_sharpness=s))(sub, x, s)),
                                np.asarray(plain), atol=1e-12)
-    grad = jax.grad(loss)(s, x, sub)
-    h, direction = 1e-6, jnp.asarray(np.random.default_rng(3).normal(size=mesh.n_edges))
-    fd = (loss(s + h * direction, x, sub) - loss(s - h * direction, x, sub)) / (2 * h)
-    np.testing.assert_allclose(float(grad @ direction), float(fd), rtol=1e-6)
     batch = jnp.stack([s, s + 0.5])
     mapped = jax.vmap(lambda s: sub(x, edge_sharpness=s))(batch)
     np.testing.assert_allclose(np.asarray(mapped[1]), np.asarray(sub(x, edge_sharpness=batch[1])), atol=1e-12)

@@ -25,7 +25,7 @@ from .._topology.mesh import Mesh, effective_holes
 from .batching import check_points_shape, is_traced, map_batch
 from .geometry import Curvature, curvature, safe_norm
 from .sharpness import SharpnessRefinement
-from .subdivide import sharp_refine, surface_faces
+from .subdivide import apply_operator, sharp_refine, surface_faces
 
 __all__ = ["LimitSurface", "SurfaceSamples"]
 
@@ -61,6 +61,11 @@ def _quadrature(charts: np.ndarray, cells: int, order: int) -> tuple[np.ndarray,
     k = u.size
     return (np.repeat(charts, k), np.tile(u.reshape(-1), len(charts)), np.tile(v.reshape(-1), len(charts)),
             np.tile(w.reshape(-1), len(charts)))
+
+
+@eqx.filter_jit
+def _normals(limit: LimitOperator, x):
+    return limit.normals(x)
 
 
 @eqx.filter_jit
@@ -201,9 +206,10 @@ class LimitSurface(eqx.Module):
         **Returns:** `(*batch, n_k, d)`, of `x`'s dtype.
         """
         if edge_sharpness is None and vertex_sharpness is None:
-            return self._limit("__call__").position(check_points_shape(x, self.n_vertices, "LimitSurface"))
+            x = check_points_shape(x, self.n_vertices, "LimitSurface")
+            return apply_operator(self._limit("__call__").position, x)
         refined = self._sharp_points(x, edge_sharpness, vertex_sharpness)
-        return self.masks.position(refined)
+        return apply_operator(self.masks.position, refined)
 
     def normals(
         self,
@@ -216,9 +222,10 @@ class LimitSurface(eqx.Module):
         **Arguments:** as `__call__`, with `d = 3`. **Returns:** `(*batch, n_k, 3)`.
         """
         if edge_sharpness is None and vertex_sharpness is None:
-            return self._limit("normals").normals(check_points_shape(x, self.n_vertices, "LimitSurface.normals"))
+            x = check_points_shape(x, self.n_vertices, "LimitSurface.normals")
+            return _normals(self._limit("normals"), x)
         refined = self._sharp_points(x, edge_sharpness, vertex_sharpness)
-        return self.masks.normals(refined)
+        return _normals(self.masks, refined)
 
     def _sharp_points(self, x, edge_sharpness, vertex_sharpness):
         if self.sharpness is None:
@@ -341,9 +348,11 @@ class LimitSurface(eqx.Module):
         centre_v = (j.astype(dtype) + 0.5) / side
         fixed = evaluator.evaluate(jax.lax.stop_gradient(x), chart, centre_u, centre_v, derivatives=1)
         cell_area = safe_norm(jnp.cross(fixed.du, fixed.dv)) / per_chart
-        logits = jnp.where(cell_area > 0, jnp.log(jnp.where(cell_area > 0, cell_area, 1.0)), -jnp.inf)
+        # Inverse-CDF draw of the cells (categorical sampling would draw n x n_cells Gumbel variables).
+        cdf = jnp.cumsum(cell_area)
         pick_key, offset_key = jax.random.split(key)
-        picked = jax.random.categorical(pick_key, logits, shape=(n,))
+        level = jax.random.uniform(pick_key, (n,), dtype=dtype) * cdf[-1]
+        picked = jnp.minimum(jnp.searchsorted(cdf, level, side="right"), cdf.shape[0] - 1)
         offset = jax.random.uniform(offset_key, (n, 2), dtype=dtype)
         u = (i[picked].astype(dtype) + offset[:, 0]) / side
         v = (j[picked].astype(dtype) + offset[:, 1]) / side

@@ -17,7 +17,7 @@ from .._topology.mesh import Mesh
 from .batching import check_points_shape, check_values, fold_batch, map_batch
 from .sharpness import SharpnessRefinement
 
-__all__ = ["Subdivide", "sharp_refine", "surface_faces"]
+__all__ = ["Subdivide", "apply_operator", "sharp_refine", "surface_faces"]
 
 
 def surface_faces(mesh: Mesh) -> Int[np.ndarray, "n_faces k"]:
@@ -28,6 +28,13 @@ def surface_faces(mesh: Mesh) -> Int[np.ndarray, "n_faces k"]:
     if len(sizes) and (sizes == sizes[0]).all():
         return surface.face_verts.reshape(-1, int(sizes[0]))
     return surface.triangles()
+
+
+@eqx.filter_jit
+def apply_operator(operator, x):
+    """`operator(x)`, compiled once per shape: an eager call then runs one executable, not the primitive's
+    gathers one by one."""
+    return operator(x)
 
 
 @eqx.filter_jit
@@ -146,7 +153,7 @@ class Subdivide(eqx.Module):
         sharpness arrays broadcast.
         """
         if edge_sharpness is None and vertex_sharpness is None:
-            return self.operator(check_points_shape(x, self.n_vertices, "Subdivide"))
+            return apply_operator(self.operator, check_points_shape(x, self.n_vertices, "Subdivide"))
         if self.sharpness is None:
             raise InputError("this Subdivide was built with sharpness=False: it takes no edge/vertex sharpness")
         return sharp_refine(self.sharpness, x, edge_sharpness, vertex_sharpness, "Subdivide")
