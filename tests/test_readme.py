@@ -35,7 +35,11 @@ def test_api_table_lists_every_public_name_once():
 SNIPPETS = [textwrap.dedent(code) for code in re.findall(r"```python\n(.*?)```", README, flags=re.S)]
 
 
-@pytest.mark.parametrize("index", range(len(SNIPPETS)))
+# A snippet that fits (seconds of solver compiles) runs with the slow tests; its API is exercised by the fit tests.
+@pytest.mark.parametrize("index", [
+    pytest.param(i, marks=pytest.mark.slow) if "fit_cage(" in code or "fit_scan(" in code else i
+    for i, code in enumerate(SNIPPETS)
+])
 def test_readme_snippet_runs(index, tmp_path):
     code = SNIPPETS[index]
     (tmp_path / "tests").symlink_to(ROOT / "tests")  # snippets name repository files relative to the root

@@ -41,17 +41,20 @@ fine = eqx.filter_jit(lambda layer, x: layer(x))(sub, placed)
 out["named_sharding"] = err(fine, sub(cages[:4]))
 out["out_spec"] = str(fine.sharding.spec)
 w = jnp.asarray(rng.normal(size=(6, sub.n_fine, 3)))
-grad = jax.grad(lambda x: jnp.sum(w * refine(sub, x)))(cages)
-out["grad_cages"] = err(grad, jax.grad(lambda x: jnp.sum(w * sub(x)))(cages))
-# one cage, many sharpness vectors; and the gradient with respect to a replicated sharpness
-s = jnp.asarray(rng.uniform(0.2, 2.8, (5, mesh.n_edges)))
-sharp = ccjax.batch_map(lambda x, s: sub(x, edge_sharpness=s), in_axes=(None, 0))
-out["sharpness_batch"] = err(sharp(cages[0], s), sub(cages[0], edge_sharpness=s))
-loss = lambda f: lambda e: jnp.sum(w * f(e))
-over_cages = ccjax.batch_map(lambda x, e: sub(x, edge_sharpness=e), in_axes=(0, None))
-g_sharded = jax.grad(loss(lambda e: over_cages(cages, e)))(s[0])
-g_plain = jax.grad(loss(lambda e: sub(cages, edge_sharpness=e)))(s[0])
-out["grad_sharpness"] = err(g_sharded, g_plain) / float(jnp.max(jnp.abs(g_plain)))
+full = sys.argv[2] == "full"
+if full:
+    grad = jax.grad(lambda x: jnp.sum(w * refine(sub, x)))(cages)
+    out["grad_cages"] = err(grad, jax.grad(lambda x: jnp.sum(w * sub(x)))(cages))
+    # one cage, many sharpness vectors; and the gradient with respect to a replicated sharpness
+    s = jnp.asarray(rng.uniform(0.2, 2.8, (5, mesh.n_edges)))
+    sharp = ccjax.batch_map(lambda x, s: sub(x, edge_sharpness=s), in_axes=(None, 0))
+    out["sharpness_batch"] = err(sharp(cages[0], s), sub(cages[0], edge_sharpness=s))
+    loss = lambda f: lambda e: jnp.sum(w * f(e))
+    over_cages = ccjax.batch_map(lambda x, e: sub(x, edge_sharpness=e), in_axes=(0, None))
+    g_sharded = jax.grad(loss(lambda e: over_cages(cages, e)))(s[0])
+    g_plain = jax.grad(loss(lambda e: sub(cages, edge_sharpness=e)))(s[0])
+    out["grad_sharpness"] = err(g_sharded, g_plain) / float(jnp.max(jnp.abs(g_plain)))
+
 # one fit's points, split over the devices
 cube, cube_x = shape("cube")
 surf = ccjax.LimitSurface(cube, levels=1, sharpness=False)
@@ -66,17 +69,21 @@ print(json.dumps(out))
 """
 
 
-def test_sharded_equals_single_device_on_four_host_devices():
+@pytest.mark.parametrize("part", ["values", pytest.param("full", marks=pytest.mark.slow)])
+def test_sharded_equals_single_device_on_four_host_devices(part):
+    """`values`: forward results; `full` adds gradients through `batch_map` and the sharpness batches."""
     env = dict(os.environ)
     env.pop("XLA_FLAGS", None)
-    result = subprocess.run([sys.executable, "-c", SCRIPT, str(ROOT / "tests")], capture_output=True, text=True,
-                            cwd=ROOT, env=env, timeout=300)
+    result = subprocess.run([sys.executable, "-c", SCRIPT, str(ROOT / "tests"), part], capture_output=True,
+                            text=True, cwd=ROOT, env=env, timeout=300)
     assert result.returncode == 0, result.stderr[-3000:]
     out = json.loads(result.stdout.strip().splitlines()[-1])
     assert out["devices"] == 4
     assert "'batch'" in out["placed_spec"] and "'batch'" in out["out_spec"]
     assert "does not split over 4 devices" in out["uneven"]
-    for key in ("cages", "named_sharding", "grad_cages", "sharpness_batch", "grad_sharpness", "points"):
+    keys = ("cages", "named_sharding", "points") + (("grad_cages", "sharpness_batch", "grad_sharpness")
+                                                    if part == "full" else ())
+    for key in keys:
         assert out[key] < 1e-12, (key, out[key])
 
 

@@ -139,7 +139,11 @@ def test_jacfwd_jacrev_and_linear_transpose(x64):
     np.testing.assert_allclose(np.asarray(hess), 2 * dense.T @ dense, atol=1e-10)
 
 
-def test_operator_inside_optimistix_least_squares():
+@pytest.mark.parametrize("solver", [
+    pytest.param("levenberg_marquardt", marks=pytest.mark.slow),  # ~25 s of compiles (dense damped QR)
+    "gauss_newton",
+])
+def test_operator_inside_optimistix_least_squares(solver):
     mesh, positions = shape("bob")
     op = ccjax.subdivision_operator(mesh, levels=1)
     target = op(jnp.asarray(positions, jnp.float32))
@@ -148,9 +152,9 @@ def test_operator_inside_optimistix_least_squares():
     def residuals(x, args):
         return args(x) - target
 
-    for solver in [optx.LevenbergMarquardt(rtol=1e-5, atol=1e-6), optx.GaussNewton(rtol=1e-5, atol=1e-6)]:
-        solution = optx.least_squares(residuals, solver, start, args=op, max_steps=50, throw=False)
-        np.testing.assert_allclose(np.asarray(solution.value), positions, atol=2e-4)
+    solver = {"levenberg_marquardt": optx.LevenbergMarquardt, "gauss_newton": optx.GaussNewton}[solver]
+    solution = optx.least_squares(residuals, solver(rtol=1e-5, atol=1e-6), start, args=op, max_steps=50, throw=False)
+    np.testing.assert_allclose(np.asarray(solution.value), positions, atol=2e-4)
 
 
 def test_operator_is_a_pytree_of_arrays_with_static_sizes(spot):
