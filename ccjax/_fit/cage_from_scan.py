@@ -51,6 +51,7 @@ __all__ = [
     "clean_surface",
     "cage_topology",
     "clean_cage",
+    "dissolve_valence_two",
     "fill_holes",
     "fit_limit_to_surface",
     "quad_remesh",
@@ -426,7 +427,59 @@ def _close_cage_holes(mesh: Mesh, positions: np.ndarray, surface) -> tuple[Mesh,
         closed = Mesh.from_flat(face_verts, sizes, mesh.n_vertices + int(spurious.sum()))
     except TopologyError:
         return mesh, positions
-    return closed, np.concatenate([positions, centres[spurious]])
+    return dissolve_valence_two(closed, np.concatenate([positions, centres[spurious]]))
+
+
+def dissolve_valence_two(mesh: Mesh, positions: np.ndarray, max_rounds: int = 8) -> tuple[Mesh, np.ndarray]:
+    """`(mesh, positions)` without interior vertices of valence 2: each one's two faces `(v, a, ..., b)` and
+    `(v, b, ..., a)` are merged into one face (`a, ..., b` then the rest of the second face) and `v` is removed (two quads become one
+    quad). The limit surface has no exact evaluation at such vertices, and they are poor cage vertices anyway.
+    Merges that would repeat a corner are skipped."""
+    for _ in range(max_rounds):
+        lone = np.flatnonzero((mesh.vertex_valence == 2) & (mesh.vertex_n_faces == 2) & ~mesh.is_boundary_vertex)
+        if lone.size == 0:
+            break
+        first = mesh.corners_by_vertex[mesh.vertex_corner_offsets[lone]]
+        second = mesh.corners_by_vertex[mesh.vertex_corner_offsets[lone] + 1]
+        f1, f2 = mesh.corner_face[first], mesh.corner_face[second]
+        # One merge per face and round: a vertex goes when it is the first candidate of both its faces.
+        index = np.arange(len(lone))
+        owner = np.full(mesh.n_faces, len(lone))
+        np.minimum.at(owner, f1, index)
+        np.minimum.at(owner, f2, index)
+        width = int(mesh.face_sizes.max())
+        k = np.arange(width)
+
+        def rotated(corner):  # the face of `corner`, starting at it, padded with -1
+            face = mesh.corner_face[corner]
+            size = mesh.face_sizes[face][:, None]
+            local = (mesh.corner_local[corner][:, None] + k) % size
+            return np.where(k < size, mesh.face_verts[mesh.face_offsets[face][:, None] + local], -1), size
+
+        r1, s1 = rotated(first)
+        r2, s2 = rotated(second)
+        merged = np.concatenate([np.where((k >= 1) & (k < s1), r1, -1), np.where((k >= 2) & (k < s2 - 1), r2, -1)], 1)
+        ordered = np.sort(merged, axis=1)
+        repeated = ((ordered[:, 1:] == ordered[:, :-1]) & (ordered[:, 1:] >= 0)).any(axis=1)
+        size = (merged >= 0).sum(axis=1)
+        take = (owner[f1] == index) & (owner[f2] == index) & (f1 != f2) & ~repeated & (size >= 3)
+        if not take.any():
+            break
+        drop = np.zeros(mesh.n_faces, dtype=bool)
+        drop[f1[take]] = drop[f2[take]] = True
+        keep_corner = ~drop[mesh.corner_face]
+        new = merged[take]
+        face_verts = np.concatenate([mesh.face_verts[keep_corner], new[new >= 0]])
+        sizes = np.concatenate([mesh.face_sizes[~drop], size[take]])
+        alive = np.ones(mesh.n_vertices, dtype=bool)
+        alive[lone[take]] = False
+        renumber = np.cumsum(alive) - 1
+        try:
+            mesh = Mesh.from_flat(renumber[face_verts], sizes, int(alive.sum()))
+        except TopologyError:
+            break
+        positions = positions[alive]
+    return mesh, positions
 
 
 def _size(topology: dict) -> int:
@@ -501,7 +554,7 @@ def _clean_cage(vertices: np.ndarray, faces: np.ndarray, retries: int = 3):
     flat = np.flatnonzero(area <= 1e-12 * area.max())
     if flat.size:
         return f"{flat.size} face(s) of zero area"
-    return mesh, positions
+    return dissolve_valence_two(mesh, positions)
 
 
 def _face_areas(mesh: Mesh, positions: np.ndarray) -> np.ndarray:

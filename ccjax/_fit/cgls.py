@@ -32,7 +32,8 @@ class CGLS(AbstractDampedSolver):
     """Least-squares conjugate gradients (CGLS / CGNR), matrix free, with an optional damping.
 
     Solves `min_x |A x - b|^2 + damping |x|^2` for any lineax operator `A` (pytrees in and out), with
-    `damping` from `options["damping"]` (none when absent).
+    `damping` from `options["damping"]` (none when absent). `stats["jac_solution"]` is `A x` (from the
+    tracked residual `b - A x`).
 
     **Arguments:**
 
@@ -81,10 +82,11 @@ class CGLS(AbstractDampedSolver):
             return (step < self.max_steps) & ~done
 
         carry = (x0, vector, x0, one, one, jnp.array(0), jnp.array(False))
-        x, _, _, gamma, gamma0, steps, _ = jax.lax.while_loop(cond, body, carry)
+        x, r, _, gamma, gamma0, steps, _ = jax.lax.while_loop(cond, body, carry)
         finite = jnp.isfinite(gamma) & jnp.isfinite(gamma0)
         result = lx.RESULTS.where(finite, lx.RESULTS.successful, lx.RESULTS.singular)
-        return x, result, {"num_steps": steps, "max_steps": self.max_steps}
+        jac_solution = jtu.tree_map(jnp.subtract, vector, r)  # A x = b - r, tracked by the iteration
+        return x, result, {"num_steps": steps, "max_steps": self.max_steps, "jac_solution": jac_solution}
 
     def transpose(self, state, options: dict[str, Any]):
         if options.get("damping") is not None:

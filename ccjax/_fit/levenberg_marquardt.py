@@ -5,6 +5,11 @@ query the descent on acceptance, Cauchy termination), composed of `DampedDescent
 linear solver explicitly) and `CarriedTrustRegion` (starts from a given step size). Its own state records the
 search state, so `postprocess` reports the final step size and the number of accepted steps in `sol.stats`
 (`"step_size"`, `"num_accepted_steps"`): the next round of a fit starts where this one ended.
+
+Each Jacobian product is a copy of the residual function's linearisation in the compiled solve, so the solver
+asks for as few as it can: the trust region's model takes `J dy` from the linear solver when it tracks it
+(`DampedDescent.model_step`), and a residual function may return `LinearHints` as its aux to hand the linear
+solver what it would otherwise probe for.
 """
 
 from collections.abc import Callable
@@ -23,12 +28,13 @@ from .descent import DampedDescent
 from .linear import AbstractDampedSolver, zeros_of
 from .trust_region import CarriedTrustRegion
 
-__all__ = ["LevenbergMarquardt"]
+__all__ = ["LevenbergMarquardt", "LinearHints"]
 
 
 class _LevenbergMarquardtState(eqx.Module):
     first_step: Bool[Array, ""]
     y_eval: PyTree[Array]
+    jac_step: PyTree[Array]  # J (y_eval - y) at f_info: the change of the linearised residuals
     search_state: Any
     f_info: optx.FunctionInfo.ResidualJac
     aux: Any
@@ -67,6 +73,18 @@ def _cond(pred: Bool[Array, ""], true_fun, false_fun, *operands):
 
 class _Static(eqx.Module):
     value: Any = eqx.field(static=True)
+
+
+class LinearHints(eqx.Module):
+    """What a residual function may return as its aux (`optimistix.least_squares(..., has_aux=True)`) for
+    `LevenbergMarquardt`: `options`, a dict handed to the linear solver of every step taken from that point
+    (e.g. `SchurCG`'s `"uv_blocks"`, known in closed form where the residuals are computed)."""
+
+    options: dict[str, Any]
+
+
+def _linear_options(aux) -> dict[str, Any]:
+    return aux.options if isinstance(aux, LinearHints) else {}
 
 
 class LevenbergMarquardt(optx.AbstractLeastSquaresSolver):
@@ -111,10 +129,11 @@ class LevenbergMarquardt(optx.AbstractLeastSquaresSolver):
         return _LevenbergMarquardtState(
             first_step=jnp.array(True),
             y_eval=y,
+            jac_step=zeros_of(f_info_struct.residual),
             search_state=self.search.init(y, f_info_struct),
             f_info=zeros_of(f_info_struct),
             aux=zeros_of(aux_struct),
-            descent_state=self.descent.init(y, f_info_struct),
+            descent_state=self.descent.init(y, f_info_struct, _linear_options(aux_struct)),
             terminate=jnp.array(False),
             result=optx.RESULTS.successful,
             num_accepted_steps=jnp.array(0),
@@ -129,11 +148,11 @@ class LevenbergMarquardt(optx.AbstractLeastSquaresSolver):
         )
         f_eval_info = eqx.tree_at(lambda f: f.jac, f_eval_info, jac)
         step_size, accept, search_result, search_state = self.search.step(
-            state.first_step, y, state.y_eval, state.f_info, f_eval_info, state.search_state
+            state.first_step, y, state.y_eval, state.f_info, f_eval_info, state.search_state, state.jac_step
         )
 
         def accepted(descent_state):
-            descent_state = self.descent.query(state.y_eval, f_eval_info, descent_state)
+            descent_state = self.descent.query(state.y_eval, f_eval_info, descent_state, _linear_options(aux_eval))
             y_diff = jtu.tree_map(lambda a, b: a - b, state.y_eval, y)
             f_diff = jtu.tree_map(lambda a, b: a - b, f_eval_info.residual, state.f_info.residual)
             converged = _cauchy_converged(self.rtol, self.atol, self.norm, state.y_eval, y_diff,
@@ -144,11 +163,12 @@ class LevenbergMarquardt(optx.AbstractLeastSquaresSolver):
             return y, state.f_info, state.aux, descent_state, jnp.array(False)
 
         y, f_info, aux, descent_state, terminate = _cond(accept, accepted, rejected, state.descent_state)
-        y_descent, descent_result = self.descent.step(step_size, descent_state)
+        y_descent, jac_step, descent_result = self.descent.model_step(step_size, descent_state)
         result = optx.RESULTS.where(search_result == optx.RESULTS.successful, descent_result, search_result)
         state = _LevenbergMarquardtState(
             first_step=jnp.array(False),
             y_eval=jtu.tree_map(lambda a, b: a + b, y, y_descent),
+            jac_step=jac_step,
             search_state=search_state,
             f_info=f_info,
             aux=aux,

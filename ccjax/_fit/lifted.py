@@ -16,13 +16,14 @@ Marquardt's scaled one.
 from typing import ClassVar
 
 import equinox as eqx
+import jax
 import jax.numpy as jnp
 import numpy as np
 import optimistix as optx
 from jaxtyping import Array, Float, Int
 
 from .linear import AbstractDampedSolver, as_linear_solver
-from .levenberg_marquardt import LevenbergMarquardt
+from .levenberg_marquardt import LevenbergMarquardt, LinearHints
 from .method import AbstractFitMethod, FitState
 from .problem import FitProblem, finite
 from .residuals import FitConstants, Round, cage_residuals, surface_points
@@ -102,11 +103,15 @@ def _lifted_solve(
 
     def residuals(z, _):
         P, uv = unscale(z)
-        points = surface_points(constants.evaluator, P, data.chart, uv)
-        return data.sqrt_weight[:, None] * (points - constants.targets), *cage_residuals(constants, data, P)
+        points, du, dv = surface_points(constants.evaluator, P, data.chart, uv, tangents=True)
+        # The data rows' derivatives in each point's scaled (u, v), in closed form: SchurCG needs no probes.
+        w = data.sqrt_weight[:, None]
+        blocks = tuple(w * (du * uv_scales[:, 0, j, None] + dv * uv_scales[:, 1, j, None]) for j in range(2))
+        out = w * (points - constants.targets), *cage_residuals(constants, data, P)
+        return out, LinearHints({"uv_blocks": jax.lax.stop_gradient(blocks)})
 
     z0 = (jnp.zeros_like(data.positions), jnp.zeros_like(data.uv))
-    sol = optx.least_squares(residuals, solver, z0, max_steps=max_steps, throw=False)
+    sol = optx.least_squares(residuals, solver, z0, has_aux=True, max_steps=max_steps, throw=False)
     P, uv = unscale(sol.value)
     return P, uv, sol.stats["num_accepted_steps"], sol.stats["step_size"]
 

@@ -5,8 +5,10 @@ Every Gauss-Newton or Levenberg-Marquardt step of a fit solves a linear least-sq
 damping `lambda >= 0` is a run-time value (the inverse of the trust-region step size), so it is passed as
 `lineax.linear_solve(A, b, solver, options={"damping": lambda})`, never read off the operator: an
 `AbstractDampedSolver` solves `(A^T A + lambda I) x = A^T b`, and plain `A x = b` in the least-squares sense
-when the option is absent. The concrete solvers are `CGLS` (`cgls.py`), `SchurCG` (`schur.py`), and
-`Truncated`, which gives any lineax solver this interface.
+when the option is absent. A solver may also report `stats["jac_solution"]`, the product `A x` it tracked
+anyway, so that the trust region's model `|A x - b|` costs no further product (and the compiled solve no
+further copy of `A`). The concrete solvers are `CGLS` (`cgls.py`), `SchurCG` (`schur.py`), and `Truncated`,
+which gives any lineax solver this interface.
 """
 
 from typing import Any

@@ -21,11 +21,12 @@ from scipy.spatial import cKDTree
 from .._errors import InputError
 from .._inputs import check_points, check_positions
 from .._limit.evaluator import LimitEvaluator
-from .._operators.stencil import StencilOperator, default_dtype
+from .._operators.stencil import default_dtype
 from .._ptex import PtexCharts
 from .._refinement.hierarchy import compose, hierarchy
 from .._topology.mesh import Mesh
 from .correspondence import SurfaceSamples, closest_points, project_points
+from .padded_rows import PaddedRows
 from .regularizers import Regularization, thin_plate_factors
 from .residuals import Coverage, FitConstants, robust_scale, robust_weights
 
@@ -134,7 +135,7 @@ class FitProblem:
         self.evaluator = LimitEvaluator(mesh, dtype=self.dtype) if evaluator is None else evaluator
         factors = thin_plate_factors(self.refined_mesh, matrices)
         self.thin_plate = compose(factors, mesh.n_vertices)
-        thin_plate_op = StencilOperator.from_factors(factors, [f.T for f in factors[::-1]], dtype=self.dtype)
+        thin_plate_op = PaddedRows.from_scipy(self.thin_plate, self.dtype)  # one gather per use when compiled
         self._thin_plate_diag = np.asarray(self.thin_plate.multiply(self.thin_plate).sum(axis=0)).ravel()
         self._subdivision_sq = sp.csr_array(subdivision.multiply(subdivision))
         self.constants = FitConstants(self.evaluator, thin_plate_op, self.device(self.targets), self.device(self.cage))

@@ -101,9 +101,9 @@ def thin_plate_factors(refined_mesh: Mesh, level_matrices: list[sp.csr_array]) -
     **Arguments:** `refined_mesh` (the level-`k` mesh), `level_matrices` (the `k` per-level refinement
     matrices, `S_l` of shape `(n_l, n_{l-1})`).
 
-    **Returns:** the `k + 1` factors; their product is `(n_k, V)`. Kept as a chain (not multiplied out) so that
-    `StencilOperator.from_factors` applies narrow per-level stencils; the composite's transpose would be
-    hundreds of entries wide.
+    **Returns:** the `k + 1` factors; their product is `(n_k, V)` (about 14 entries per row, at most a few
+    tens), which the fit applies on the device as one `PaddedRows` gather (its transpose is a scatter-add:
+    the composite's columns are hundreds of entries wide).
     """
     levels = len(level_matrices)
     laplacian = sp.csr_array((4.0 ** (levels - 2)) * umbrella_laplacian(refined_mesh))

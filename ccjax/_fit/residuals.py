@@ -21,7 +21,7 @@ import numpy as np
 from jaxtyping import Array, Float, Int
 
 from .._limit.evaluator import LimitEvaluator
-from .._operators.stencil import StencilOperator
+from .padded_rows import PaddedRows
 
 __all__ = [
     "ROBUST_LOSSES",
@@ -53,7 +53,7 @@ class FitConstants(eqx.Module):
     """
 
     evaluator: LimitEvaluator
-    thin_plate: StencilOperator
+    thin_plate: PaddedRows
     targets: Float[Array, "n 3"]
     cage: Float[Array, "V 3"]
 
@@ -89,12 +89,18 @@ class Round(NamedTuple):
 
 
 def surface_points(
-    evaluator: LimitEvaluator, points: Float[Array, "V 3"], chart: Int[Array, " n"], uv: Float[Array, "n 2"]
-) -> Float[Array, "n 3"]:
+    evaluator: LimitEvaluator,
+    points: Float[Array, "V 3"],
+    chart: Int[Array, " n"],
+    uv: Float[Array, "n 2"],
+    *,
+    tangents: bool = False,
+) -> Float[Array, "n 3"] | tuple[Float[Array, "n 3"], Float[Array, "n 3"], Float[Array, "n 3"]]:
     """`(n, 3)` limit positions at `(chart, uv)`, differentiable in `points` and `uv` (see the module docs).
 
     **Arguments:** `evaluator` (a `ccjax.LimitEvaluator`), control `points (V, 3)`, `chart (n,)` int,
-    `uv (n, 2)` (may leave `[0, 1]^2`).
+    `uv (n, 2)` (may leave `[0, 1]^2`); `tangents`: also return the tangents `(du, dv)` at the clamped
+    point, the exact derivatives of the positions in `uv` (constants: no gradient flows through them).
 
     The derivative in `points` is exact inside the chart (outside it omits the change of the tangents, a
     Gauss-Newton-sized approximation); the derivative in `uv` is the exact tangent frame at the clamped point.
@@ -104,7 +110,8 @@ def surface_points(
     position = evaluator(points, chart, anchor[:, 0], anchor[:, 1])
     _, du, dv = evaluator.evaluate(jax.lax.stop_gradient(points), chart, anchor[:, 0], anchor[:, 1], derivatives=1)
     offset = uv - anchor
-    return position + du * offset[:, :1] + dv * offset[:, 1:]
+    position = position + du * offset[:, :1] + dv * offset[:, 1:]
+    return (position, du, dv) if tangents else position
 
 
 def plane(

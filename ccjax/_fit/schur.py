@@ -28,7 +28,10 @@ class SchurCG(AbstractDampedSolver):
     Solves `min |J (dP, duv) - b|^2 + lambda (|dP|^2 + uv_damping |duv|^2)` for an operator `J` from
     `(cage (V, 3), uv (n, 2))` to residuals whose first leaf is the data block `(n, 3)` (depending on `uv`
     row by row) and whose other leaves depend on the cage only. `lambda` is `options["damping"]` (`0`
-    when absent: a Gauss-Newton step); a tiny floor keeps the 2x2 blocks invertible.
+    when absent: a Gauss-Newton step); a tiny floor keeps the 2x2 blocks invertible. `options["uv_blocks"]`,
+    when given, is `(J e_u, J e_v)` (`(n, 3)` each: the data rows' derivatives in every point's `u`, resp.
+    `v`), which spares two probing products (and their compiled copy of the operator). `stats["jac_solution"]`
+    is `J (dP, duv)`, tracked by the iteration (the trust region's model needs no further product).
 
     **Arguments:**
 
@@ -63,10 +66,13 @@ class SchurCG(AbstractDampedSolver):
         one, zero = jnp.ones((), dtype), jnp.zeros((), dtype)
         lam = jnp.asarray(options.get("damping", 0.0), dtype)
 
-        # Probes: J e_u and J e_v (every point's u, resp. v, at once): the 3x2 blocks of J_U.
-        unit = jnp.stack([jnp.tile(jnp.array([1.0, 0.0], dtype), (n, 1)), jnp.tile(jnp.array([0.0, 1.0], dtype), (n, 1))])
-        probes = _data(jax.vmap(lambda e: operator.mv((zeros_p, e)))(unit))
-        ju, jv = probes[0], probes[1]  # (n, 3) each
+        if "uv_blocks" in options:  # the 3x2 blocks of J_U, from whoever built the operator
+            ju, jv = options["uv_blocks"]
+        else:  # probes: J e_u and J e_v (every point's u, resp. v, at once)
+            unit = jnp.stack([jnp.tile(jnp.array([1.0, 0.0], dtype), (n, 1)),
+                              jnp.tile(jnp.array([0.0, 1.0], dtype), (n, 1))])
+            probes = _data(jax.vmap(lambda e: operator.mv((zeros_p, e)))(unit))
+            ju, jv = probes[0], probes[1]  # (n, 3) each
         a = jnp.sum(ju * ju, axis=1)
         b = jnp.sum(ju * jv, axis=1)
         c = jnp.sum(jv * jv, axis=1)
@@ -102,7 +108,7 @@ class SchurCG(AbstractDampedSolver):
             pap = jnp.vdot(p, s)
             alpha = jnp.where(first | ~(pap > 0), zero, gamma / jnp.where(pap > 0, pap, one))
             x = x + alpha * p
-            jx = jx + alpha * _data(jp)
+            jx = jtu.tree_map(lambda a, b: a + alpha * b, jx, jp)  # J_P x, every residual block
             r = jnp.where(first, s, r - alpha * s)
             gamma_new = jnp.vdot(r, r)
             gamma0 = jnp.where(first, gamma_new, gamma0)
@@ -117,12 +123,14 @@ class SchurCG(AbstractDampedSolver):
             return (step <= self.max_steps) & ~done
 
         jp0 = zeros_of(operator.out_structure())
-        carry = (zeros_p, jnp.zeros_like(b_data), zeros_p, zeros_p, jp0, one, one, jnp.array(0), jnp.array(False))
+        carry = (zeros_p, jp0, zeros_p, zeros_p, jp0, one, one, jnp.array(0), jnp.array(False))
         dp, jdp, _, _, _, gamma, gamma0, steps, _ = jax.lax.while_loop(cond, body, carry)
-        duv = solve_uu(g_u - j_u_t(jdp))
+        duv = solve_uu(g_u - j_u_t(_data(jdp)))
         finite = jnp.isfinite(gamma) & jnp.isfinite(gamma0) & jnp.all(jnp.isfinite(duv))
         result = lx.RESULTS.where(finite, lx.RESULTS.successful, lx.RESULTS.singular)
-        return (dp, duv), result, {"num_steps": jnp.maximum(steps - 1, 0), "max_steps": self.max_steps}
+        jac_solution = _replace(jdp, _data(jdp) + j_u(duv))  # J (dP, duv), for the trust region's model
+        stats = {"num_steps": jnp.maximum(steps - 1, 0), "max_steps": self.max_steps, "jac_solution": jac_solution}
+        return (dp, duv), result, stats
 
     def transpose(self, state, options: dict[str, Any]):
         raise NotImplementedError("SchurCG solves the lifted fit's steps; it has no transposed solve")

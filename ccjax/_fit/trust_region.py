@@ -73,11 +73,17 @@ class CarriedTrustRegion(optx.AbstractSearch):
         f_info: optx.FunctionInfo.ResidualJac,
         f_eval_info: optx.FunctionInfo.ResidualJac,
         state: _CarriedTrustRegionState,
+        jac_y_diff: PyTree[Array] | None = None,
     ) -> tuple[Float[Array, ""], Bool[Array, ""], optx.RESULTS, _CarriedTrustRegionState]:
-        """`(step_size, accept, result, state)` after evaluating the step from `y` to `y_eval`."""
-        y_diff = jtu.tree_map(lambda a, b: a - b, y_eval, y)
+        """`(step_size, accept, result, state)` after evaluating the step from `y` to `y_eval`.
+
+        `jac_y_diff`, when known (`DampedDescent.model_step`), is `J (y_eval - y)` at `f_info`; otherwise it is
+        computed with one more Jacobian product.
+        """
         residual = f_info.residual
-        model = jtu.tree_map(lambda a, b: a + b, f_info.jac.mv(y_diff), residual)
+        if jac_y_diff is None:
+            jac_y_diff = f_info.jac.mv(jtu.tree_map(lambda a, b: a - b, y_eval, y))
+        model = jtu.tree_map(lambda a, b: a + b, jac_y_diff, residual)
         predicted = 0.5 * (_sum_squares(model) - _sum_squares(residual))  # negative for a descent step
         actual = f_eval_info.as_min() - f_info.as_min()
         accept = (actual <= self.low_cutoff * predicted) | first_step
