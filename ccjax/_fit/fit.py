@@ -9,6 +9,7 @@ All linear algebra is matrix free: the residual Jacobian is only applied (forwar
 `SchurCG` / `CGLS` (or any lineax solver given), so memory grows linearly with the number of points.
 """
 
+import dataclasses
 import time
 from collections.abc import Callable
 
@@ -25,7 +26,8 @@ from .problem import CoverageTerms, FitProblem, NonFiniteError
 from .progress import Progress
 from .regularizers import Regularization, resolve_regularization
 from .residuals import Round
-from .results import RESULTS, Correspondences, FitError, FitHistory, FitResult
+from .results import RESULTS, Correspondences, FitError, FitHistory, FitResult, FitStage
+from .timing import CompileTimer
 
 __all__ = ["METHODS", "fit_cage"]
 
@@ -91,8 +93,25 @@ def fit_cage(
     if not (np.isfinite(tol) and tol >= 0):
         raise ValueError(f"tol must be a non-negative number, got {tol!r}")
     regularization = Regularization() if regularization is None else resolve_regularization(regularization)
-    problem = FitProblem(mesh, cage, points, levels=levels, evaluator=evaluator)
-    return _Loop(problem, method, regularization).run(int(max_steps), tol, progress, throw, callback, start)
+    with CompileTimer() as timer:
+        problem = FitProblem(mesh, cage, points, levels=levels, evaluator=evaluator)
+        loop = _Loop(problem, method, regularization)
+        try:
+            fit = loop.run(int(max_steps), tol, progress, throw, callback, start)
+        except FitError as error:
+            if error.result is not None:
+                error.result = _finished(error.result, problem, timer, cage)
+            raise
+    return _finished(fit, problem, timer, cage)
+
+
+def _finished(fit: FitResult, problem: FitProblem, timer: CompileTimer, cage) -> FitResult:
+    """`fit` with the cage, the start, the compile time and its one stage filled in."""
+    stage = FitStage(problem.mesh.n_vertices, problem.mesh.n_faces, fit.rms, fit.max_distance, fit.n_iterations,
+                     float(fit.history.time[-1]), timer.seconds, fit.result)
+    return dataclasses.replace(fit, mesh=problem.mesh, initial_mesh=problem.mesh,
+                               initial_positions=np.array(cage, dtype=np.float64), compile_time=timer.seconds,
+                               stages=(stage,))
 
 
 def _as_method(method) -> AbstractFitMethod:

@@ -7,6 +7,10 @@ below the accuracies measured). Distances are point-to-triangle (trimesh), indep
 - target -> surface: every target point to the tessellated limit surface;
 - surface -> target: area-uniform samples of the limit surface to the target's triangles when the target is a
   mesh, else to the nearest target point (biased upward by the point spacing).
+
+A scan with holes (the bunny's base) has no data there: given the patches that close its holes (`hole_fill`),
+the samples of the surface nearer to a patch than to the scan lie *over holes*; they are left out of the
+surface -> target figures and reported on their own (their share of the area, and their distance to the scan).
 """
 
 import dataclasses
@@ -20,7 +24,7 @@ from .._limit.masks import limit_masks
 from .._refinement.hierarchy import subdivide
 from .._topology.mesh import Mesh
 
-__all__ = ["SurfaceDistance", "limit_surface_mesh", "point_mesh_distance", "surface_distance"]
+__all__ = ["SurfaceDistance", "limit_surface_mesh", "mesh_distance", "point_mesh_distance", "surface_distance"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -28,8 +32,11 @@ class SurfaceDistance:
     """Distances between a limit surface and a target (data units; `relative()` divides by `diagonal`).
 
     **Attributes:** `to_surface_rms`, `to_surface_max` (target points -> surface), `to_target_rms`,
-    `to_target_max` (surface samples -> target), `diagonal` (the target's bounding-box diagonal); the
-    properties `rms`, `max` are symmetric (RMS over both directions pooled with equal weight; max of both).
+    `to_target_max` (surface samples -> target, leaving out the surface over holes), `diagonal` (the target's
+    bounding-box diagonal), `over_holes_area` (the fraction of the surface's area that lies over holes of the
+    target), `over_holes_rms`, `over_holes_max` (the distance of that part to the target; 0 when there is
+    none); the properties `rms`, `max` are symmetric (RMS over both directions pooled with equal weight; max
+    of both).
     """
 
     to_surface_rms: float
@@ -37,6 +44,9 @@ class SurfaceDistance:
     to_target_rms: float
     to_target_max: float
     diagonal: float
+    over_holes_area: float = 0.0
+    over_holes_rms: float = 0.0
+    over_holes_max: float = 0.0
 
     @property
     def rms(self) -> float:
@@ -48,16 +58,21 @@ class SurfaceDistance:
 
     def relative(self) -> dict:
         """All figures divided by the target's bounding-box diagonal."""
-        names = ("to_surface_rms", "to_surface_max", "to_target_rms", "to_target_max", "rms", "max")
+        names = ("to_surface_rms", "to_surface_max", "to_target_rms", "to_target_max", "rms", "max",
+                 "over_holes_rms", "over_holes_max")
         return {name: getattr(self, name) / self.diagonal for name in names}
 
     def __str__(self) -> str:
         r = self.relative()
-        return (
+        text = (
             f"symmetric RMS {100 * r['rms']:.4f}% / max {100 * r['max']:.3f}% of diagonal "
             f"(scan->surface RMS {100 * r['to_surface_rms']:.4f}% max {100 * r['to_surface_max']:.3f}%, "
             f"surface->scan RMS {100 * r['to_target_rms']:.4f}% max {100 * r['to_target_max']:.3f}%)"
         )
+        if self.over_holes_area > 0:
+            text += (f"; {100 * self.over_holes_area:.2f}% of the surface lies over holes of the scan "
+                     f"(to the scan: RMS {100 * r['over_holes_rms']:.3f}% max {100 * r['over_holes_max']:.3f}%)")
+        return text
 
 
 def limit_surface_mesh(mesh: Mesh, positions: Float[np.ndarray, "n_vertices 3"], levels: int | None = None):
@@ -120,7 +135,7 @@ def point_mesh_distance(
 
 def surface_distance(
     mesh: Mesh, positions: Float[np.ndarray, "n_vertices 3"], target_points: Float[np.ndarray, "n 3"],
-    target_surface=None, *, levels: int | None = None, n_samples: int = 50_000, seed: int = 0,
+    target_surface=None, *, hole_fill=None, levels: int | None = None, n_samples: int = 50_000, seed: int = 0,
 ) -> SurfaceDistance:
     """Symmetric distance between the limit surface of `(mesh, positions)` and a target.
 
@@ -130,26 +145,47 @@ def surface_distance(
     - `target_points`: `(n, 3)` the target's points.
     - `target_surface`: optionally the target as a `trimesh.Trimesh` (used for the surface -> target
       direction; else the nearest target point, biased upward by the point spacing).
+    - `hole_fill`: optionally a `trimesh.Trimesh` of the patches that close the target's holes: the surface
+      nearer to them than to the target is reported apart (module docs).
     - `levels`: the tessellation level of the limit surface (`limit_surface_mesh`).
     - `n_samples`, `seed`: area-uniform samples of the limit surface for the surface -> target direction.
 
     **Returns:** a `SurfaceDistance`.
     """
+    surface = limit_surface_mesh(mesh, positions, levels)
+    return mesh_distance(surface, target_points, target_surface, hole_fill=hole_fill, n_samples=n_samples,
+                         seed=seed)
+
+
+def mesh_distance(
+    surface, target_points: Float[np.ndarray, "n 3"], target_surface=None, *, hole_fill=None,
+    n_samples: int = 50_000, seed: int = 0,
+) -> SurfaceDistance:
+    """`surface_distance` for any triangle mesh `surface` (a `trimesh.Trimesh`: a tessellated limit surface, or
+    a decimated scan measured the same way)."""
     import trimesh
 
     targets = check_points(target_points)
-    surface = limit_surface_mesh(mesh, positions, levels)
     to_surface = point_mesh_distance(surface, targets)
     samples, _ = trimesh.sample.sample_surface(surface, int(n_samples), seed=seed)
     if target_surface is not None and len(getattr(target_surface, "faces", [])):
         to_target = point_mesh_distance(target_surface, samples)
     else:
         to_target, _ = cKDTree(targets).query(samples, workers=-1)
+    over = np.zeros(len(samples), dtype=bool)
+    if hole_fill is not None and len(getattr(hole_fill, "faces", [])):
+        over = point_mesh_distance(hole_fill, samples) < to_target
+    area = float(over.mean())  # the samples are area-uniform: their share is the share of the area
+    kept = to_target[~over] if (~over).any() else np.zeros(1)
+    holes = to_target[over] if over.any() else np.zeros(1)
     diagonal = float(np.linalg.norm(targets.max(axis=0) - targets.min(axis=0)))
     return SurfaceDistance(
         float(np.sqrt(np.mean(to_surface**2))),
         float(to_surface.max()),
-        float(np.sqrt(np.mean(to_target**2))),
-        float(to_target.max()),
+        float(np.sqrt(np.mean(kept**2))),
+        float(kept.max()),
         diagonal,
+        area,
+        float(np.sqrt(np.mean(holes**2))),
+        float(holes.max()),
     )

@@ -6,7 +6,10 @@ import numpy as np
 import optimistix as optx
 from jaxtyping import Float, Int
 
-__all__ = ["RESULTS", "Correspondences", "FitError", "FitHistory", "FitResult"]
+from .._topology.mesh import Mesh
+from .metrics import SurfaceDistance
+
+__all__ = ["RESULTS", "Correspondences", "FitError", "FitHistory", "FitResult", "FitStage"]
 
 
 class RESULTS(optx.RESULTS):  # pyright: ignore
@@ -98,6 +101,24 @@ class FitHistory:
         return len(self.loss)
 
 
+@dataclasses.dataclass(frozen=True)
+class FitStage:
+    """One cage of a coarse-to-fine fit: its size, the fit's outcome on it and its cost.
+
+    **Attributes:** `n_vertices`, `n_faces`, `rms`, `max` (target -> surface, data units), `n_iterations`,
+    `seconds` (wall time of the stage), `compile_time` (of which compiling), `result` (a `RESULTS` member).
+    """
+
+    n_vertices: int
+    n_faces: int
+    rms: float
+    max: float
+    n_iterations: int
+    seconds: float
+    compile_time: float
+    result: RESULTS
+
+
 @dataclasses.dataclass
 class FitResult:
     """The outcome of `ccjax.fit_cage`.
@@ -114,6 +135,15 @@ class FitResult:
     - `diagonal`: the bounding-box diagonal of the target (all relative figures use it).
     - `weights`: `(n,)` final robust weights of the target points (1 without a robust loss).
     - `distances`: `(n,)` distance from each target point to its surface point.
+    - `mesh`: the cage's `Mesh` (for `fit_scan`, the cage it built and refined).
+    - `initial_positions`: `(n_vertices_0, 3)` the starting cage (of `initial_mesh`).
+    - `initial_mesh`: the starting cage's `Mesh` (`mesh` unless coarse-to-fine fitting refined it).
+    - `compile_time`: seconds spent tracing and compiling during the fit (included in `history.time`; near
+      0 when the solves were compiled before, in this process or in JAX's persistent cache).
+    - `stages`: the `FitStage` of each cage of a coarse-to-fine fit (one for `fit_cage`).
+    - `surface_distance`: for `fit_scan`, the `SurfaceDistance` of the fitted limit surface to the scan
+      (surface over the scan's holes reported apart); `None` for `fit_cage`.
+    - `timings`: for `fit_scan`, seconds per stage (`"load"`, `"cage"`, `"fit"`, `"metrics"`, `"total"`).
     """
 
     positions: Float[np.ndarray, "n_vertices 3"]
@@ -126,6 +156,13 @@ class FitResult:
     diagonal: float
     weights: Float[np.ndarray, " n"]
     distances: Float[np.ndarray, " n"]
+    mesh: Mesh | None = None
+    initial_positions: Float[np.ndarray, "n_initial 3"] | None = None
+    initial_mesh: Mesh | None = None
+    compile_time: float = 0.0
+    stages: tuple["FitStage", ...] = ()
+    surface_distance: SurfaceDistance | None = None
+    timings: dict = dataclasses.field(default_factory=dict)
 
     @property
     def successful(self) -> bool:
@@ -143,11 +180,18 @@ class FitResult:
 
     def summary(self) -> str:
         h = self.history
+        stages = f" over {len(self.stages)} cages" if len(self.stages) > 1 else ""
+        compiled = f" ({self.compile_time:.1f} s compiling)" if self.compile_time >= 0.05 else ""
         return (
-            f"{self.method}: {self.n_iterations} iterations, {h.time[-1]:.2f} s, RMS {self.rms:.4g} "
-            f"({100 * self.rms / self.diagonal:.3f}% of diagonal), max {self.max_distance:.4g} "
+            f"{self.method}: {self.n_iterations} iterations{stages}, {self._seconds():.2f} s{compiled}, RMS "
+            f"{self.rms:.4g} ({100 * self.rms / self.diagonal:.3f}% of diagonal), max {self.max_distance:.4g} "
             f"({100 * self.max_distance / self.diagonal:.3f}%): {self.message}"
         )
+
+    def _seconds(self) -> float:
+        if len(self.stages) > 1:
+            return float(sum(stage.seconds for stage in self.stages))
+        return float(self.history.time[-1])
 
     def __repr__(self) -> str:
         return f"FitResult({self.summary()})"
