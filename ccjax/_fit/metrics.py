@@ -19,6 +19,7 @@ import numpy as np
 from jaxtyping import Float
 from scipy.spatial import cKDTree
 
+from .._errors import InputError
 from .._inputs import check_points, check_positions
 from .._limit.masks import limit_masks
 from .._refinement.hierarchy import subdivide
@@ -166,6 +167,8 @@ def mesh_distance(
     import trimesh
 
     targets = check_points(target_points)
+    if not np.ptp(targets, axis=0).any():
+        raise InputError(f"surface_distance: the {len(targets)} target points coincide (no diagonal to relate to)")
     to_surface = point_mesh_distance(surface, targets)
     samples, _ = trimesh.sample.sample_surface(surface, int(n_samples), seed=seed)
     if target_surface is not None and len(getattr(target_surface, "faces", [])):

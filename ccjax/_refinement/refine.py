@@ -38,11 +38,13 @@ nobody reads.
 """
 
 import functools
+from typing import NamedTuple
 
 import numpy as np
 import scipy.sparse as sp
-from jaxtyping import Int, UInt8
+from jaxtyping import Float, Int, UInt8
 
+from .._errors import InputError
 from .._topology.mesh import Mesh, effective_holes, offsets_from_counts
 from .rules import (
     INFINITE_SHARPNESS,
@@ -54,9 +56,27 @@ from .rules import (
     vertex_rules,
 )
 
-__all__ = ["child_faces", "child_mesh", "refine", "vertex_rules_of"]
+__all__ = ["StencilMasks", "child_faces", "child_mesh", "refine", "stencil_masks", "stencils", "vertex_rules_of"]
 
 SMOOTH_TRIANGLE_FACE_WEIGHT = 0.47  # OpenSubdiv's CATMARK_SMOOTH_TRI_EDGE_WEIGHT (from Hbr)
+
+
+class StencilMasks(NamedTuple):
+    """The coefficients of one level's rules, per edge and per vertex (what the stencils are made of).
+
+    An edge point is `end[e] * (a + b) + face[e] * (sum of the face points of e's faces)`. A vertex point is
+    `smooth[v] * ((n - 2) v + (sum of neighbours + sum of face points) / n) / n + self_weight[v] * v`
+    (`n` the valence) plus `crease_weights[i] * crease_cols[i]` in rows `crease_rows[i]`. Face points are the
+    averages of their faces' vertices.
+    """
+
+    end: Float[np.ndarray, " n_edges"]
+    face: Float[np.ndarray, " n_edges"]
+    smooth: Float[np.ndarray, " n_vertices"]
+    self_weight: Float[np.ndarray, " n_vertices"]
+    crease_rows: Int[np.ndarray, " k"]
+    crease_cols: Int[np.ndarray, " k"]
+    crease_weights: Float[np.ndarray, " k"]
 
 
 def refine(mesh: Mesh) -> tuple[Mesh, sp.csr_array]:
@@ -65,14 +85,37 @@ def refine(mesh: Mesh) -> tuple[Mesh, sp.csr_array]:
     **Returns:** `(child, stencils)`: the child `Mesh` and a `(n_child_vertices, n_vertices)` CSR matrix
     with `child_positions = stencils @ positions`.
     """
-    if _has_crease_rules(mesh):
-        creases = _Creases(mesh)
+    if not isinstance(mesh, Mesh):
+        raise InputError(f"refine takes a ccjax.Mesh, got {type(mesh).__name__}")
+    creases = _Creases(mesh) if _has_crease_rules(mesh) else None
+    return child_mesh(mesh, creases), _assemble(mesh, _masks(mesh, creases))
+
+
+def stencils(mesh: Mesh) -> sp.csr_array:
+    """The `(n_child_vertices, n_vertices)` CSR stencil matrix of one refinement of `mesh` (no child mesh)."""
+    return _assemble(mesh, stencil_masks(mesh))
+
+
+def stencil_masks(mesh: Mesh, *, sharp: bool | None = None) -> StencilMasks:
+    """The per-edge and per-vertex coefficients of `mesh`'s refinement rules (see `StencilMasks`).
+
+    `sharp=False` promises that `mesh` has no edge or vertex sharpness (e.g. a refinement of a mesh without
+    any), which spares building its all-zero sharpness arrays.
+    """
+    if sharp is False:
+        crease_rules = mesh.triangle_rule == "smooth" and bool((mesh.face_sizes == 3).any())
+    else:
+        crease_rules = _has_crease_rules(mesh)
+    return _masks(mesh, _Creases(mesh) if crease_rules else None)
+
+
+def _masks(mesh: Mesh, creases: "_Creases | None") -> StencilMasks:
+    if creases is not None:
         edge_masks, vertex_masks = creases.edge_masks(), creases.vertex_masks()
     else:
-        creases = None
         edge_masks, vertex_masks = _topological_edge_masks(mesh), _topological_vertex_masks(mesh)
-    stencils = _assemble(mesh, edge_masks, vertex_masks)
-    return child_mesh(mesh, creases), stencils
+    smooth, self_weight, (rows, cols, weights) = vertex_masks
+    return StencilMasks(*edge_masks, smooth, self_weight, rows, cols, weights)
 
 
 def vertex_rules_of(mesh: Mesh) -> UInt8[np.ndarray, " n_vertices"]:
@@ -229,7 +272,7 @@ def _offset_in_group(mesh: Mesh, block: np.ndarray | int) -> np.ndarray:
     return offset
 
 
-def _assemble(mesh: Mesh, edge_masks, vertex_masks) -> sp.csr_array:
+def _assemble(mesh: Mesh, masks: StencilMasks) -> sp.csr_array:
     """The `(V + F + E, V)` stencil matrix from the per-edge and per-vertex mask coefficients.
 
     The CSR arrays are written in place, row by row: vertex rows `[v, smooth-rule blocks of v's corners,
@@ -239,8 +282,7 @@ def _assemble(mesh: Mesh, edge_masks, vertex_masks) -> sp.csr_array:
     quads = bool((mesh.face_sizes == 4).all())
     size = mesh.face_sizes[mesh.corner_face]
     inv_size = np.full(n_c, 0.25) if quads else 1.0 / size
-    end_weight, face_weight = edge_masks
-    smooth, self_weight, (crease_rows, crease_cols, crease_weights) = vertex_masks
+    end_weight, face_weight, smooth, self_weight, crease_rows, crease_cols, crease_weights = masks
     verts, twin, corner_edge = mesh.face_verts, mesh.corner_twin, mesh.corner_edge
 
     # Row lengths: a block of `k - 2` entries per smooth corner of a vertex, and per face of an edge.
@@ -415,7 +457,12 @@ class _ChildRelations:
             mesh.n_corners,
         )
         self.n_child = mesh.n_vertices + mesh.n_faces + mesh.n_edges
-        self.rank_within_faces = _rank_within_faces(mesh)
+
+    @functools.cached_property
+    def rank_within_faces(self) -> np.ndarray:
+        """`(C,)`: the rank of each corner's outgoing edge id among its face's edge ids (only some relations
+        need it, so it is computed on first use)."""
+        return _rank_within_faces(self.face_sizes, self.face_offsets, self.corner_edge)
 
     def providers(self) -> dict:
         """`relation name -> function` for `Mesh.unchecked(relations=...)`."""
@@ -480,13 +527,20 @@ class _ChildRelations:
     def corner_twin_of_child(self) -> np.ndarray:
         twin, prev, nxt = self.corner_twin, self.corner_prev, self.corner_next
         out = np.empty((self.n_corners, 4), dtype=np.int64)
-        out[:, 0] = np.where(twin >= 0, 4 * nxt[twin] + 3, -1)
-        np.multiply(nxt, 4, out=out[:, 1])
-        out[:, 1] += 2
-        np.multiply(prev, 4, out=out[:, 2])
-        out[:, 2] += 1
-        twin_prev = twin[prev]
-        out[:, 3] = np.where(twin_prev >= 0, 4 * twin_prev, -1)
+        for lo in range(0, self.n_corners, _CHUNK):  # chunks bound the temporaries
+            hi = min(lo + _CHUNK, self.n_corners)
+            block, t = out[lo:hi], twin[lo:hi]
+            boundary = t < 0
+            np.multiply(nxt[np.maximum(t, 0)], 4, out=block[:, 0])
+            block[:, 0] += 3
+            block[boundary, 0] = -1
+            np.multiply(nxt[lo:hi], 4, out=block[:, 1])
+            block[:, 1] += 2
+            np.multiply(prev[lo:hi], 4, out=block[:, 2])
+            block[:, 2] += 1
+            t = twin[prev[lo:hi]]
+            np.multiply(t, 4, out=block[:, 3])
+            block[t < 0, 3] = -1
         return out.reshape(-1)
 
     def corners_by_vertex_of_child(self) -> np.ndarray:
@@ -508,13 +562,16 @@ class _ChildRelations:
         return out
 
 
-def _rank_within_faces(mesh) -> np.ndarray:
+_CHUNK = 1 << 20
+
+
+def _rank_within_faces(face_sizes, face_offsets, corner_edge) -> np.ndarray:
     """`(C,)` int64: the rank of each corner's outgoing edge id among its face's edge ids."""
-    rank = np.empty(mesh.n_corners, dtype=np.int64)
-    for size in np.unique(mesh.face_sizes):
-        faces = np.flatnonzero(mesh.face_sizes == size)
-        corners = mesh.face_offsets[faces][:, None] + np.arange(size)
-        order = np.argsort(mesh.corner_edge[corners], axis=1)
+    rank = np.empty(len(corner_edge), dtype=np.int64)
+    for size in np.unique(face_sizes):
+        faces = np.flatnonzero(face_sizes == size)
+        corners = face_offsets[faces][:, None] + np.arange(size)
+        order = np.argsort(corner_edge[corners], axis=1)
         ranks = np.empty_like(order)
         np.put_along_axis(ranks, order, np.arange(size)[None, :], axis=1)
         rank[corners] = ranks
