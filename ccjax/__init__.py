@@ -55,6 +55,7 @@ if TYPE_CHECKING:
     from ._fit.cgls import CGLS as CGLS
     from ._fit.closest_point import ClosestPoint as ClosestPoint
     from ._fit.fit import fit_cage as fit_cage
+    from ._scan_fit import fit_scan as fit_scan
     from ._fit.lifted import Lifted as Lifted
     from ._fit.results import RESULTS as RESULTS
     from ._fit.results import Correspondences as Correspondences
@@ -97,6 +98,7 @@ _DEVICE_NAMES = {
     "shard_batch": ("._layers.sharding", "shard_batch"),
     "batch_map": ("._layers.sharding", "batch_map"),
     "fit_cage": ("._fit.fit", "fit_cage"),
+    "fit_scan": ("._scan_fit", "fit_scan"),
     "Lifted": ("._fit.lifted", "Lifted"),
     "ClosestPoint": ("._fit.closest_point", "ClosestPoint"),
     "FitResult": ("._fit.results", "FitResult"),

@@ -11,7 +11,8 @@ Layers, lowest first (`docs/architecture.md`); a module may import modules of it
 6. `_layers`: equinox layers for pipelines (`Subdivide`, `LimitSurface`, geometry, sharpness, sharding)
 7. `_fit`: fitting
 8. `io`: files, bundled data, pictures
-9. `cli`, `__main__`, `__init__`
+9. `_scan_fit`: `fit_scan`, from a raw scan (file, bundled name, points) to a fitted cage
+10. `cli`, `__main__`, `__init__`
 """
 
 import ast
@@ -32,6 +33,7 @@ LAYERS = [
     ("_layers",),
     ("_fit",),
     ("io",),
+    ("_scan_fit",),
     ("cli", "__main__", "__init__"),
 ]
 DEVICE_PACKAGES = ("jax", "jaxlib", "equinox", "optimistix", "lineax", "optax")

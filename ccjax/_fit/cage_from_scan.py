@@ -48,6 +48,8 @@ __all__ = [
     "CAGE_METHODS",
     "boundary_loops",
     "build_cage",
+    "cage_on_surface",
+    "check_cage_options",
     "clean_surface",
     "cage_topology",
     "clean_cage",
@@ -56,6 +58,7 @@ __all__ = [
     "fit_limit_to_surface",
     "quad_remesh",
     "reconstruct_surface",
+    "scan_surface",
 ]
 
 CAGE_METHODS = ("quads", "qem-quads", "qem")
@@ -85,18 +88,38 @@ def build_cage(
 
     **Returns:** `(mesh, positions (n_vertices, 3))`.
     """
-    if isinstance(n_faces, bool) or not isinstance(n_faces, (int, np.integer)) or n_faces < MIN_FACES:
-        raise InputError(f"n_faces must be an integer >= {MIN_FACES}, got {n_faces!r}")
-    if method not in CAGE_METHODS:
-        raise InputError(f"method must be one of {CAGE_METHODS}, got {method!r}")
-    if not (isinstance(max_hole, (int, float)) and 0.0 <= max_hole <= 1.0):
-        raise InputError(f"max_hole must be a fraction in [0, 1], got {max_hole!r}")
+    check_cage_options(n_faces, method, max_hole)
+    surface, _ = scan_surface(points, surface, close_holes=close_holes, max_hole=max_hole)
+    return cage_on_surface(surface, n_faces, method=method, fit_limit=fit_limit)
+
+
+def scan_surface(points, surface=None, *, close_holes: bool = True, max_hole: float = 0.25):
+    """The surface a cage is built on: steps 1 and 2 of the module docs.
+
+    **Arguments:** `points (n, 3)`, `surface` (a `trimesh.Trimesh`, or `None` to reconstruct one from the
+    points), `close_holes`, `max_hole` (as `build_cage`).
+
+    **Returns:** `(surface, hole_fill)`: the cleaned surface with its holes closed, and a `trimesh.Trimesh` of
+    the patches that close them (`None` when none were closed).
+    """
+    import trimesh
+
     points = check_points(points, name="scan")
     if surface is None or len(getattr(surface, "faces", ())) == 0:
         surface = reconstruct_surface(points)
     surface = clean_surface(surface)
+    hole_fill = None
     if close_holes:
-        surface = fill_holes(surface, max_hole)
+        filled = fill_holes(surface, max_hole)
+        if len(filled.faces) > len(surface.faces):
+            hole_fill = trimesh.Trimesh(filled.vertices, np.asarray(filled.faces)[len(surface.faces):], process=False)
+            hole_fill.remove_unreferenced_vertices()
+        surface = filled
+    return surface, hole_fill
+
+
+def cage_on_surface(surface, n_faces: int = 1000, *, method: str = "quads", fit_limit: bool = True):
+    """Steps 3 and 4 of the module docs on a surface from `scan_surface`: `(mesh, positions (n_vertices, 3))`."""
     expected = cage_topology(Mesh(np.asarray(surface.faces), len(surface.vertices)))
     if method == "quads":
         mesh, positions = quad_remesh(surface, n_faces, expected)
@@ -105,6 +128,16 @@ def build_cage(
     if fit_limit:
         positions = fit_limit_to_surface(mesh, positions, surface)
     return mesh, positions
+
+
+def check_cage_options(n_faces, method: str = "quads", max_hole: float = 0.25) -> None:
+    """Raises `InputError` for an `n_faces` below `MIN_FACES`, an unknown `method` or a `max_hole` outside `[0, 1]`."""
+    if isinstance(n_faces, bool) or not isinstance(n_faces, (int, np.integer)) or n_faces < MIN_FACES:
+        raise InputError(f"n_faces must be an integer >= {MIN_FACES}, got {n_faces!r}")
+    if method not in CAGE_METHODS:
+        raise InputError(f"method must be one of {CAGE_METHODS}, got {method!r}")
+    if not (isinstance(max_hole, (int, float)) and 0.0 <= max_hole <= 1.0):
+        raise InputError(f"max_hole must be a fraction in [0, 1], got {max_hole!r}")
 
 
 # ----------------------------------------------------------------------------------------------- surfaces

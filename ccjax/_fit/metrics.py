@@ -103,20 +103,27 @@ def limit_surface_mesh(mesh: Mesh, positions: Float[np.ndarray, "n_vertices 3"],
 def point_mesh_distance(
     surface, points: Float[np.ndarray, "n 3"], *, k: int = 6, chunk: int = 20000
 ) -> Float[np.ndarray, " n"]:
-    """`(n,)` distance from each point to a triangle mesh: exact point-triangle distances to the triangles
-    around the `k` nearest vertices (memory bounded, unlike a bounding-box candidate search, however far the
-    points are).
+    """`(n,)` distance from each point to a triangle mesh: exact point-triangle distances, through gpytoolbox's
+    AABB tree when it is installed (the `points` extra), else to the triangles around the `k` nearest vertices
+    (memory bounded, unlike a bounding-box candidate search, however far the points are).
 
     **Arguments:** `surface` (a `trimesh.Trimesh`), `points (n, 3)`, `k` (nearest vertices searched),
     `chunk` (points per batch).
     """
-    import trimesh
-
     vertices = np.asarray(surface.vertices, dtype=np.float64)
     faces = np.asarray(surface.faces)
+    points = np.asarray(points, dtype=np.float64)
+    try:  # the same exact distances through an AABB tree in C++, about 15x faster
+        import gpytoolbox
+    except ImportError:
+        gpytoolbox = None
+    if gpytoolbox is not None and len(faces):
+        squared, _, _ = gpytoolbox.squared_distance(points, vertices, faces.astype(np.int32), use_cpp=True)
+        return np.sqrt(np.maximum(np.asarray(squared, dtype=np.float64).reshape(-1), 0.0))
+    import trimesh
+
     ring = np.asarray(surface.vertex_faces)  # (V, max degree), -1 padded
     tree = cKDTree(vertices)
-    points = np.asarray(points, dtype=np.float64)
     k = min(k, len(vertices))
     out = np.empty(len(points))
     for begin in range(0, len(points), chunk):

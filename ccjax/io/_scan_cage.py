@@ -11,9 +11,9 @@ from jaxtyping import Float
 
 from .._fit.cage_from_scan import build_cage
 from .._topology.mesh import Mesh
-from ._scan import load_scan
+from ._scan import BUNDLED_SCANS, bundled_scan, load_scan
 
-__all__ = ["cage_from_scan"]
+__all__ = ["cage_from_scan", "scan_points_and_surface"]
 
 
 def cage_from_scan(
@@ -62,14 +62,19 @@ def cage_from_scan(
     the scan are dropped and the gaps closed like holes. Handles too small for the cage (smaller than its
     faces) are closed with a `UserWarning`, and so are holes too small for it when `close_holes=False`.
     """
-    points, surface = _scan_points_and_surface(scan)
+    points, surface = scan_points_and_surface(scan)
     return build_cage(
         points, surface, n_faces, close_holes=close_holes, max_hole=max_hole, method=method, fit_limit=fit_limit
     )
 
 
-def _scan_points_and_surface(scan):
+def scan_points_and_surface(scan) -> tuple[Float[np.ndarray, "n 3"], "trimesh.Trimesh | None"]:
+    """`(points (n, 3), trimesh or None)` of a scan given as a path, a bundled scan's name, a trimesh, points or
+    a `(points, trimesh or None)` pair."""
     import trimesh
+
+    if isinstance(scan, str) and not os.path.exists(scan) and scan in BUNDLED_SCANS:
+        return bundled_scan(scan)
 
     if isinstance(scan, (str, os.PathLike)):
         return load_scan(scan)

@@ -1,0 +1,86 @@
+"""`fit_scan`: cage from a scan, coarse-to-fine fit, metrics with holes apart, progress lines; bad input."""
+
+import numpy as np
+import pytest
+import trimesh
+
+import ccjax
+from ccjax._fit.cage_from_scan import cage_topology
+
+
+def holed_sphere():
+    """An icosphere with a cap cut off (a hole of about 7% of the area, like the bunny's base)."""
+    sphere = trimesh.creation.icosphere(subdivisions=4)
+    sphere.update_faces(sphere.triangles_center[:, 2] > -0.85)
+    sphere.remove_unreferenced_vertices()
+    return sphere
+
+
+def test_coarse_to_fine_fit_of_a_scan_with_a_hole():
+    scan = holed_sphere()
+    lines = []
+    result = ccjax.fit_scan(scan, 96, refinements=1, max_steps=6, progress=lines.append)
+    coarse, fine = result.stages
+    assert (coarse.n_faces, fine.n_faces) == (result.initial_mesh.n_faces, result.mesh.n_faces)
+    assert fine.n_faces == 4 * coarse.n_faces and result.positions.shape == (result.mesh.n_vertices, 3)
+    assert cage_topology(result.mesh) == {"components": 1, "boundary_loops": 0, "genus": 0}  # hole closed
+    # The refined fit starts on the coarse limit surface, so it can only get closer.
+    assert fine.rms <= coarse.rms * 1.01
+    distance = result.surface_distance
+    assert distance.relative()["to_surface_rms"] < 0.01 and distance.relative()["to_target_rms"] < 0.01
+    # The cap over the hole is reported apart: about its share of the area, farther from the scan.
+    assert 0.02 < distance.over_holes_area < 0.15
+    assert distance.over_holes_max > distance.to_target_max
+    assert [line.split(":")[0] for line in lines] == ["surface", "cage", "fit 1/2", "fit 2/2", "metrics"]
+    assert set(result.timings) == {"load", "cage", "fit", "metrics", "total"}
+    assert result.compile_time <= result.timings["fit"] and result.n_iterations == sum(s.n_iterations for s in
+                                                                                       result.stages)
+
+
+def test_open_scan_with_a_given_cage_and_no_metrics():
+    t = np.linspace(-1.0, 1.0, 30)
+    x, y = np.meshgrid(t, t, indexing="ij")
+    points = np.stack([x.ravel(), y.ravel(), 0.2 * np.sin(2 * x).ravel()], 1)
+    mesh, positions = ccjax.cage_from_scan(_sheet(points), 64)
+    result = ccjax.fit_scan(points, cage=(mesh, positions), max_steps=4, metrics=False, progress=False)
+    assert result.mesh is mesh and result.surface_distance is None
+    assert cage_topology(result.mesh)["boundary_loops"] == 1
+    assert result.rms < 0.01 * result.diagonal
+
+
+def _sheet(points):
+    n = int(round(np.sqrt(len(points))))
+    index = np.arange(n * n).reshape(n, n)
+    a, b, c, d = index[:-1, :-1], index[1:, :-1], index[1:, 1:], index[:-1, 1:]
+    faces = np.concatenate([np.stack([a, b, c], -1).reshape(-1, 3), np.stack([a, c, d], -1).reshape(-1, 3)])
+    return trimesh.Trimesh(points, faces, process=True)
+
+
+def torus():
+    return trimesh.creation.torus(major_radius=1.0, minor_radius=0.4, major_sections=48, minor_sections=24)
+
+
+@pytest.mark.parametrize(
+    "scan, options, message",
+    [
+        (np.zeros((0, 3)), {}, "no points"),
+        (np.ones((3, 3)) * [[0.0], [1.0], [2.0]], {}, "at least 4 points"),
+        (np.ones((50, 3)), {}, "coincide"),
+        (np.where(np.arange(300)[:, None] == 17, np.nan, np.random.default_rng(0).normal(size=(300, 3))), {},
+         "NaN"),
+        (torus(), {"n_faces": 8}, "too small for a scan of genus 1"),
+        (trimesh.creation.icosphere(subdivisions=2), {"n_faces": 40, "refinements": 2}, "fewer refinements"),
+        (trimesh.creation.icosphere(subdivisions=2), {"refinements": -1}, "refinements"),
+        (trimesh.creation.icosphere(subdivisions=2), {"max_hole": 1.5}, "max_hole"),
+    ],
+)
+def test_bad_input_gets_an_input_error_before_any_fit(scan, options, message):
+    with pytest.raises(ccjax.InputError, match=message):
+        ccjax.fit_scan(scan, progress=False, **options)
+
+
+def test_a_bundled_scan_is_accepted_by_name():
+    points, surface = ccjax.bundled_scan("nefertiti")
+    assert 10_000 <= len(points) <= 40_000 and surface is not None and surface.is_watertight
+    with pytest.raises(ccjax.InputError, match="n_faces"):
+        ccjax.fit_scan("nefertiti", 2, progress=False)
