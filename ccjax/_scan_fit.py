@@ -1,6 +1,6 @@
 """`ccjax.fit_scan`: the whole job from a raw scan (a file, a trimesh, points) to a fitted control cage.
 
-This layer sits above `io` (it reads scans and bundled scans) and `_fit` (it fits); the work is done by
+It imports without JAX (the fit imports it when it runs). This layer sits above `io` (it reads scans and bundled scans) and `_fit` (it fits); the work is done by
 `ccjax/_fit/fit_scan.py`.
 """
 
@@ -11,10 +11,7 @@ import numpy as np
 from jaxtyping import Float
 
 from ._fit.fit_scan import fit_scan_data
-from ._fit.lifted import Lifted
-from ._fit.method import AbstractFitMethod
 from ._fit.regularizers import Regularization
-from ._fit.results import FitResult
 from ._topology.mesh import Mesh
 from .io._scan_cage import scan_points_and_surface
 
@@ -31,14 +28,14 @@ def fit_scan(
     close_holes: bool = True,
     max_hole: float = 0.25,
     max_points: int | None = 100_000,
-    method: AbstractFitMethod | str = Lifted(),
+    method="lifted",
     regularization: Regularization | float | dict | None = None,
     max_steps: int = 40,
     tol: float = 1e-4,
     metrics: bool = True,
     progress: bool | Callable[[str], None] = True,
     seed: int = 0,
-) -> FitResult:
+) -> "FitResult":
     """Fits a Catmull-Clark control cage to a scan: builds the cage (`ccjax.cage_from_scan`), fits it
     (`ccjax.fit_cage`), optionally coarse to fine, and measures the result.
 
@@ -59,7 +56,8 @@ def fit_scan(
     - `close_holes`, `max_hole`: as `ccjax.cage_from_scan` (`close_holes=False`: the cage's boundaries follow
       the scan's).
     - `max_points`: fit at most this many points (area samples of a larger scan mesh; `None`: all points).
-    - `method`, `regularization`, `max_steps`, `tol`: as `ccjax.fit_cage` (for every stage; stages after the
+    - `method`, `regularization`, `max_steps`, `tol`: as `ccjax.fit_cage` (`method`: `"lifted"`,
+      `"closest_point"` or a `ccjax.Lifted(...)` / `ccjax.ClosestPoint(...)`), for every stage (stages after the
       first use the final smoothness weight throughout).
     - `metrics`: measure the result (`result.surface_distance`: scan -> surface, surface -> scan, and the
       surface over the scan's holes apart); a few seconds.

@@ -143,14 +143,86 @@ def _load_fit_scan(spec: str, n_points: int | None):
 
 
 def cmd_fit(args) -> int:
-    """`ccjax fit CAGE SCAN -o FITTED.obj`: fits the cage's limit surface to the scan."""
-    import ccjax
-
+    """`ccjax fit SCAN -o CAGE.obj [--faces N] [--cage CAGE.obj]` builds a cage for the scan (unless given) and
+    fits it (`fit_scan`); `ccjax fit CAGE SCAN -o FITTED.obj` fits the cage given (`fit_cage`)."""
+    if len(args.inputs) > 2:
+        return _fail(f"fit takes SCAN or CAGE SCAN, got {len(args.inputs)} inputs: {' '.join(args.inputs)}")
+    if len(args.inputs) == 2 and args.cage is not None:
+        return _fail("give the cage either as --cage or as the first input, not both")
     if args.plot:
         try:
             import matplotlib  # noqa: F401  (fail before a long fit, not after it)
         except ImportError:
             return _fail("--plot needs matplotlib, an optional dependency: pip install 'ccjax[plot]'")
+    if len(args.inputs) == 1:
+        args.scan = args.inputs[0]
+        return _cmd_fit_scan(args)
+    args.cage, args.scan = args.inputs
+    return _cmd_fit_cage(args)
+
+
+def _fit_method(args):
+    import ccjax
+
+    robust = None if args.robust == "none" else args.robust
+    return (ccjax.Lifted if args.method == "lifted" else ccjax.ClosestPoint)(robust=robust, coverage=args.coverage)
+
+
+def _cmd_fit_scan(args) -> int:
+    """`ccjax fit SCAN -o CAGE.obj`: `fit_scan` with a line per stage."""
+    import ccjax
+
+    if args.faces < 8:
+        return _fail(f"--faces must be at least 8, got {args.faces}")
+    try:
+        points, surface = _load_fit_scan(args.scan, args.points)
+    except (FileNotFoundError, IsADirectoryError, PermissionError) as error:
+        return _fail(str(error))
+    except (ccjax.InputError, ValueError) as error:
+        return _fail(f"scan: {error}")
+    cage = None
+    if args.cage is not None:
+        try:
+            cage = _load_fit_cage(args.cage, args.boundary, points)
+        except (FileNotFoundError, IsADirectoryError, PermissionError) as error:
+            return _fail(str(error))
+        except (ccjax.TopologyError, ccjax.ObjParseError, ccjax.InputError, ValueError) as error:
+            return _fail(f"cage {args.cage}: {error}")
+    start = (f"the cage {args.cage} ({cage[0].n_vertices} vertices, {cage[0].n_faces} faces)" if cage is not None
+             else f"a cage of about {args.faces} faces built from the scan")
+    print(f"fitting {start} to {args.scan} ({len(points):,} points)", flush=True)
+    regularization = ccjax.Regularization() if args.smoothness is None else ccjax.Regularization(args.smoothness)
+    try:
+        result = ccjax.fit_scan(
+            (points, surface), args.faces, cage=cage, refinements=args.refinements, close_holes=not args.keep_holes,
+            max_points=None if args.points is not None else 100_000, method=_fit_method(args),
+            regularization=regularization, max_steps=args.max_steps, tol=args.tol,
+            progress=lambda line: print(line, flush=True),
+        )
+    except ccjax.FitError as error:
+        return _fail(str(error))
+    except (ccjax.InputError, ValueError, TypeError) as error:
+        return _fail(f"fit: {error}")
+    except ImportError as error:
+        return _fail(str(error))
+    ccjax.save_obj(args.output, result.mesh, result.positions)
+    print(result.summary())
+    print(f"fitted cage ({result.mesh.n_vertices} vertices, {result.mesh.n_faces} faces) written to {args.output}")
+    if args.refined:
+        refined = ccjax.limit_surface_mesh(result.mesh, result.positions, args.refined_levels)
+        refined.export(args.refined)
+        print(f"limit surface (level {args.refined_levels}, {len(refined.faces):,} triangles) written to {args.refined}")
+    if args.plot:
+        ccjax.plot_fit(args.plot, result.initial_mesh, result.initial_positions, result, points, surface,
+                       title=f"ccjax fit {args.scan} --faces {args.faces}")
+        print(f"picture written to {args.plot}")
+    return 0
+
+
+def _cmd_fit_cage(args) -> int:
+    """`ccjax fit CAGE SCAN -o FITTED.obj`: fits the cage's limit surface to the scan."""
+    import ccjax
+
     try:
         points, surface = _load_fit_scan(args.scan, args.points)
     except (FileNotFoundError, IsADirectoryError, PermissionError) as error:
@@ -164,16 +236,14 @@ def cmd_fit(args) -> int:
     except (ccjax.TopologyError, ccjax.ObjParseError, ccjax.InputError, ValueError) as error:
         return _fail(f"cage {args.cage}: {error}")
     regularization = ccjax.Regularization() if args.smoothness is None else ccjax.Regularization(args.smoothness)
-    robust = None if args.robust == "none" else args.robust
     print(
         f"fitting {args.cage} ({mesh.n_vertices} vertices, {mesh.n_faces} faces) to {args.scan} "
         f"({len(points):,} points) with method={args.method}, levels={args.levels}",
         flush=True,
     )
     try:
-        method = (ccjax.Lifted if args.method == "lifted" else ccjax.ClosestPoint)(robust=robust, coverage=args.coverage)
         result = ccjax.fit_cage(
-            mesh, positions, points, method, levels=args.levels, regularization=regularization,
+            mesh, positions, points, _fit_method(args), levels=args.levels, regularization=regularization,
             max_steps=args.max_steps, tol=args.tol, progress=not args.no_progress,
         )
     except ccjax.FitError as error:
@@ -225,16 +295,29 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser(
         "fit",
         parents=[common],
-        help="fit a control cage's limit surface to a scan (PLY, OBJ, OFF, STL, XYZ, NPZ) and write the cage",
-        description="Fit a control cage's Catmull-Clark limit surface to a scan. Try it with the bundled data: "
-        "ccjax fit spot spot-points -o fitted.obj --plot fit.png",
+        help="fit a Catmull-Clark control cage to a scan (PLY, OBJ, OFF, STL, XYZ, NPZ) and write the cage",
+        description="Fit a Catmull-Clark control cage to a scan: `ccjax fit SCAN -o CAGE.obj [--faces N]` builds "
+        "a quad cage from the scan and fits its limit surface; `ccjax fit CAGE SCAN -o FITTED.obj` (or --cage "
+        "CAGE) fits a cage you give. Try it with the bundled data: ccjax fit nefertiti -o nefertiti_cage.obj "
+        "--plot nefertiti_fit.png",
     )
-    p.add_argument("cage", help="the starting cage: an OBJ file, a bundled cage (spot), or sphere[:N] "
-                   "(a 6 N^2-quad sphere around the scan, N = 9 by default)")
-    p.add_argument("scan", help="the target: a .ply/.obj/.off/.stl/.xyz/.npz file or a bundled scan (spot-points)")
+    p.add_argument("inputs", nargs="+", metavar="[CAGE] SCAN",
+                   help="the target: a .ply/.obj/.off/.stl/.xyz/.npz file or a bundled scan (nefertiti, spot-points); "
+                   "optionally preceded by the starting cage: an OBJ file, a bundled cage (spot), or sphere[:N] (a "
+                   "6 N^2-quad sphere around the scan, N = 9 by default)")
     p.add_argument("-o", "--output", required=True, help="where to write the fitted cage (OBJ)")
+    p.add_argument("--faces", type=int, default=1000,
+                   help="SCAN form: the budget of cage faces (default 1000; a closed quad cage has about as many "
+                   "vertices)")
+    p.add_argument("--cage", default=None, help="SCAN form: start from this cage instead of building one")
+    p.add_argument("--refinements", type=int, default=None,
+                   help="SCAN form: coarse-to-fine steps (fit a cage of faces/4^k faces, refine it k times and refit; "
+                   "default 0)")
+    p.add_argument("--keep-holes", action="store_true",
+                   help="SCAN form: the cage's boundaries follow the scan's holes (default: small holes are closed)")
     p.add_argument("--method", choices=["lifted", "closest_point"], default="lifted")
-    p.add_argument("--levels", type=int, default=2, help="refinement level of the KD-tree / smoothness surface")
+    p.add_argument("--levels", type=int, default=2,
+                   help="CAGE SCAN form: refinement level of the KD-tree / smoothness surface")
     p.add_argument("--max-steps", type=int, default=40, help="most outer iterations (default 40)")
     p.add_argument("--tol", type=float, default=1e-4, help="convergence tolerance relative to the scan's diagonal")
     p.add_argument("--robust", choices=["none", "huber", "cauchy"], default="none", help="robust loss for outliers")

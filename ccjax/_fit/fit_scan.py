@@ -26,12 +26,8 @@ from .._inputs import check_integer, check_number, check_points
 from .._refinement.hierarchy import subdivide
 from .._topology.mesh import Mesh
 from .cage_from_scan import MIN_FACES, cage_on_surface, cage_topology, check_cage_options, scan_surface
-from .fit import fit_cage
-from .lifted import Lifted
-from .method import AbstractFitMethod
 from .metrics import surface_distance
 from .regularizers import Regularization, resolve_regularization
-from .results import FitResult
 
 __all__ = ["DEFAULT_REFINEMENTS", "fit_scan_data"]
 
@@ -51,16 +47,18 @@ def fit_scan_data(
     close_holes: bool = True,
     max_hole: float = 0.25,
     max_points: int | None = 100_000,
-    method: AbstractFitMethod | str = Lifted(),
+    method="lifted",
     regularization: Regularization | float | dict | None = None,
     max_steps: int = 40,
     tol: float = 1e-4,
     metrics: bool = True,
     progress: bool | Callable[[str], None] = True,
     seed: int = 0,
-) -> FitResult:
+) -> "FitResult":
     """`ccjax.fit_scan` on a scan already read: `points (n, 3)` and its `trimesh.Trimesh` `surface` (or `None`
     for a point cloud). See `ccjax.fit_scan` for the arguments; `timings["load"]` is left to the caller."""
+    from .fit import fit_cage  # the device part, imported when a fit runs (this module imports without JAX)
+
     start = time.perf_counter()
     say = _reporter(progress)
     points = check_points(points, name="scan")

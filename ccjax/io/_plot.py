@@ -4,7 +4,7 @@ error colour map, and the convergence curve."""
 import numpy as np
 from scipy.spatial import cKDTree
 
-from .._fit.metrics import limit_surface_mesh
+from .._fit.metrics import limit_surface_mesh, point_mesh_distance
 
 __all__ = ["plot_fit", "require_matplotlib"]
 
@@ -31,9 +31,7 @@ def _surface_triangles(mesh, positions, levels: int):
 
 def _distance_to_target(points, target_points, target_surface):
     if target_surface is not None and len(getattr(target_surface, "faces", [])):
-        import trimesh
-
-        return trimesh.proximity.closest_point(target_surface, points)[1]
+        return point_mesh_distance(target_surface, points)
     return cKDTree(target_points).query(points, workers=-1)[0]
 
 
@@ -105,9 +103,12 @@ def plot_fit(path, mesh, initial_positions, result, target_points, target_surfac
     ax.axis("off")
     ax.set_title(f"target\n{len(targets):,} points", fontsize=10)
 
-    panels = [("initial", initial_positions), ("fitted", result.positions)]
-    for column, (name, positions) in enumerate(panels, start=1):
-        vertices, faces = _surface_triangles(mesh, positions, levels)
+    # A coarse-to-fine fit (`fit_scan`) starts on `result.initial_mesh` and ends on `result.mesh`.
+    initial_mesh = mesh if len(initial_positions) == mesh.n_vertices else result.initial_mesh
+    final_mesh = result.mesh if result.mesh is not None and len(result.positions) == result.mesh.n_vertices else mesh
+    panels = [("initial", initial_mesh, initial_positions), ("fitted", final_mesh, result.positions)]
+    for column, (name, panel_mesh, positions) in enumerate(panels, start=1):
+        vertices, faces = _surface_triangles(panel_mesh, positions, levels)
         centres = vertices[faces].mean(axis=1)
         error = 100.0 * _distance_to_target(centres, targets, target_surface) / diagonal
         vmax = max(float(np.percentile(error, 99)), 1e-6)

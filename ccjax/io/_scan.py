@@ -11,7 +11,7 @@ from ._bundled import bundled_path
 
 __all__ = ["BUNDLED_SCANS", "SCAN_FORMATS", "bundled_scan", "load_scan", "sample_surface"]
 
-_SCAN_FILES = {"spot-points": "spot_points.npz", "spot": "spot_points.npz"}
+_SCAN_FILES = {"spot-points": "spot_points.npz", "spot": "spot_points.npz", "nefertiti": "nefertiti.npz"}
 BUNDLED_SCANS = tuple(sorted(_SCAN_FILES))
 """Names accepted by `bundled_scan` (and by the CLI in place of a scan file)."""
 
@@ -28,7 +28,7 @@ def load_scan(path: str | os.PathLike, *, n_points: int | None = None, seed: int
     - `path`: a `.ply`, `.obj`, `.off`, `.stl` or `.glb` file (a mesh or a point cloud, read with trimesh), an
       `.xyz`/`.txt`/`.pts` text file (one `x y z [...]` per line; extra columns such as normals are ignored),
       or a `.npy`/`.npz` array of shape `(n, 3)` (key `points` in an `.npz`, optionally with the scan's
-      triangle mesh as `vertices` and `faces`).
+      triangle mesh as `vertices` and `faces`, or as `faces` alone indexing the points).
     - `n_points`: if given and the scan is a mesh, sample this many points uniformly on its surface
       (seeded by `seed`); a point cloud is subsampled to at most `n_points`. Without it the points are the
       vertices of the file.
@@ -115,10 +115,12 @@ def _read_numpy(path: str) -> np.ndarray:
         if "points" not in data.files:
             raise InputError(f"{path}: an .npz scan needs a 'points' array; it has {data.files}")
         surface = None
-        if "vertices" in data.files and "faces" in data.files:
+        if "faces" in data.files:
             import trimesh
 
-            vertices = check_points(data["vertices"], name=f"{path}: vertices")
+            # Without `vertices`, the faces index the points (a scan mesh stored once).
+            vertices = check_points(data["vertices"] if "vertices" in data.files else data["points"],
+                                    name=f"{path}: vertices")
             faces = np.asarray(data["faces"])
             if (faces.ndim != 2 or faces.shape[1] != 3 or not np.issubdtype(faces.dtype, np.integer)
                     or (faces.size and (faces.min() < 0 or faces.max() >= len(vertices)))):
@@ -130,7 +132,9 @@ def _read_numpy(path: str) -> np.ndarray:
 
 
 def bundled_scan(name: str = "spot") -> tuple[Float[np.ndarray, "n 3"], "trimesh.Trimesh | None"]:
-    """`(points (n, 3), trimesh.Trimesh)` of a bundled scan: `"spot"` (20,000 points on Crane's Spot)."""
+    """`(points (n, 3), trimesh.Trimesh)` of a bundled scan: `"spot"` (20,000 points on Crane's Spot) or
+    `"nefertiti"` (the 35,002 vertices and 70,000 triangles of a public-domain scan of the bust of Nefertiti,
+    about millimetres; `ccjax/data/NEFERTITI_README.txt`)."""
 
     if name not in _SCAN_FILES:
         raise InputError(f"unknown bundled scan {name!r}; available: {list(BUNDLED_SCANS)}")
