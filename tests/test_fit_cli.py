@@ -86,3 +86,31 @@ def test_fit_without_matplotlib_says_how_to_install(tmp_path, capsys, monkeypatc
     monkeypatch.setattr(builtins, "__import__", no_matplotlib)
     code, _, stderr = run(capsys, "fit", "spot", "spot-points", "-o", str(tmp_path / "o.obj"), "--plot", "x.png")
     assert code == 2 and "pip install 'ccjax[plot]'" in stderr
+
+
+def test_fit_a_scan_builds_its_own_cage(tmp_path, capsys):
+    """`ccjax fit SCAN -o CAGE.obj --faces N --plot fit.png`: the README's first command on a tiny budget."""
+    out, picture = tmp_path / "cage.obj", tmp_path / "fit.png"
+    code, stdout, stderr = run(
+        capsys, "fit", "nefertiti", "-o", str(out), "--faces", "60", "--points", "2000", "--max-steps", "3",
+        "--plot", str(picture),
+    )
+    assert code == 0, stderr
+    mesh, positions = ccjax.load_obj(out)
+    assert 40 <= mesh.n_faces <= 80 and np.all(mesh.face_sizes == 4) and np.isfinite(positions).all()
+    for stage in ("surface:", "cage:", "fit 1/1:", "metrics:", "written to"):
+        assert stage in stdout
+    assert picture.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+@pytest.mark.parametrize(
+    "argv, message",
+    [
+        (["fit", "a.obj", "b.ply", "c.ply"], "SCAN or CAGE SCAN"),
+        (["fit", "spot", "spot-points", "--cage", "spot"], "not both"),
+        (["fit", "nefertiti", "--faces", "3"], "at least 8"),
+    ],
+)
+def test_fit_scan_form_errors(tmp_path, capsys, argv, message):
+    code, _, stderr = run(capsys, *argv, "-o", str(tmp_path / "o.obj"))
+    assert code == 2 and message in stderr
