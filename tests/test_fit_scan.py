@@ -37,7 +37,10 @@ def test_coarse_to_fine_fit_of_a_scan_with_a_hole():
                                                                                        result.stages)
 
 
-def test_open_scan_with_a_given_cage_and_no_metrics():
+@pytest.mark.slow
+def test_open_scans_fit_with_open_cages():
+    """A sheet (a range image) stays open; with `close_holes=False` the cage keeps the scan's hole; a cage given is
+    fitted as it is."""
     t = np.linspace(-1.0, 1.0, 30)
     x, y = np.meshgrid(t, t, indexing="ij")
     points = np.stack([x.ravel(), y.ravel(), 0.2 * np.sin(2 * x).ravel()], 1)
@@ -46,6 +49,9 @@ def test_open_scan_with_a_given_cage_and_no_metrics():
     assert result.mesh is mesh and result.surface_distance is None
     assert cage_topology(result.mesh)["boundary_loops"] == 1
     assert result.rms < 0.01 * result.diagonal
+    kept = ccjax.fit_scan(holed_sphere(), 96, close_holes=False, max_steps=4, progress=False)
+    assert cage_topology(kept.mesh) == {"components": 1, "boundary_loops": 1, "genus": 0}
+    assert kept.surface_distance.over_holes_area == 0.0 and kept.surface_distance.relative()["rms"] < 0.01
 
 
 def _sheet(points):
