@@ -69,8 +69,11 @@ def fit_scan(
     `.initial_mesh` / `.initial_positions` the cage built, `.stages` a `FitStage` per fit, `.compile_time`,
     `.surface_distance` and `.timings` (seconds: `"load"`, `"cage"`, `"fit"`, `"metrics"`, `"total"`).
 
-    **Behaviour on bad input:** as `ccjax.cage_from_scan`, and `InputError` for fewer than 4 points or points
-    that coincide.
+    **Behaviour on bad input:** as `ccjax.cage_from_scan` (`InputError` for no points, NaN or Inf coordinates,
+    a point cloud too small or collinear, `n_faces` too small for the scan's genus; components under 2% of the
+    area dropped with a `UserWarning`, the others fitted together as a cage of as many components;
+    non-manifold faces dropped and the gaps closed like holes), and `InputError` for fewer than 4 points,
+    points that coincide, or `n_faces / 4^refinements` below 8, all before anything is fitted.
 
     !!! Example
         ```python
