@@ -78,6 +78,7 @@ def torus():
         (trimesh.creation.icosphere(subdivisions=2), {"n_faces": 40, "refinements": 2}, "fewer refinements"),
         (trimesh.creation.icosphere(subdivisions=2), {"refinements": -1}, "refinements"),
         (trimesh.creation.icosphere(subdivisions=2), {"max_hole": 1.5}, "max_hole"),
+        (trimesh.creation.icosphere(subdivisions=2), {"max_points": 2}, "max_points"),
     ],
 )
 def test_bad_input_gets_an_input_error_before_any_fit(scan, options, message):

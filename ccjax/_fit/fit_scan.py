@@ -70,6 +70,8 @@ def fit_scan_data(
     refinements = DEFAULT_REFINEMENTS if refinements is None else check_integer(refinements, "refinements", 0)
     if target_rms is not None:
         target_rms = check_number(target_rms, "target_rms", minimum=0.0)
+    if max_points is not None:
+        check_integer(max_points, "max_points", 4)
     regularization = Regularization() if regularization is None else resolve_regularization(regularization)
     timings = {}
 
@@ -136,9 +138,11 @@ def fit_scan_data(
 
 def _targets(points, surface, max_points, seed) -> np.ndarray:
     """The points fitted: the scan's points, or `max_points` samples of a larger scan (of its mesh if any)."""
-    if max_points is None or len(points) <= max_points:
+    if max_points is None:
         return points
     max_points = check_integer(max_points, "max_points", 4)
+    if len(points) <= max_points:
+        return points
     if surface is not None and len(getattr(surface, "faces", ())):
         import trimesh
 
