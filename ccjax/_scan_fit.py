@@ -55,7 +55,9 @@ def fit_scan(
       scan's bounding-box diagonal.
     - `close_holes`, `max_hole`: as `ccjax.cage_from_scan` (`close_holes=False`: the cage's boundaries follow
       the scan's).
-    - `max_points`: fit at most this many points (area samples of a larger scan mesh; `None`: all points).
+    - `max_points`: fit at most this many points (area samples of a larger scan mesh; `None`: all points). A
+      scan mesh with fewer than 5 points per cage face is fitted to its points and area samples of its triangles
+      (10 per face in all): with fewer, the surface wiggles between the points.
     - `method`, `regularization`, `max_steps`, `tol`: as `ccjax.fit_cage` (`method`: `"lifted"`,
       `"closest_point"` or a `ccjax.Lifted(...)` / `ccjax.ClosestPoint(...)`), for every stage (stages after the
       first use the final smoothness weight throughout).

@@ -29,7 +29,10 @@ from .cage_from_scan import MIN_FACES, cage_on_surface, cage_topology, check_cag
 from .metrics import surface_distance
 from .regularizers import Regularization, resolve_regularization
 
-__all__ = ["DEFAULT_REFINEMENTS", "fit_scan_data"]
+__all__ = ["DEFAULT_REFINEMENTS", "MIN_POINTS_PER_FACE", "fit_scan_data"]
+
+MIN_POINTS_PER_FACE = 5
+"""A scan mesh with fewer points than this per cage face is fitted to its points and area samples of its mesh."""
 
 DEFAULT_REFINEMENTS = 0
 """Coarse-to-fine refinements of `fit_scan` by default: fitting the final-size cage directly was as accurate
@@ -96,7 +99,7 @@ def fit_scan_data(
     timings["cage"] = time.perf_counter() - t0
     say(f"cage: {mesh.n_faces:,} faces, {mesh.n_vertices:,} vertices ({timings['cage']:.1f} s)")
 
-    targets = _targets(points, surface, max_points, seed)
+    targets = _targets(points, surface, max_points, seed, mesh.n_faces)
     t0 = time.perf_counter()
     initial_mesh, initial_positions = mesh, np.asarray(positions, dtype=np.float64)
     stages, fits = [], []
@@ -136,14 +139,22 @@ def fit_scan_data(
     )
 
 
-def _targets(points, surface, max_points, seed) -> np.ndarray:
-    """The points fitted: the scan's points, or `max_points` samples of a larger scan (of its mesh if any)."""
-    if max_points is None:
+def _targets(points, surface, max_points, seed, n_faces) -> np.ndarray:
+    """The points fitted: the scan's points; `max_points` samples of a larger scan (of its mesh if any); or, for a
+    scan mesh with fewer than `MIN_POINTS_PER_FACE` points per cage face (the surface would wiggle between
+    them), its points and area samples of its mesh, `2 x MIN_POINTS_PER_FACE` per cage face in all."""
+    has_mesh = surface is not None and len(getattr(surface, "faces", ())) > 0
+    if has_mesh and len(points) < MIN_POINTS_PER_FACE * n_faces:
+        import trimesh
+
+        wanted = 2 * MIN_POINTS_PER_FACE * n_faces
+        if max_points is not None:
+            wanted = min(wanted, max_points)
+        samples, _ = trimesh.sample.sample_surface(surface, int(max(wanted - len(points), 0)), seed=seed)
+        return np.concatenate([points, np.asarray(samples, dtype=np.float64).reshape(-1, 3)])
+    if max_points is None or len(points) <= max_points:
         return points
-    max_points = check_integer(max_points, "max_points", 4)
-    if len(points) <= max_points:
-        return points
-    if surface is not None and len(getattr(surface, "faces", ())):
+    if has_mesh:
         import trimesh
 
         samples, _ = trimesh.sample.sample_surface(surface, int(max_points), seed=seed)
