@@ -91,3 +91,10 @@ def test_a_bundled_scan_is_accepted_by_name():
     assert 10_000 <= len(points) <= 40_000 and surface is not None and surface.is_watertight
     with pytest.raises(ccjax.InputError, match="n_faces"):
         ccjax.fit_scan("nefertiti", 2, progress=False)
+
+
+@pytest.mark.slow
+def test_a_sparse_scan_mesh_is_fitted_to_samples_of_its_triangles_too():
+    scan = trimesh.creation.icosphere(subdivisions=1)  # 42 vertices: fewer than 5 per face of a 24-face cage
+    result = ccjax.fit_scan(scan, 24, max_steps=1, metrics=False, progress=False)
+    assert len(result.distances) == 10 * result.mesh.n_faces
