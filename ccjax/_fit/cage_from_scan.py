@@ -48,13 +48,17 @@ __all__ = [
     "CAGE_METHODS",
     "boundary_loops",
     "build_cage",
+    "cage_on_surface",
+    "check_cage_options",
     "clean_surface",
     "cage_topology",
     "clean_cage",
+    "dissolve_valence_two",
     "fill_holes",
     "fit_limit_to_surface",
     "quad_remesh",
     "reconstruct_surface",
+    "scan_surface",
 ]
 
 CAGE_METHODS = ("quads", "qem-quads", "qem")
@@ -84,18 +88,38 @@ def build_cage(
 
     **Returns:** `(mesh, positions (n_vertices, 3))`.
     """
-    if isinstance(n_faces, bool) or not isinstance(n_faces, (int, np.integer)) or n_faces < MIN_FACES:
-        raise InputError(f"n_faces must be an integer >= {MIN_FACES}, got {n_faces!r}")
-    if method not in CAGE_METHODS:
-        raise InputError(f"method must be one of {CAGE_METHODS}, got {method!r}")
-    if not (isinstance(max_hole, (int, float)) and 0.0 <= max_hole <= 1.0):
-        raise InputError(f"max_hole must be a fraction in [0, 1], got {max_hole!r}")
+    check_cage_options(n_faces, method, max_hole)
+    surface, _ = scan_surface(points, surface, close_holes=close_holes, max_hole=max_hole)
+    return cage_on_surface(surface, n_faces, method=method, fit_limit=fit_limit)
+
+
+def scan_surface(points, surface=None, *, close_holes: bool = True, max_hole: float = 0.25):
+    """The surface a cage is built on: steps 1 and 2 of the module docs.
+
+    **Arguments:** `points (n, 3)`, `surface` (a `trimesh.Trimesh`, or `None` to reconstruct one from the
+    points), `close_holes`, `max_hole` (as `build_cage`).
+
+    **Returns:** `(surface, hole_fill)`: the cleaned surface with its holes closed, and a `trimesh.Trimesh` of
+    the patches that close them (`None` when none were closed).
+    """
+    import trimesh
+
     points = check_points(points, name="scan")
     if surface is None or len(getattr(surface, "faces", ())) == 0:
         surface = reconstruct_surface(points)
     surface = clean_surface(surface)
+    hole_fill = None
     if close_holes:
-        surface = fill_holes(surface, max_hole)
+        filled = fill_holes(surface, max_hole)
+        if len(filled.faces) > len(surface.faces):
+            hole_fill = trimesh.Trimesh(filled.vertices, np.asarray(filled.faces)[len(surface.faces):], process=False)
+            hole_fill.remove_unreferenced_vertices()
+        surface = filled
+    return surface, hole_fill
+
+
+def cage_on_surface(surface, n_faces: int = 1000, *, method: str = "quads", fit_limit: bool = True):
+    """Steps 3 and 4 of the module docs on a surface from `scan_surface`: `(mesh, positions (n_vertices, 3))`."""
     expected = cage_topology(Mesh(np.asarray(surface.faces), len(surface.vertices)))
     if method == "quads":
         mesh, positions = quad_remesh(surface, n_faces, expected)
@@ -104,6 +128,16 @@ def build_cage(
     if fit_limit:
         positions = fit_limit_to_surface(mesh, positions, surface)
     return mesh, positions
+
+
+def check_cage_options(n_faces, method: str = "quads", max_hole: float = 0.25) -> None:
+    """Raises `InputError` for an `n_faces` below `MIN_FACES`, an unknown `method` or a `max_hole` outside `[0, 1]`."""
+    if isinstance(n_faces, bool) or not isinstance(n_faces, (int, np.integer)) or n_faces < MIN_FACES:
+        raise InputError(f"n_faces must be an integer >= {MIN_FACES}, got {n_faces!r}")
+    if method not in CAGE_METHODS:
+        raise InputError(f"method must be one of {CAGE_METHODS}, got {method!r}")
+    if not (isinstance(max_hole, (int, float)) and 0.0 <= max_hole <= 1.0):
+        raise InputError(f"max_hole must be a fraction in [0, 1], got {max_hole!r}")
 
 
 # ----------------------------------------------------------------------------------------------- surfaces
@@ -426,7 +460,59 @@ def _close_cage_holes(mesh: Mesh, positions: np.ndarray, surface) -> tuple[Mesh,
         closed = Mesh.from_flat(face_verts, sizes, mesh.n_vertices + int(spurious.sum()))
     except TopologyError:
         return mesh, positions
-    return closed, np.concatenate([positions, centres[spurious]])
+    return dissolve_valence_two(closed, np.concatenate([positions, centres[spurious]]))
+
+
+def dissolve_valence_two(mesh: Mesh, positions: np.ndarray, max_rounds: int = 8) -> tuple[Mesh, np.ndarray]:
+    """`(mesh, positions)` without interior vertices of valence 2: each one's two faces `(v, a, ..., b)` and
+    `(v, b, ..., a)` are merged into one face (`a, ..., b` then the rest of the second face) and `v` is removed (two quads become one
+    quad). The limit surface has no exact evaluation at such vertices, and they are poor cage vertices anyway.
+    Merges that would repeat a corner are skipped."""
+    for _ in range(max_rounds):
+        lone = np.flatnonzero((mesh.vertex_valence == 2) & (mesh.vertex_n_faces == 2) & ~mesh.is_boundary_vertex)
+        if lone.size == 0:
+            break
+        first = mesh.corners_by_vertex[mesh.vertex_corner_offsets[lone]]
+        second = mesh.corners_by_vertex[mesh.vertex_corner_offsets[lone] + 1]
+        f1, f2 = mesh.corner_face[first], mesh.corner_face[second]
+        # One merge per face and round: a vertex goes when it is the first candidate of both its faces.
+        index = np.arange(len(lone))
+        owner = np.full(mesh.n_faces, len(lone))
+        np.minimum.at(owner, f1, index)
+        np.minimum.at(owner, f2, index)
+        width = int(mesh.face_sizes.max())
+        k = np.arange(width)
+
+        def rotated(corner):  # the face of `corner`, starting at it, padded with -1
+            face = mesh.corner_face[corner]
+            size = mesh.face_sizes[face][:, None]
+            local = (mesh.corner_local[corner][:, None] + k) % size
+            return np.where(k < size, mesh.face_verts[mesh.face_offsets[face][:, None] + local], -1), size
+
+        r1, s1 = rotated(first)
+        r2, s2 = rotated(second)
+        merged = np.concatenate([np.where((k >= 1) & (k < s1), r1, -1), np.where((k >= 2) & (k < s2 - 1), r2, -1)], 1)
+        ordered = np.sort(merged, axis=1)
+        repeated = ((ordered[:, 1:] == ordered[:, :-1]) & (ordered[:, 1:] >= 0)).any(axis=1)
+        size = (merged >= 0).sum(axis=1)
+        take = (owner[f1] == index) & (owner[f2] == index) & (f1 != f2) & ~repeated & (size >= 3)
+        if not take.any():
+            break
+        drop = np.zeros(mesh.n_faces, dtype=bool)
+        drop[f1[take]] = drop[f2[take]] = True
+        keep_corner = ~drop[mesh.corner_face]
+        new = merged[take]
+        face_verts = np.concatenate([mesh.face_verts[keep_corner], new[new >= 0]])
+        sizes = np.concatenate([mesh.face_sizes[~drop], size[take]])
+        alive = np.ones(mesh.n_vertices, dtype=bool)
+        alive[lone[take]] = False
+        renumber = np.cumsum(alive) - 1
+        try:
+            mesh = Mesh.from_flat(renumber[face_verts], sizes, int(alive.sum()))
+        except TopologyError:
+            break
+        positions = positions[alive]
+    return mesh, positions
 
 
 def _size(topology: dict) -> int:
@@ -501,7 +587,7 @@ def _clean_cage(vertices: np.ndarray, faces: np.ndarray, retries: int = 3):
     flat = np.flatnonzero(area <= 1e-12 * area.max())
     if flat.size:
         return f"{flat.size} face(s) of zero area"
-    return mesh, positions
+    return dissolve_valence_two(mesh, positions)
 
 
 def _face_areas(mesh: Mesh, positions: np.ndarray) -> np.ndarray:
