@@ -41,10 +41,12 @@ def _apply_table(x, arrays, table: TableLayout, token):
 def _separately(token, apply, sources, group, stage: Stage):
     """`apply(sources, group, stage)` as a computation of its own, behind a `cond` on `token` (always true).
 
-    XLA:CPU fuses a gather stage into every gather that reads it, recomputing it per read (measured twice as
-    slow on a level of the torus); `optimization_barrier` is gone before fusion there, a conditional is not.
+    XLA:CPU fuses a stage summed slot by slot (a part that is not compact: an elementwise sum of gathers) into
+    every gather that reads it, recomputing it per read (measured twice as slow on a level of the torus);
+    `optimization_barrier` is gone before fusion there, a conditional is not. A stage of compact parts only
+    ends in a reduction, which XLA does not duplicate: it needs no barrier (a conditional costs compile time).
     """
-    if token is None:
+    if token is None or all(isinstance(part, Copy) or part.compact for part in stage.parts):
         return apply(sources, group, stage)
     width = sources[0].shape[1]
     return jax.lax.cond(
@@ -125,15 +127,15 @@ loses ~N ulps (7.6e-6 of the cage at N = 500), a pairwise one ~log2(2N)."""
 
 def _sum_leading(block):
     """`block.sum(axis=0)` of a `(K, rows, D)` block: XLA's reduction for narrow rows, halving (pairwise) for rows
-    wider than `PAIRWISE_WIDTH` (log2 K additions of whole slabs)."""
+    wider than `PAIRWISE_WIDTH`: slab `i` plus slab `i + ceil(K / 2)`, log2 K times, written as one elementwise
+    expression of the slabs (one fused loop, not a padded copy per round)."""
     if block.shape[0] <= PAIRWISE_WIDTH:
         return jnp.sum(block, axis=0)
-    while block.shape[0] > 1:
-        if block.shape[0] % 2:
-            block = jnp.concatenate([block, jnp.zeros_like(block[:1])])
-        half = block.shape[0] // 2
-        block = block[:half] + block[half:]
-    return block[0]
+    slabs = [block[k] for k in range(block.shape[0])]
+    while len(slabs) > 1:
+        half = (len(slabs) + 1) // 2
+        slabs = [slabs[i] + slabs[i + half] if i + half < len(slabs) else slabs[i] for i in range(half)]
+    return slabs[0]
 
 
 def _sum_terms(terms: list):

@@ -6,6 +6,8 @@ equinox Module, so the tables are pytree leaves (never closed-over constants) an
 OpenSubdiv's factorized `StencilTable`) and keeps the per-level operators and the level-`k` mesh beside it.
 """
 
+import functools
+
 import equinox as eqx
 import jax
 import jax.numpy as jnp
@@ -95,13 +97,12 @@ class StencilOperator(eqx.Module):
                 f"operator of shape {self.shape} expects {self.shape[1]} vertices along axis -2 "
                 f"(or a 1-D array of that length), got an array of shape {x.shape}"
             )
-        if not isinstance(x, jax.core.Tracer) and not bool(jnp.isfinite(x).all()):
+        if isinstance(x, jax.core.Tracer):
+            return _apply(x, self.arrays, self.t_arrays, self.layout, self.t_layout, axis)
+        out, finite = _checked_apply(x, self.arrays, self.t_arrays, self.layout, self.t_layout, axis)
+        if not bool(finite):
             _raise_not_finite(np.asarray(x), axis, "")
-        arrays = jax.lax.stop_gradient(self.arrays)
-        t_arrays = jax.lax.stop_gradient(self.t_arrays)
-        moved = jnp.moveaxis(x, axis, 0)
-        out = stencil_apply(moved, arrays, self.layout, t_arrays, self.t_layout)
-        return jnp.moveaxis(out, 0, axis)
+        return out
 
     def to_scipy(self) -> sp.csr_array:
         """The matrix as a scipy CSR array (float64), rebuilt from the device tables."""
@@ -110,6 +111,19 @@ class StencilOperator(eqx.Module):
     def as_dense(self) -> np.ndarray:
         """The matrix as a dense numpy array (for tests and small meshes only)."""
         return self.to_scipy().toarray()
+
+
+def _apply(x, arrays, t_arrays, layout: ChainLayout, t_layout: ChainLayout, axis: int):
+    arrays, t_arrays = jax.lax.stop_gradient((arrays, t_arrays))
+    out = stencil_apply(jnp.moveaxis(x, axis, 0), arrays, layout, t_arrays, t_layout)
+    return jnp.moveaxis(out, 0, axis)
+
+
+@functools.partial(jax.jit, static_argnums=(3, 4, 5))
+def _checked_apply(x, arrays, t_arrays, layout: ChainLayout, t_layout: ChainLayout, axis: int):
+    """An eager call as one compiled computation (cached per layout, shape and dtype): the result, and whether
+    `x` is finite (one program, not one per step: a fresh process's first call pays a single compile)."""
+    return _apply(x, arrays, t_arrays, layout, t_layout, axis), jnp.isfinite(x).all()
 
 
 def _weight_dtype(dtype) -> np.dtype:
