@@ -8,10 +8,15 @@ scipy is single-threaded). Load average and machine are printed first. Sections:
 1. **Apply**: the 200x200 quad torus (40,000 quads; 33.6M composite weights at level 3), an icosphere and a
    creased cage: ccjax forward and VJP against scipy CSR (the composite matrix, float32 and float64) and a naive
    JAX kernel (gather every composite entry, `segment_sum`), and Blender's OpenSubdiv when bpy is importable.
+   `f64/f32 cpu` compares each side's float64 and float32 CPU times: ccjax streams its tables and points, so
+   float64 costs it about twice float32 (points twice the bytes), while scipy's CSR product costs about the
+   same in both (its float32 is no faster), so `f64 fwd/scipy` is higher than `fwd/scipy`.
 2. **Build**: refinement + device tables for the torus and for Spot's cage at level 3, in this process and
    (Spot) first in a fresh process.
 3. **First-call latency** (fresh processes, without and with JAX's persistent compilation cache): import, first
-   `op(x)` and first gradient on Spot level 3, `LimitEvaluator` build and first evaluation, one fit iteration.
+   `op(x)` and first gradient on Spot level 3 (the operator passed to `jit` as an argument, and closed over),
+   `LimitEvaluator` build and first evaluation, one fit iteration; wall and process CPU seconds and the number of
+   XLA compiles of each step.
 4. **Memory**: peak resident memory of level 4 on a 100,000-face cage (build, apply, VJP) in a fresh process.
 5. **Scaling**: build, apply and VJP at level 3 for 10k, 40k and 160k faces.
 """
@@ -96,7 +101,7 @@ def bench_apply(name, mesh, positions, levels_list, repeats, with_blender):
             levels, op.shape[0], composite.nnz, op.composite.nnz, build, fwd[0] * 1e3, fwd[1] * 1e3,
             scipy_fwd[0] * 1e3, fwd[0] / scipy_fwd[0], fwd[1] / scipy_fwd[1], naive_fwd[0] * 1e3,
             fwd[0] / naive_fwd[0], bwd[0] * 1e3, bwd[0] / fwd[0], bwd[1] / fwd[1], fwd64[0] * 1e3,
-            scipy64[0] * 1e3, fwd64[0] / scipy64[0],
+            scipy64[0] * 1e3, fwd64[0] / scipy64[0], fwd64[1] / fwd[1], scipy64[1] / scipy_fwd[1],
             "n/a" if blender is None else f"{blender[0]:.3g} s / {blender[1] * 1e3:.3g} ms",
         ])
         del op, composite, matrix
@@ -104,7 +109,8 @@ def bench_apply(name, mesh, positions, levels_list, repeats, with_blender):
         f"{name}: {mesh.n_vertices} control points, {mesh.n_faces} faces ({load()})",
         ["level", "rows", "composite nnz", "table entries", "build s", "fwd ms", "fwd cpu ms", "scipy ms",
          "fwd/scipy", "cpu/scipy", "naive jax ms", "fwd/naive", "vjp ms", "vjp/fwd", "vjp/fwd cpu",
-         "f64 fwd ms", "f64 scipy ms", "f64 fwd/scipy", "blender first / update"],
+         "f64 fwd ms", "f64 scipy ms", "f64 fwd/scipy", "f64/f32 cpu", "scipy f64/f32 cpu",
+         "blender first / update"],
         rows,
     )
 
@@ -142,29 +148,48 @@ t0 = time.perf_counter()
 import jax, jax.numpy as jnp, equinox  # ccjax imports these on first use; timed apart
 import ccjax
 out = {"import s": time.perf_counter() - t0}
+compiles = []  # XLA compiles (jax.monitoring), counted per step
+jax.monitoring.register_event_duration_secs_listener(
+    lambda name, seconds, **kw: compiles.append(seconds) if name == "/jax/core/compile/backend_compile_duration" else None)
 mesh, positions = ccjax.bundled_cage("spot")
 x = jax.device_put(positions.astype("float32"))
 what = sys.argv[1]
+
+
+def step(name, fn):
+    n, t, c = len(compiles), time.perf_counter(), time.process_time()
+    result = fn()
+    jax.block_until_ready(result)
+    out[name + " s"], out[name + " cpu s"] = time.perf_counter() - t, time.process_time() - c
+    out[name + " compiles"] = len(compiles) - n
+    return result
+
+
 if what == "operator":
-    t = time.perf_counter(); op = ccjax.subdivision_operator(mesh, levels=3); out["first build s"] = time.perf_counter() - t
-    t = time.perf_counter(); op = ccjax.subdivision_operator(mesh, levels=3); out["second build s"] = time.perf_counter() - t
-    t = time.perf_counter(); op(x).block_until_ready(); out["first op(x) s"] = time.perf_counter() - t
-    t = time.perf_counter(); op(x).block_until_ready(); out["second op(x) s"] = time.perf_counter() - t
-    grad = jax.jit(jax.grad(lambda p: jnp.sum(op(p) ** 2)))
-    t = time.perf_counter(); grad(x).block_until_ready(); out["first grad s"] = time.perf_counter() - t
+    op = step("first build", lambda: ccjax.subdivision_operator(mesh, levels=3))
+    op = step("second build", lambda: ccjax.subdivision_operator(mesh, levels=3))
+    step("first op(x)", lambda: op(x))
+    step("second op(x)", lambda: op(x))
+    grad = jax.jit(jax.grad(lambda p, o: jnp.sum(o(p) ** 2)))  # the operator as an argument (its tables too)
+    step("first grad", lambda: grad(x, op))
+    closed = jax.jit(jax.grad(lambda p: jnp.sum(op(p) ** 2)))  # closed over: the tables become constants
+    step("first grad (closure)", lambda: closed(x))
 elif what == "evaluator":
     import numpy as np
     rng = np.random.default_rng(0)
     chart = jax.device_put(rng.integers(0, mesh.n_ptex_faces, 1000).astype("int32"))
     u, v = (jax.device_put(rng.random(1000).astype("float32")) for _ in range(2))
-    t = time.perf_counter(); ev = ccjax.LimitEvaluator(mesh); out["build s"] = time.perf_counter() - t
-    t = time.perf_counter(); ev(x, chart, u, v).block_until_ready(); out["first eval s"] = time.perf_counter() - t
-    t = time.perf_counter(); ev(x, chart, u, v).block_until_ready(); out["second eval s"] = time.perf_counter() - t
+    ev = step("build", lambda: ccjax.LimitEvaluator(mesh))
+    step("first eval", lambda: ev(x, chart, u, v))
+    step("second eval", lambda: ev(x, chart, u, v))
 elif what == "fit":
     points, _ = ccjax.bundled_scan("spot-points")
-    t = time.perf_counter()
-    ccjax.fit_cage(mesh, positions, points[:5000], max_steps=1, progress=False, throw=False)
-    out["first fit iteration s"] = time.perf_counter() - t
+
+
+    def fit():
+        ccjax.fit_cage(mesh, positions, points[:5000], max_steps=1, progress=False, throw=False)
+
+    step("first fit iteration", fit)
 print(json.dumps(out))
 """
 
@@ -188,7 +213,7 @@ def bench_latency(with_fit):
         for label, cache_dir in [("no cache", None), ("cache, cold", cache), ("cache, warm", cache)]:
             for what in kinds:
                 result = fresh_process(what, cache_dir)
-                rows.append([what, label, ", ".join(f"{k} {v:.3g}" if isinstance(v, float) else f"{k}: {v}"
+                rows.append([what, label, ", ".join(f"{k} {v:.3g}" if isinstance(v, (int, float)) else f"{k}: {v}"
                                                    for k, v in result.items())])
     print_table(
         f"first-call latency on Spot's cage, fresh processes ({load()}); the operator is level 3",
