@@ -156,7 +156,7 @@ def _as_input(x) -> jax.Array:
         _raise_not_finite(np.where(np.abs(host) > np.finfo(target).max, np.inf, 0.0), axis,
                           f" once converted to {target} (values above {np.finfo(target).max:.3g}; enable "
                           "jax_enable_x64 or rescale the points)")
-    return jnp.asarray(host)
+    return jax.device_put(np.ascontiguousarray(host, dtype=target))  # converted here: jnp.asarray would compile
 
 
 def _raise_not_finite(x: np.ndarray, axis: int, why: str):
