@@ -185,8 +185,7 @@ class _Loop:
                 bar.update(iteration, loss=loss, rms=history.rms[-1] / p.diagonal)
                 if callback is not None:
                     callback(iteration, p.to_data(state.positions), history)
-                final_weights = (self.regularization.smoothness_at(iteration - 1) <= self.regularization.smoothness
-                                 and state.scale_settled)
+                final_weights = self.regularization.smoothness_at(iteration - 1) <= self.regularization.smoothness
                 # The gain is measured with the weights this iteration solved with: with a robust loss, moving
                 # away from outliers raises the plain RMS, and that is not a lack of progress.
                 gained = _weighted_rms(previous.distances, previous.weights) - _weighted_rms(state.distances,

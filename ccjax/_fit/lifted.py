@@ -32,6 +32,11 @@ __all__ = ["Lifted"]
 
 _REPROJECT_STEPS = 2  # Newton steps in (u, v) between rounds
 _RESEED_RATIO = 0.5  # re-seed targets whose nearest surface sample is this much closer
+_UV_WEIGHT_FLOOR = 1e-2
+"""Least robust weight the `(u, v)` preconditioner assumes. The preconditioned step of a target scales like
+`1 / sqrt(weight)`: for a gross outlier down-weighted to 1e-4 its `(u, v)` would leap across charts, the
+Levenberg-Marquardt model would fail to predict the reduction, and the shrunken trust region would slow the
+whole fit to a crawl (5% outliers: 2-3x the clean fit's error at the convergence test; with the floor, 1.0x)."""
 
 
 class Lifted(AbstractFitMethod):
@@ -68,7 +73,7 @@ class Lifted(AbstractFitMethod):
     def step(self, problem: FitProblem, state: FitState, data: Round) -> tuple[FitState, int]:
         """One round: a Levenberg-Marquardt solve, the chart walk, two Newton steps, re-seeding."""
         solver = LevenbergMarquardt(self.linear_solver, jnp.asarray(state.step_size))
-        uv_scales = problem.device(_uv_scales(state.du, state.dv, state.weights))
+        uv_scales = problem.device(_uv_scales(state.du, state.dv, np.maximum(state.weights, _UV_WEIGHT_FLOOR)))
         positions, uv, steps, step_size = _lifted_solve(solver, self.solver_steps, problem.constants, data, uv_scales)
         positions, uv = finite(positions), finite(uv)
         chart, uv = problem.walk(state.chart, uv)

@@ -14,16 +14,17 @@ import equinox as eqx
 import lineax as lx
 import numpy as np
 from jaxtyping import Float, Int
+from scipy.spatial import cKDTree
 
 from .._errors import InputError
 from .._inputs import check_integer, check_number
 from .problem import FitProblem
-from .residuals import ROBUST_LOSSES, Round, robust_objective, robust_scale, robust_weights
+from .residuals import ROBUST_LOSSES, Round, robust_scale, robust_weights
 
-__all__ = ["SCALE_SHRINK", "AbstractFitMethod", "FitState"]
+__all__ = ["NEIGHBOURS", "AbstractFitMethod", "FitState"]
 
-SCALE_SHRINK = 2.0
-"""Largest factor by which an estimated robust scale shrinks from one iteration to the next."""
+NEIGHBOURS = 12
+"""How many nearest target points a target's robust residual is compared with (`AbstractFitMethod.reweight`)."""
 
 
 class FitState(NamedTuple):
@@ -35,7 +36,7 @@ class FitState(NamedTuple):
     - `weights`: `(n,)` robust weights of the targets; `scale`: the robust loss's scale (`None` without one).
     - `step_size`: the trust-region step size (inverse Levenberg-Marquardt damping) carried to the next
       solve.
-    - `scale_settled`: whether the robust scale has reached its estimate (`AbstractFitMethod.reweight`).
+    - `neighbours`: `(n, k)` indices of every target's `k` nearest other targets (robust fits only).
     """
 
     positions: Float[np.ndarray, "V 3"]
@@ -47,7 +48,7 @@ class FitState(NamedTuple):
     weights: Float[np.ndarray, " n"]
     scale: float | None = None
     step_size: float = 1.0
-    scale_settled: bool = True
+    neighbours: Int[np.ndarray, "n k"] | None = None
 
 
 class AbstractFitMethod(eqx.Module):
@@ -81,7 +82,9 @@ class AbstractFitMethod(eqx.Module):
         """The state at the starting cage: every target's foot point found afresh (KD-tree, then Newton)."""
         feet = problem.closest_points(problem.cage, self.newton_steps)
         distances = np.linalg.norm(feet.position - problem.targets, axis=1)
-        return FitState(problem.cage, feet.chart, feet.uv, feet.du, feet.dv, distances, np.ones(problem.n_points))
+        neighbours = None if self.robust is None else target_neighbours(problem.targets, NEIGHBOURS)
+        return FitState(problem.cage, feet.chart, feet.uv, feet.du, feet.dv, distances, np.ones(problem.n_points),
+                        neighbours=neighbours)
 
     @abc.abstractmethod
     def step(self, problem: FitProblem, state: FitState, data: Round) -> tuple[FitState, int]:
@@ -94,25 +97,51 @@ class AbstractFitMethod(eqx.Module):
     def reweight(self, state: FitState, diagonal: float) -> FitState:
         """`state` with its robust weights and scale recomputed from its distances.
 
-        An estimated scale (no `robust_scale` given) shrinks by at most `SCALE_SHRINK` per iteration
-        (graduated, as in graduated non-convexity): after the first iterations of a poor start the median
-        distance drops at once, and a scale following it would weigh the targets that the surface has not
-        reached yet as outliers, so that the fit stops short of them. `scale_settled` says whether the scale
-        has caught up with its estimate (the convergence test waits for it).
+        The robust loss is applied to each target's *excess* distance: its distance beyond the median
+        distance of its `NEIGHBOURS` nearest targets (`local_excess`). A gross outlier stands far off a
+        surface its neighbours lie on; a target that the surface has not reached yet (a poor start, a part
+        still moving in) lies as far off as its neighbours. Weighing distances themselves against one global
+        scale cannot tell the two apart: early on, a scale large enough for the unreached parts lets outliers
+        pull the surface into flaps that later hold it; later, a scale fitted to the close parts treats the
+        unreached ones as outliers, and the fit stops short of them. The estimated scale (no `robust_scale`
+        given) is `2.5 x 1.4826 x` the median of `|distance - neighbours' median|`, at least 0.05% of the
+        diagonal.
         """
         if self.robust is None:
-            return state._replace(weights=np.ones_like(state.distances), scale=None, scale_settled=True)
-        if self.robust_scale is not None:
-            scale, settled = self.robust_scale / diagonal, True
-        else:
-            estimate = robust_scale(state.distances, 5e-4)
-            scale = estimate if state.scale is None else max(estimate, state.scale / SCALE_SHRINK)
-            settled = scale == estimate
-        return state._replace(weights=robust_weights(state.distances, self.robust, scale), scale=scale,
-                              scale_settled=settled)
+            return state._replace(weights=np.ones_like(state.distances), scale=None)
+        excess, spread = local_excess(state.distances, state.neighbours)
+        scale = self.robust_scale / diagonal if self.robust_scale is not None else robust_scale(spread, 5e-4)
+        return state._replace(weights=robust_weights(excess, self.robust, scale), scale=scale)
 
     def data_energy(self, state: FitState) -> float:
-        """The robust data energy `sum rho(distance)` of `state` (least squares: `0.5 sum distance^2`)."""
+        """The data energy `0.5 sum w distance^2` of `state` with its weights (least squares: all 1), the
+        energy that the iteration with these weights decreases."""
         if self.robust is None:
             return float(0.5 * np.sum(state.distances**2))
-        return float(np.sum(robust_objective(state.distances, self.robust, state.scale)))
+        return float(0.5 * np.sum(state.weights * state.distances**2))
+
+
+def target_neighbours(targets: Float[np.ndarray, "n 3"], k: int) -> Int[np.ndarray, "n k"] | None:
+    """Indices of the `k` nearest other targets of every target that lie within twice the median distance of
+    a target to its `k`-th neighbour; `n` (no neighbour) in place of farther ones. `None` for one target."""
+    n = len(targets)
+    k = min(k, n - 1)
+    if k < 1:
+        return None
+    gaps, index = cKDTree(targets).query(targets, k + 1)
+    gaps, index = gaps[:, 1:], index[:, 1:]
+    return np.where(gaps <= 2.0 * np.median(gaps[:, -1]), index, n).astype(np.int64)
+
+
+def local_excess(
+    distances: Float[np.ndarray, " n"], neighbours: Int[np.ndarray, "n k"] | None
+) -> tuple[Float[np.ndarray, " n"], Float[np.ndarray, " n"]]:
+    """`(max(d - m, 0), |d - m|)` for `m` the median distance of each target's neighbours (`target_neighbours`),
+    a missing neighbour counting as distance 0 (so that isolated targets are weighed by their own distance);
+    `m` is the median of all distances without neighbours."""
+    if neighbours is None:
+        local = np.median(distances)
+    else:
+        local = np.median(np.append(distances, 0.0)[neighbours], axis=1)
+    offset = distances - local
+    return np.maximum(offset, 0.0), np.abs(offset)
