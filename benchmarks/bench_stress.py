@@ -58,6 +58,12 @@ def error(mesh, positions, clean_points, surface) -> float:
     return ccjax.surface_distance(mesh, positions, clean_points, surface).relative()["rms"]
 
 
+def stopped(result) -> str:
+    """The name of the `ccjax.RESULTS` member a fit stopped with."""
+    names = ("converged", "max_iterations", "stalled", "fit_diverged", "fit_nonfinite")
+    return next((name for name in names if result.result == getattr(ccjax.RESULTS, name)), result.message[:30])
+
+
 def fit(mesh, start, points, **options):
     t0 = time.perf_counter()
     result = ccjax.fit_cage(mesh, start, points, ccjax.Lifted(**options), progress=False, throw=False)
@@ -79,13 +85,15 @@ def main(argv=None) -> int:
         start = perturbed(mesh, cage, diag, seed=seed)
         clean, seconds = fit(mesh, start, clean_points)
         base = error(mesh, clean.positions, clean_points, surface)
-        rows.append([seed, "clean", "none", clean.message[:30], clean.n_iterations, base, 1.0, seconds])
+        rows.append([seed, "clean", "none", stopped(clean), clean.n_iterations, base, 1.0, "", seconds])
         print(rows[-1], flush=True)
 
         def report(case, loss, result, seconds, bound=2.0):
             e = error(mesh, result.positions, clean_points, surface)
-            rows.append([seed, case, loss, result.message[:30], result.n_iterations, e, e / base, seconds])
-            print(rows[-1], "bound", bound, flush=True)
+            within = "yes" if e / base <= bound else "NO"
+            rows.append([seed, case, loss, stopped(result), result.n_iterations, e, e / base,
+                         f"{bound:.2f} {within}", seconds])
+            print(rows[-1], flush=True)
 
         if "outliers" in args.cases:
             noisy, _ = outliers(clean_points, 0.05, seed)
@@ -108,7 +116,7 @@ def main(argv=None) -> int:
     print_table(
         f"Fits under stress (Spot, {args.points} points, Lifted; error: symmetric RMS to the clean surface, "
         "relative to the diagonal)",
-        ["seed", "case", "robust", "stopped", "iterations", "error", "ratio", "s"],
+        ["seed", "case", "robust", "stopped", "iterations", "error", "ratio", "bound", "s"],
         rows,
     )
     print(machine_line())

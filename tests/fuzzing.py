@@ -969,7 +969,8 @@ def case_operator(rng, tmp):
     check_finite(y, "operator output")
     a = op.to_scipy()
     if x64.ndim > 2:
-        expected = np.stack([a @ b for b in x64.reshape(-1, *x64.shape[-2:])]).reshape(np.asarray(y).shape)
+        batch = x64.reshape(int(np.prod(x64.shape[:-2])), *x64.shape[-2:])  # (no -1: the size may be 0)
+        expected = np.stack([a @ b for b in batch]).reshape(np.asarray(y).shape)
     else:
         expected = a @ x64
     scale = np.abs(x64).max(initial=0.0)

@@ -125,3 +125,27 @@ def test_limit_evaluator_rejects_non_numeric_points():
     for bad in (positions.astype(object), None, positions.astype(str)):
         with pytest.raises(ccjax.InputError):
             ev(bad, [0], [0.5], [0.5])
+
+
+# Escapes of the 20,000-case run (`benchmarks/fuzz.py --cases 20000 --seed 13`), fixed.
+
+
+def test_subdivision_operator_rejects_non_floating_dtypes_at_every_level():
+    mesh, _ = shape("cube")  # case 235 (and 15 more): dtype="int32" at levels >= 1 built integer weights
+    for levels in (0, 1, 2):
+        for dtype in ("int32", "bool", "not a dtype"):
+            with pytest.raises(ccjax.InputError, match="dtype"):
+                ccjax.subdivision_operator(mesh, levels, dtype=dtype)
+
+
+def test_subdivision_operator_applies_to_empty_batched_columns():
+    mesh, _ = shape("cube")  # case 11059 (an oracle error: a (2, V, 0) batch)
+    op = ccjax.subdivision_operator(mesh, 1)
+    assert np.asarray(op(np.zeros((2, mesh.n_vertices, 0)))).shape == (2, op.shape[0], 0)
+
+
+def test_limit_evaluator_with_holes_takes_no_points_of_any_dtype():
+    mesh, positions = shape("cube")  # case 18878: empty float chart indices on a mesh with holes
+    ev = ccjax.LimitEvaluator(mesh.with_tags(holes=[1]))
+    empty = np.zeros(0)
+    assert np.asarray(ev(positions, empty, empty, empty)).shape == (0, 3)

@@ -14,7 +14,7 @@ def test_regularization_resolution():
     default = Regularization()
     assert default.smoothness_at(0) == 0.1 and default.smoothness_at(50) == default.smoothness
     assert resolve_regularization({"pull": 0.5}).pull == 0.5
-    with pytest.raises(TypeError, match="regularization"):
+    with pytest.raises(ccjax.InputError, match="regularization"):  # (20,000-case fuzz run, seed 13, case 7937)
         resolve_regularization("smooth")
 
 

@@ -44,9 +44,11 @@ class Lifted(AbstractFitMethod):
 
     **Arguments:**
 
-    - `robust`: `None` (least squares), `"huber"` or `"cauchy"` (iteratively reweighted).
-    - `robust_scale`: the robust loss's scale in data units; default `2.5 x 1.4826 x median distance`
-      (re-estimated every iteration, at least 0.05% of the diagonal).
+    - `robust`: `None` (least squares), `"huber"` or `"cauchy"` (iteratively reweighted, on each target's
+      distance in excess of its neighbours'; `"cauchy"` for gross outliers, see `AbstractFitMethod.reweight`).
+    - `robust_scale`: the robust loss's scale in data units; default `2.5 x 1.4826 x` the median of
+      `|distance - neighbours' median distance|` (re-estimated every iteration, at least 0.05% of the
+      diagonal).
     - `coverage`: weight of an optional surface -> scan term (one site per level-`k` quad pulled toward its
       nearest target point, point-to-plane, Cauchy-reweighted so that sites over holes drop out); `0` (the
       default) fits scan -> surface only. It helps poor starts where the surface spans gaps between parts of

@@ -62,7 +62,7 @@ class Regularization:
 
 def resolve_regularization(value: "Regularization | float | dict | None") -> Regularization:
     """`Regularization` from `None`/`0` (none), a float (the smoothness weight, no continuation), a dict of
-    `Regularization` fields, or a `Regularization`. Raises `TypeError` for anything else."""
+    `Regularization` fields, or a `Regularization`. Raises `InputError` for anything else."""
     if value is None or (isinstance(value, (int, float)) and not isinstance(value, bool) and value == 0):
         return Regularization(0.0, 0.0, None)
     if isinstance(value, Regularization):
@@ -75,7 +75,7 @@ def resolve_regularization(value: "Regularization | float | dict | None") -> Reg
         return Regularization(**value)
     if isinstance(value, (int, float, np.floating, np.integer)) and not isinstance(value, bool):
         return Regularization(float(value), 0.0, None)
-    raise TypeError(
+    raise InputError(
         f"regularization must be None, a float (smoothness weight), a dict or ccjax.Regularization, got {value!r}"
     )
 

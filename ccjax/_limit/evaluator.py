@@ -269,7 +269,7 @@ class LimitEvaluator(eqx.Module):
                     f"chart index out of range [0, {n_charts}) at {bad.size} point(s): "
                     + list_some([f"point {i}: chart {c[i]}" for i in bad])
                 )
-            if self.has_holes and not _is_traced(self.chart_hole, self.chart_face):
+            if c.size and self.has_holes and not _is_traced(self.chart_hole, self.chart_face):
                 holes = np.flatnonzero(np.asarray(self.chart_hole)[c])
                 if len(holes):
                     face_of = np.asarray(self.chart_face)

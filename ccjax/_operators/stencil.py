@@ -17,7 +17,7 @@ from .._errors import InputError, list_some
 from .kernels import stencil_apply
 from .tables import ChainLayout, TableLayout, bucket_rows, chain_to_scipy
 
-__all__ = ["StencilOperator", "default_dtype"]
+__all__ = ["StencilOperator", "default_dtype", "weight_dtype"]
 
 
 def default_dtype() -> np.dtype:
@@ -53,7 +53,7 @@ class StencilOperator(eqx.Module):
         """An operator applying `forward[-1] @ ... @ forward[0]`, whose reverse mode applies the matrices
         `transpose` in order (their product must be the transpose; e.g. per-level transposes of a composite).
         """
-        dtype = _weight_dtype(dtype)
+        dtype = weight_dtype(dtype)
         forward, transpose = [_as_csr(m) for m in forward], [_as_csr(m) for m in transpose]
         tables = [bucket_rows(m, min_bucket_rows=min_bucket_rows, dtype=dtype) for m in forward]
         t_tables = [bucket_rows(m, min_bucket_rows=min_bucket_rows, dtype=dtype) for m in transpose]
@@ -112,7 +112,8 @@ class StencilOperator(eqx.Module):
         return self.to_scipy().toarray()
 
 
-def _weight_dtype(dtype) -> np.dtype:
+def weight_dtype(dtype) -> np.dtype:
+    """`dtype` (default: `default_dtype()`) as a floating numpy dtype; `InputError` for anything else."""
     try:
         dtype = np.dtype(dtype or default_dtype())
     except TypeError as error:

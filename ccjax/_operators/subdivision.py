@@ -18,7 +18,7 @@ from .._refinement.hierarchy import Hierarchy, check_levels
 from .._refinement.refine import child_mesh
 from .._topology.mesh import Mesh
 from .levels import level_tables
-from .stencil import StencilOperator, default_dtype
+from .stencil import StencilOperator, weight_dtype
 
 __all__ = ["SubdivisionOperator", "subdivision_operator"]
 
@@ -101,7 +101,7 @@ def subdivision_operator(mesh: Mesh | Hierarchy, levels: int | None = None, *, d
         meshes = _refined(mesh, levels - 1)
     else:
         raise TypeError(f"subdivision_operator takes a ccjax.Mesh or ccjax.Hierarchy, got {type(mesh).__name__}")
-    dtype = np.dtype(dtype or default_dtype())
+    dtype = weight_dtype(dtype)
     if levels == 0:
         identity = sp.identity(mesh.n_vertices if isinstance(mesh, Mesh) else mesh.mesh.n_vertices, format="csr")
         return SubdivisionOperator(StencilOperator.from_scipy(identity, dtype=dtype), 0)
