@@ -31,27 +31,9 @@ sys.path[:0] = [str(ROOT), str(ROOT / "tests")]
 
 import ccjax  # noqa: E402
 from _common import machine_line, print_table  # noqa: E402
-from helpers import diagonal, perturbed  # noqa: E402
+from helpers import diagonal, outliers, perturbed  # noqa: E402
 
 CASES = ("outliers", "noise", "missing", "far")
-
-
-def outliers(points, fraction, seed):
-    """`points` with `fraction` of them replaced by uniform points of the grown bounding box, off the surface."""
-    rng = np.random.default_rng(seed)
-    lo, hi = points.min(axis=0), points.max(axis=0)
-    pad = 0.2 * (hi - lo)
-    out = points.copy()
-    index = rng.choice(len(points), int(round(fraction * len(points))), replace=False)
-    from scipy.spatial import cKDTree
-
-    tree, diag = cKDTree(points), diagonal(points)
-    replaced = []
-    while len(replaced) < len(index):
-        candidates = rng.uniform(lo - pad, hi + pad, size=(4 * len(index), 3))
-        replaced += list(candidates[tree.query(candidates)[0] > 0.01 * diag])
-    out[index] = np.asarray(replaced[: len(index)])
-    return out, index
 
 
 def error(mesh, positions, clean_points, surface) -> float:

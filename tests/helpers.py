@@ -80,6 +80,23 @@ def perturbed(mesh, positions, diag: float, noise: float = 0.02, seed: int = 0):
     return start + noise * diag * rng.standard_normal(start.shape) / np.sqrt(3)
 
 
+def outliers(points, fraction: float, seed: int):
+    """`(points, replaced)`: `points` with a `fraction` of them (indices `replaced`) swapped for gross outliers,
+    uniform in the bounding box grown by 20% and farther than 1% of the diagonal from every point."""
+    rng = np.random.default_rng(seed)
+    lo, hi = points.min(axis=0), points.max(axis=0)
+    pad = 0.2 * (hi - lo)
+    out = points.copy()
+    index = rng.choice(len(points), int(round(fraction * len(points))), replace=False)
+    tree, diag = cKDTree(points), diagonal(points)
+    replaced = []
+    while len(replaced) < len(index):
+        candidates = rng.uniform(lo - pad, hi + pad, size=(4 * len(index), 3))
+        replaced += list(candidates[tree.query(candidates)[0] > 0.01 * diag])
+    out[index] = np.asarray(replaced[: len(index)])
+    return out, index
+
+
 class CompileCounter:
     """Counts XLA backend compiles while active (`with CompileCounter() as compiles: ...; compiles.count`)."""
 
