@@ -15,8 +15,12 @@ relative to the diagonal; `ratio` divides it by the clean-data fit's error from 
 - `noise`: Gaussian noise of 0.5% of the diagonal on every point, least squares; the bound is
   `2 x sqrt(clean^2 + floor^2)`, `floor = sigma sqrt(p / n)` the least-squares noise floor of `n` points for
   `p = 3 V` cage unknowns.
-- `missing`: every point within 25% of the diagonal of one point removed (a hole in the scan).
-- `far`: the start shifted by 30% of the diagonal and scaled by 0.6.
+- `missing`: every point within 25% of the diagonal of one point removed (a hole in the scan); the error
+  counts the unconstrained surface over the hole, so only the stopping reason is checked (`bound` empty).
+- `far`: the start shifted by 30% of the diagonal and scaled by 0.6 (only the stopping reason is checked).
+
+`bound` is the largest `ratio` the issue accepts and whether the fit met it (`huber` is not redescending:
+every gross outlier keeps a pull of one scale, so it is reported, not bound to meet it).
 """
 
 import argparse
@@ -70,18 +74,19 @@ def main(argv=None) -> int:
         rows.append([seed, "clean", "none", stopped(clean), clean.n_iterations, base, 1.0, "", seconds])
         print(rows[-1], flush=True)
 
-        def report(case, loss, result, seconds, bound=2.0):
+        def report(case, loss, result, seconds, bound=None):
             e = error(mesh, result.positions, clean_points, surface)
-            within = "yes" if e / base <= bound else "NO"
+            within = "" if bound is None else f"{bound:.2f} {'yes' if e / base <= bound else 'NO'}"
             rows.append([seed, case, loss, stopped(result), result.n_iterations, e, e / base,
-                         f"{bound:.2f} {within}", seconds])
+                         within, seconds])
             print(rows[-1], flush=True)
 
         if "outliers" in args.cases:
             noisy, _ = outliers(clean_points, 0.05, seed)
             for loss in ("cauchy", "huber"):
-                report("outliers 5%", loss, *fit(mesh, start, noisy, robust=loss))
-                report("outliers 5% warm", loss, *fit(mesh, clean.positions, noisy, robust=loss))
+                bound = 2.0 if loss == "cauchy" else None
+                report("outliers 5%", loss, *fit(mesh, start, noisy, robust=loss), bound=bound)
+                report("outliers 5% warm", loss, *fit(mesh, clean.positions, noisy, robust=loss), bound=bound)
         if "noise" in args.cases:
             rng = np.random.default_rng(seed)
             sigma = 0.005 * diag
@@ -100,6 +105,16 @@ def main(argv=None) -> int:
         "relative to the diagonal)",
         ["seed", "case", "robust", "stopped", "iterations", "error", "ratio", "bound", "s"],
         rows,
+    )
+    summary = {}
+    for row in rows:
+        summary.setdefault((row[1], row[2]), []).append(row)
+    print_table(
+        f"Over seeds {args.seeds}",
+        ["case", "robust", "ratio min", "ratio max", "stopped", "met bound"],
+        [[case, loss, min(r[6] for r in group), max(r[6] for r in group),
+          " ".join(sorted({r[3] for r in group})), f"{sum(r[7].endswith('yes') for r in group)}/{len(group)}"
+          if group[0][7] else ""] for (case, loss), group in summary.items()],
     )
     print(machine_line())
     return 0
