@@ -1,7 +1,7 @@
 """Fitting under stress: gross outliers, noise, a missing region of the scan, a far start, NaN targets.
 
     python benchmarks/bench_stress.py                      # every case, seeds 0..4
-    python benchmarks/bench_stress.py --cases outliers --seeds 0 1 2 --points 3000
+    python benchmarks/bench_stress.py --cases outliers --seeds 0 1 2 --points 3000 --losses cauchy
 
 Setup (issue 13): Crane's Spot cage, `--points` points sampled on the bundled Spot surface, the start smoothed
 and perturbed (3 umbrella steps, Gaussian noise of 2% of the diagonal). Every fit runs `ccjax.Lifted` with its
@@ -61,6 +61,7 @@ def main(argv=None) -> int:
     parser.add_argument("--cases", nargs="*", default=list(CASES), choices=CASES)
     parser.add_argument("--seeds", type=int, nargs="*", default=[0, 1, 2, 3, 4])
     parser.add_argument("--points", type=int, default=3000)
+    parser.add_argument("--losses", nargs="*", default=["cauchy", "huber"], choices=["cauchy", "huber"])
     args = parser.parse_args(argv)
     mesh, cage = ccjax.bundled_cage("spot")
     _, surface = ccjax.bundled_scan("spot")
@@ -83,7 +84,7 @@ def main(argv=None) -> int:
 
         if "outliers" in args.cases:
             noisy, _ = outliers(clean_points, 0.05, seed)
-            for loss in ("cauchy", "huber"):
+            for loss in args.losses:
                 bound = 2.0 if loss == "cauchy" else None
                 report("outliers 5%", loss, *fit(mesh, start, noisy, robust=loss), bound=bound)
                 report("outliers 5% warm", loss, *fit(mesh, clean.positions, noisy, robust=loss), bound=bound)
