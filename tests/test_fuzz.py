@@ -131,7 +131,7 @@ def test_limit_evaluator_rejects_non_numeric_points():
 
 
 def test_subdivision_operator_rejects_non_floating_dtypes_at_every_level():
-    mesh, _ = shape("cube")  # case 235 (and 15 more): dtype="int32" at levels >= 1 built integer weights
+    mesh, _ = shape("cube")  # case 235 (and 14 more): dtype="int32" at levels >= 1 built integer weights
     for levels in (0, 1, 2):
         for dtype in ("int32", "bool", "not a dtype"):
             with pytest.raises(ccjax.InputError, match="dtype"):
