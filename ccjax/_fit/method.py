@@ -55,9 +55,10 @@ class AbstractFitMethod(eqx.Module):
     """A way to fit a cage: its options and `step`, one outer iteration (module docs).
 
     Abstract fields (declared by every method): `robust` (`None`, `"huber"` or `"cauchy"`), `robust_scale`
-    (the loss's scale in data units, or `None` for the estimate of `reweight`, re-estimated every iteration), `coverage` (weight of the surface -> scan term, `0` for
-    none), `newton_steps` (Newton steps refining each foot point), `solver_steps` (optimistix solver steps
-    per outer iteration), `linear_solver` (the inner lineax solver).
+    (the loss's scale in data units, or `None` for the estimate of `reweight`, re-estimated every
+    iteration), `coverage` (weight of the surface -> scan term, `0` for none), `newton_steps` (Newton steps
+    refining each foot point), `solver_steps` (optimistix solver steps per outer iteration), `linear_solver`
+    (the inner lineax solver).
     """
 
     name: ClassVar[str]
