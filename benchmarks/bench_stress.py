@@ -1,7 +1,7 @@
 """Fitting under stress: gross outliers, noise, a missing region of the scan, a far start, NaN targets.
 
     python benchmarks/bench_stress.py                      # every case, seeds 0..4
-    python benchmarks/bench_stress.py --cases outliers --seeds 0 1 2 --points 3000
+    python benchmarks/bench_stress.py --cases outliers --seeds 0 1 2 --points 3000 --losses cauchy
 
 Setup (issue 13): Crane's Spot cage, `--points` points sampled on the bundled Spot surface, the start smoothed
 and perturbed (3 umbrella steps, Gaussian noise of 2% of the diagonal). Every fit runs `ccjax.Lifted` with its
@@ -15,8 +15,12 @@ relative to the diagonal; `ratio` divides it by the clean-data fit's error from 
 - `noise`: Gaussian noise of 0.5% of the diagonal on every point, least squares; the bound is
   `2 x sqrt(clean^2 + floor^2)`, `floor = sigma sqrt(p / n)` the least-squares noise floor of `n` points for
   `p = 3 V` cage unknowns.
-- `missing`: every point within 25% of the diagonal of one point removed (a hole in the scan).
-- `far`: the start shifted by 30% of the diagonal and scaled by 0.6.
+- `missing`: every point within 25% of the diagonal of one point removed (a hole in the scan); the error
+  counts the unconstrained surface over the hole, so only the stopping reason is checked (`bound` empty).
+- `far`: the start shifted by 30% of the diagonal and scaled by 0.6 (only the stopping reason is checked).
+
+`bound` is the largest `ratio` the issue accepts and whether the fit met it (`huber` is not redescending:
+every gross outlier keeps a pull of one scale, so it is reported, not bound to meet it).
 """
 
 import argparse
@@ -31,31 +35,19 @@ sys.path[:0] = [str(ROOT), str(ROOT / "tests")]
 
 import ccjax  # noqa: E402
 from _common import machine_line, print_table  # noqa: E402
-from helpers import diagonal, perturbed  # noqa: E402
+from helpers import diagonal, outliers, perturbed  # noqa: E402
 
 CASES = ("outliers", "noise", "missing", "far")
 
 
-def outliers(points, fraction, seed):
-    """`points` with `fraction` of them replaced by uniform points of the grown bounding box, off the surface."""
-    rng = np.random.default_rng(seed)
-    lo, hi = points.min(axis=0), points.max(axis=0)
-    pad = 0.2 * (hi - lo)
-    out = points.copy()
-    index = rng.choice(len(points), int(round(fraction * len(points))), replace=False)
-    from scipy.spatial import cKDTree
-
-    tree, diag = cKDTree(points), diagonal(points)
-    replaced = []
-    while len(replaced) < len(index):
-        candidates = rng.uniform(lo - pad, hi + pad, size=(4 * len(index), 3))
-        replaced += list(candidates[tree.query(candidates)[0] > 0.01 * diag])
-    out[index] = np.asarray(replaced[: len(index)])
-    return out, index
-
-
 def error(mesh, positions, clean_points, surface) -> float:
     return ccjax.surface_distance(mesh, positions, clean_points, surface).relative()["rms"]
+
+
+def stopped(result) -> str:
+    """The name of the `ccjax.RESULTS` member a fit stopped with."""
+    names = ("converged", "max_iterations", "stalled", "fit_diverged", "fit_nonfinite")
+    return next((name for name in names if result.result == getattr(ccjax.RESULTS, name)), result.message[:30])
 
 
 def fit(mesh, start, points, **options):
@@ -69,6 +61,7 @@ def main(argv=None) -> int:
     parser.add_argument("--cases", nargs="*", default=list(CASES), choices=CASES)
     parser.add_argument("--seeds", type=int, nargs="*", default=[0, 1, 2, 3, 4])
     parser.add_argument("--points", type=int, default=3000)
+    parser.add_argument("--losses", nargs="*", default=["cauchy", "huber"], choices=["cauchy", "huber"])
     args = parser.parse_args(argv)
     mesh, cage = ccjax.bundled_cage("spot")
     _, surface = ccjax.bundled_scan("spot")
@@ -79,19 +72,22 @@ def main(argv=None) -> int:
         start = perturbed(mesh, cage, diag, seed=seed)
         clean, seconds = fit(mesh, start, clean_points)
         base = error(mesh, clean.positions, clean_points, surface)
-        rows.append([seed, "clean", "none", clean.message[:30], clean.n_iterations, base, 1.0, seconds])
+        rows.append([seed, "clean", "none", stopped(clean), clean.n_iterations, base, 1.0, "", seconds])
         print(rows[-1], flush=True)
 
-        def report(case, loss, result, seconds, bound=2.0):
+        def report(case, loss, result, seconds, bound=None):
             e = error(mesh, result.positions, clean_points, surface)
-            rows.append([seed, case, loss, result.message[:30], result.n_iterations, e, e / base, seconds])
-            print(rows[-1], "bound", bound, flush=True)
+            within = "" if bound is None else f"{bound:.2f} {'yes' if e / base <= bound else 'NO'}"
+            rows.append([seed, case, loss, stopped(result), result.n_iterations, e, e / base,
+                         within, seconds])
+            print(rows[-1], flush=True)
 
         if "outliers" in args.cases:
             noisy, _ = outliers(clean_points, 0.05, seed)
-            for loss in ("cauchy", "huber"):
-                report("outliers 5%", loss, *fit(mesh, start, noisy, robust=loss))
-                report("outliers 5% warm", loss, *fit(mesh, clean.positions, noisy, robust=loss))
+            for loss in args.losses:
+                bound = 2.0 if loss == "cauchy" else None
+                report("outliers 5%", loss, *fit(mesh, start, noisy, robust=loss), bound=bound)
+                report("outliers 5% warm", loss, *fit(mesh, clean.positions, noisy, robust=loss), bound=bound)
         if "noise" in args.cases:
             rng = np.random.default_rng(seed)
             sigma = 0.005 * diag
@@ -108,8 +104,18 @@ def main(argv=None) -> int:
     print_table(
         f"Fits under stress (Spot, {args.points} points, Lifted; error: symmetric RMS to the clean surface, "
         "relative to the diagonal)",
-        ["seed", "case", "robust", "stopped", "iterations", "error", "ratio", "s"],
+        ["seed", "case", "robust", "stopped", "iterations", "error", "ratio", "bound", "s"],
         rows,
+    )
+    summary = {}
+    for row in rows:
+        summary.setdefault((row[1], row[2]), []).append(row)
+    print_table(
+        f"Over seeds {args.seeds}",
+        ["case", "robust", "ratio min", "ratio max", "stopped", "met bound"],
+        [[case, loss, min(r[6] for r in group), max(r[6] for r in group),
+          " ".join(sorted({r[3] for r in group})), f"{sum(r[7].endswith('yes') for r in group)}/{len(group)}"
+          if group[0][7] else ""] for (case, loss), group in summary.items()],
     )
     print(machine_line())
     return 0

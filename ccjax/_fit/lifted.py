@@ -33,6 +33,11 @@ __all__ = ["Lifted"]
 
 _REPROJECT_STEPS = 2  # Newton steps in (u, v) between rounds
 _RESEED_RATIO = 0.5  # re-seed targets whose nearest surface sample is this much closer
+_UV_WEIGHT_FLOOR = 1e-2
+"""Least robust weight the `(u, v)` preconditioner assumes. The preconditioned step of a target scales like
+`1 / sqrt(weight)`: for a gross outlier down-weighted to 1e-4 its `(u, v)` would leap across charts, the
+Levenberg-Marquardt model would fail to predict the reduction, and the shrunken trust region would slow the
+whole fit to a crawl (5% outliers: 2-3x the clean fit's error at the convergence test; with the floor, 1.0x)."""
 
 
 class Lifted(AbstractFitMethod):
@@ -40,9 +45,11 @@ class Lifted(AbstractFitMethod):
 
     **Arguments:**
 
-    - `robust`: `None` (least squares), `"huber"` or `"cauchy"` (iteratively reweighted).
-    - `robust_scale`: the robust loss's scale in data units; default `2.5 x 1.4826 x median distance`
-      (re-estimated every iteration, at least 0.05% of the diagonal).
+    - `robust`: `None` (least squares), `"huber"` or `"cauchy"` (iteratively reweighted, on each target's
+      distance in excess of its neighbours'; `"cauchy"` for gross outliers, see `AbstractFitMethod.reweight`).
+    - `robust_scale`: the robust loss's scale in data units; default `2.5 x 1.4826 x` the median of
+      `|distance - neighbours' median distance|` (re-estimated every iteration, at least 0.05% of the
+      diagonal).
     - `coverage`: weight of an optional surface -> scan term (one site per level-`k` quad pulled toward its
       nearest target point, point-to-plane, Cauchy-reweighted so that sites over holes drop out); `0` (the
       default) fits scan -> surface only. It helps poor starts where the surface spans gaps between parts of
@@ -69,7 +76,7 @@ class Lifted(AbstractFitMethod):
     def step(self, problem: FitProblem, state: FitState, data: Round) -> tuple[FitState, int]:
         """One round: a Levenberg-Marquardt solve, the chart walk, two Newton steps, re-seeding."""
         solver = LevenbergMarquardt(self.linear_solver, jnp.asarray(state.step_size))
-        uv_scales = problem.device(_uv_scales(state.du, state.dv, state.weights))
+        uv_scales = problem.device(_uv_scales(state.du, state.dv, np.maximum(state.weights, _UV_WEIGHT_FLOOR)))
         positions, uv, steps, step_size = _lifted_solve(solver, self.solver_steps, problem.constants, data, uv_scales)
         positions, uv = finite(positions), finite(uv)
         chart, uv = problem.walk(state.chart, uv)
