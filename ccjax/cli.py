@@ -168,6 +168,34 @@ def _fit_method(args):
     return (ccjax.Lifted if args.method == "lifted" else ccjax.ClosestPoint)(robust=robust, coverage=args.coverage)
 
 
+class _Failure(Exception):
+    """A command-line input that cannot be read: its message is what `ccjax` prints before exiting with 2."""
+
+
+def _read_scan(args):
+    """`(points, surface)` of `args.scan`, or a `_Failure` naming what is wrong with it."""
+    import ccjax
+
+    try:
+        return _load_fit_scan(args.scan, args.points)
+    except (FileNotFoundError, IsADirectoryError, PermissionError) as error:
+        raise _Failure(str(error)) from error
+    except (ccjax.InputError, ValueError) as error:
+        raise _Failure(f"scan: {error}") from error
+
+
+def _read_cage(args, points):
+    """`(mesh, positions)` of `args.cage`, or a `_Failure` naming what is wrong with it."""
+    import ccjax
+
+    try:
+        return _load_fit_cage(args.cage, args.boundary, points)
+    except (FileNotFoundError, IsADirectoryError, PermissionError) as error:
+        raise _Failure(str(error)) from error
+    except (ccjax.TopologyError, ccjax.ObjParseError, ccjax.InputError, ValueError) as error:
+        raise _Failure(f"cage {args.cage}: {error}") from error
+
+
 def _cmd_fit_scan(args) -> int:
     """`ccjax fit SCAN -o CAGE.obj`: `fit_scan` with a line per stage."""
     import ccjax
@@ -175,19 +203,15 @@ def _cmd_fit_scan(args) -> int:
     if args.faces < 8:
         return _fail(f"--faces must be at least 8, got {args.faces}")
     try:
-        points, surface = _load_fit_scan(args.scan, args.points)
-    except (FileNotFoundError, IsADirectoryError, PermissionError) as error:
-        return _fail(str(error))
-    except (ccjax.InputError, ValueError) as error:
-        return _fail(f"scan: {error}")
+        points, surface = _read_scan(args)
+    except _Failure as failure:
+        return _fail(str(failure))
     cage = None
     if args.cage is not None:
         try:
-            cage = _load_fit_cage(args.cage, args.boundary, points)
-        except (FileNotFoundError, IsADirectoryError, PermissionError) as error:
-            return _fail(str(error))
-        except (ccjax.TopologyError, ccjax.ObjParseError, ccjax.InputError, ValueError) as error:
-            return _fail(f"cage {args.cage}: {error}")
+            cage = _read_cage(args, points)
+        except _Failure as failure:
+            return _fail(str(failure))
     start = (f"the cage {args.cage} ({cage[0].n_vertices} vertices, {cage[0].n_faces} faces)" if cage is not None
              else f"a cage of about {args.faces} faces built from the scan")
     print(f"fitting {start} to {args.scan} ({len(points):,} points)", flush=True)
@@ -224,17 +248,13 @@ def _cmd_fit_cage(args) -> int:
     import ccjax
 
     try:
-        points, surface = _load_fit_scan(args.scan, args.points)
-    except (FileNotFoundError, IsADirectoryError, PermissionError) as error:
-        return _fail(str(error))
-    except (ccjax.InputError, ValueError) as error:
-        return _fail(f"scan: {error}")
+        points, surface = _read_scan(args)
+    except _Failure as failure:
+        return _fail(str(failure))
     try:
-        mesh, positions = _load_fit_cage(args.cage, args.boundary, points)
-    except (FileNotFoundError, IsADirectoryError, PermissionError) as error:
-        return _fail(str(error))
-    except (ccjax.TopologyError, ccjax.ObjParseError, ccjax.InputError, ValueError) as error:
-        return _fail(f"cage {args.cage}: {error}")
+        mesh, positions = _read_cage(args, points)
+    except _Failure as failure:
+        return _fail(str(failure))
     regularization = ccjax.Regularization() if args.smoothness is None else ccjax.Regularization(args.smoothness)
     print(
         f"fitting {args.cage} ({mesh.n_vertices} vertices, {mesh.n_faces} faces) to {args.scan} "
