@@ -97,11 +97,7 @@ class Stage:
     def split(self, arrays) -> tuple:
         """`(perm or None, [arrays of each part])` of this stage's flat array list."""
         perm = arrays[0] if self.has_perm else None
-        start, groups = int(self.has_perm), []
-        for part in self.parts:
-            groups.append(tuple(arrays[start : start + part.n_arrays]))
-            start += part.n_arrays
-        return perm, groups
+        return perm, _cut(arrays[int(self.has_perm) :], self.parts)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -123,11 +119,7 @@ class TableLayout:
 
     def split(self, arrays) -> list[tuple]:
         """The flat array list cut into one group per stage."""
-        groups, start = [], 0
-        for stage in self.stages:
-            groups.append(tuple(arrays[start : start + stage.n_arrays]))
-            start += stage.n_arrays
-        return groups
+        return _cut(arrays, self.stages)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -146,11 +138,16 @@ class ChainLayout:
 
     def split(self, arrays) -> list[tuple]:
         """The flat array list cut into one group per table."""
-        groups, start = [], 0
-        for table in self.tables:
-            groups.append(tuple(arrays[start : start + table.n_arrays]))
-            start += table.n_arrays
-        return groups
+        return _cut(arrays, self.tables)
+
+
+def _cut(arrays, pieces) -> list[tuple]:
+    """`arrays` cut into consecutive groups of `piece.n_arrays` arrays, one per piece."""
+    groups, start = [], 0
+    for piece in pieces:
+        groups.append(tuple(arrays[start : start + piece.n_arrays]))
+        start += piece.n_arrays
+    return groups
 
 
 # ------------------------------------------------------------------------------------------ from scipy
