@@ -86,6 +86,17 @@ class Frames:
         centre = self.origin + h[:, None] * _rotate(np.full((len(h), 2), 0.5), self.rot)
         return np.floor(centre / h[:, None]).astype(np.int64)
 
+    def take(self, faces: Int[np.ndarray, " k"]) -> "Frames":
+        """The frames of some faces (`faces`, indices), in that order."""
+        return Frames(self.chart[faces], self.origin[faces], self.rot[faces], self.depth[faces])
+
+    def children(self) -> "Frames":
+        """The frames of the child quads of these faces when they are all quads in charts (refinement levels
+        from 1 on, or any subset of their faces): child `c` is the quad of face `c // 4` at its corner `c % 4`."""
+        n = 4 * len(self.chart)
+        face, local = np.arange(n) // 4, np.arange(n) % 4
+        return _child_frames(self, face, local, np.ones(n, dtype=bool), 0)
+
 
 def _base_frames(mesh: Mesh) -> Frames:
     """Level 0: quads are their own charts (frame at corner 0); other faces get chart -1."""

@@ -1,19 +1,25 @@
-"""The host tables of `LimitEvaluator`: which patches tile each Ptex chart and how to build their control grids.
+"""The host tables of `LimitEvaluator`: which patches tile each Ptex chart and where their control points come from.
 
 `patch_tables(mesh)` does all the topology work of exact evaluation, once, in numpy/scipy:
 
-1. Charts are refined adaptively, each chart uniformly: a quad chart stays at level 0 if its face is
-   already an exact patch, else it is split into its `2^l x 2^l` level-`l` quads; a non-quad face's
-   charts start at level 1. A quad is an exact patch when its one-ring is all quads and either every
-   corner is regular (bicubic B-spline patch, with phantom points `2 P0 - P1` beyond smooth boundaries) or
-   exactly one corner is extraordinary (Stam's case, see `stam`). Level 1 suffices for all-quad meshes,
-   level 2 for meshes with other faces; the 40k-quad torus stays at level 0.
-2. One sparse matrix maps the base control points to the table `T0`: the level-`l` vertices that patches
-   use, followed by the 16 control points of every boundary B-spline patch.
-3. Every patch becomes one or more 17-row grids (16 B-spline control points and a base point, see
-   `patch_kernel.patch_sum`), stored in the orientation of the patch's cell: one per regular patch (rows of
-   `T0`), `3 n_max + 1` per extraordinary patch (one dense product per configuration, `ev_tables`).
-4. Per chart, its cells: a `2^depth x 2^depth` grid of (patch, rotation of the patch frame in the cell).
+1. Charts are refined adaptively, face by face (a quadtree per chart), until every piece is an exact patch:
+   a bicubic B-spline patch (every corner regular, phantom points `2 P0 - P1` beyond boundaries and
+   infinitely sharp edges), or a patch with one irregular corner whose rules are stationary (Stam's case, by
+   tabulated powers, `stam`). A face is refined further when it is not a quad (level 0), has two or more
+   irregular corners, or touches a semi-sharp tag (a sharpness `s` in `(0, 10)` decays and is gone after
+   `ceil(s)` levels, Chaikin creasing included; vertex sharpness likewise). Irregular patches are refined
+   `isolation` more levels, leaving regular patches around an ever smaller irregular one (the regular ones
+   are cheaper to evaluate). Only the faces that need it are refined: each level keeps the faces still to
+   be refined with two rings of faces around them (`regions`), so deep semi-sharp creases cost patches along
+   the crease only.
+2. One chain of sparse matrices maps the base control points to the table `T0`: the vertices of every level
+   that patches use, level after level (`t0_forward`, applied by a `StencilOperator`).
+3. Regular patches are 16 rows of `T0` each (in the orientation of their chart cell) with the sides beyond
+   which phantom points replace missing rows; irregular patches are the `W` rows of their configuration and a
+   table of `3 n_max + 1` sub-patches shared by every patch of that configuration (`groups`, one per `W`).
+4. Per chart, a quadtree of cells: `node_info[node] = 32 first_entry + log2(size)` describes a
+   `size x size` grid of entries, `entries[e]` is a leaf `8 patch + 2 rotation` (the patch and the quarter
+   turns of its frame in the cell) or a child node `2 node + 1`. Node `c` is the root of chart `c`.
 """
 
 import dataclasses
@@ -24,28 +30,44 @@ from jaxtyping import Bool, Float, Int
 
 from .._errors import list_some
 from .._ptex import Frames, PtexCharts
-from .._refinement.hierarchy import compose
-from .._refinement.refine import refine
 from .._topology.mesh import Mesh, effective_holes
-from .masks import reject_sharp_tags
 from .patches import (
-    EXTRAORDINARY,
-    INVALID,
+    CornerClasses,
     Walker,
-    corner_rank,
-    ev_slots,
+    classify_corners,
+    fan_corners,
     grid_permutations,
-    phantom_matrix,
+    irregular_slots,
+    missing_slots,
     regular_grid,
-    vertex_kinds,
+    slot_signatures,
 )
-from .stam import ev_table
+from .regions import refine_region
+from .stam import irregular_table
 
-__all__ = ["PatchTables", "patch_tables"]
+__all__ = ["ISOLATION", "IrregularGroup", "PatchTables", "patch_tables"]
 
-_MAX_LEVEL = 4  # deepest adaptive refinement of a chart
+ISOLATION = 2  # default extra levels of refinement around irregular patches
+_MAX_LEVEL = 24  # safety net: semi-sharp tags vanish after 10 levels, irregular corners separate after 2
 
 _PERMS = grid_permutations()
+_CENTRE_SLOT = 5  # grid slot (0, 0): always present
+_SIDE_SLOTS = (1, 13, 4, 7)  # slots (-1, 0), (2, 0), (0, -1), (0, 2): present iff the side exists
+
+
+@dataclasses.dataclass(frozen=True)
+class IrregularGroup:
+    """The irregular patches whose configurations have `W` vertices.
+
+    **Attributes:** `rows (p, W)`, the rows of `T0` of each patch's configuration; `tables (n_slices, 17, W)`
+    float64, the sub-patch tables of the group's configurations one after the other; `slice_base (p,)`, the
+    first slice of each patch's table; `n_max (p,)`, its deepest level.
+    """
+
+    rows: Int[np.ndarray, "p w"]
+    tables: Float[np.ndarray, "n_slices 17 w"]
+    slice_base: Int[np.ndarray, " p"]
+    n_max: Int[np.ndarray, " p"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -54,288 +76,310 @@ class PatchTables:
 
     **Attributes:**
 
-    - `t0`: `(n_rows, n_vertices)` scipy CSR matrix, base control points -> table `T0`.
-    - `regular_rows`: `Int[np.ndarray, "n_regular 16"]`, rows of `T0` holding each regular patch's control
-      points, in its cell's orientation.
-    - `ev_configs`, `ev_tables`, `ev_perms`: one entry per extraordinary configuration: `(p, W)` rows of `T0`
-      of each patch's neighbourhood, the `(n_sub 17, W)` float64 table of its sub-patches, and the `(p, 17)`
-      row permutation into each patch's cell orientation.
-    - `patch_base`: `Int[np.ndarray, "n_patches"]`, first control grid of each patch.
-    - `patch_levels`: `Int[np.ndarray, "n_patches"]`, `n_max` of extraordinary patches, 0 for regular ones.
-    - `cell_info`: `Int[np.ndarray, "n_cells"]`, `4 patch + rotation of the patch frame in the cell`.
-    - `chart_info`: `Int[np.ndarray, "n_charts"]`, `8 first_cell + log2 of the chart's grid size`.
+    - `t0_forward`: scipy CSR matrices whose product (last first) maps the base control points to `T0`.
+    - `regular_rows`: `Int[np.ndarray, "n_regular 16"]`, rows of `T0` of each regular patch's control grid, in
+      its cell's orientation (missing slots point at a present row; their weight is zero).
+    - `regular_sides`: `Int[np.ndarray, "n_regular"]`, bits 0-3: the left, right, bottom, top side (in the
+      cell's orientation) is missing, its grid row or column is made of phantom points.
+    - `groups`: the `IrregularGroup`s; irregular patch ids follow the regular ones, group after group.
+    - `node_info`, `entries`: the quadtrees of the charts.
+    - `max_depth`: the deepest leaf (levels below its chart's root).
+    - `levels`: the deepest refinement level used.
     - `chart_hole`: `Bool[np.ndarray, "n_charts"]`, charts of hole faces (no surface there).
     - `chart_face`: `Int[np.ndarray, "n_charts"]`, the base face of each chart.
     """
 
-    t0: sp.csr_array
+    t0_forward: tuple[sp.csr_array, ...]
     regular_rows: Int[np.ndarray, "n_regular 16"]
-    ev_configs: tuple[Int[np.ndarray, "p w"], ...]
-    ev_tables: tuple[Float[np.ndarray, "r w"], ...]
-    ev_perms: tuple[Int[np.ndarray, "p 17"], ...]
-    patch_base: Int[np.ndarray, " n_patches"]
-    patch_levels: Int[np.ndarray, " n_patches"]
-    cell_info: Int[np.ndarray, " n_cells"]
-    chart_info: Int[np.ndarray, " n_charts"]
+    regular_sides: Int[np.ndarray, " n_regular"]
+    groups: tuple[IrregularGroup, ...]
+    node_info: Int[np.ndarray, " n_nodes"]
+    entries: Int[np.ndarray, " n_entries"]
+    max_depth: int
+    levels: int
     chart_hole: Bool[np.ndarray, " n_charts"]
     chart_face: Int[np.ndarray, " n_charts"]
 
+    @property
+    def n_rows(self) -> int:
+        """Rows of `T0`."""
+        return self.t0_forward[-1].shape[0]
 
-def patch_tables(mesh: Mesh) -> PatchTables:
+    @property
+    def n_regular(self) -> int:
+        return len(self.regular_rows)
+
+    @property
+    def n_patches(self) -> int:
+        return self.n_regular + sum(len(g.rows) for g in self.groups)
+
+    def t0_matrix(self) -> sp.csr_array:
+        """`(n_rows, n_vertices)`: the product of `t0_forward`, base control points to `T0`."""
+        product = self.t0_forward[0]
+        for matrix in self.t0_forward[1:]:
+            product = matrix @ product
+        return sp.csr_array(product)
+
+
+@dataclasses.dataclass
+class _Accepted:
+    """Patches accepted at one level (host arrays over the level's partial mesh)."""
+
+    level: int
+    chart: np.ndarray  # (p,)
+    depth: np.ndarray  # (p,) levels below the chart's root
+    cell: np.ndarray  # (p, 2) cell in the chart's 2^depth grid
+    rot: np.ndarray  # (p,) quarter turns of the patch frame in its cell
+    grid: np.ndarray | None = None  # regular: (p, 16) vertex ids of the level (-1 for phantom slots)
+    missing: np.ndarray | None = None  # regular: (p, 16) phantom slots
+    table: object = None  # irregular: the IrregularTable
+    config: np.ndarray | None = None  # irregular: (p, W) vertex ids of the level
+
+
+def patch_tables(mesh: Mesh, isolation: int = ISOLATION) -> PatchTables:
     """The patches tiling every chart of `mesh` and the tables that evaluate them (see the module docstring).
 
-    **Arguments:** `mesh`, the cage.
+    **Arguments:** `mesh`, the cage (anything `ccjax.refine` accepts); `isolation`, extra levels of
+    refinement around irregular patches (`>= 0`).
 
     **Returns:** a `PatchTables`.
-
-    Raises `NotImplementedError` for creases and sharp corners, and for charts that no refinement up to
-    level 4 tiles with exact patches, naming them.
     """
-    reject_sharp_tags(mesh, "LimitEvaluator: exact evaluation")
-    meshes, accepted, matrices, chart_level = _build_patches(mesh)
+    if isinstance(isolation, bool) or not isinstance(isolation, (int, np.integer)) or isolation < 0:
+        raise ValueError(f"isolation must be a non-negative integer, got {isolation!r}")
+    charts = PtexCharts(mesh)
+    level_mesh, frames = mesh, charts.frames(0)
+    pending = np.arange(mesh.n_faces)
+    budget = np.full(mesh.n_faces, int(isolation))
+    accepted, stencils, level = [], [], 0
+    while True:
+        classes = classify_corners(level_mesh)
+        taken, postponed, records = _classify(level_mesh, classes, frames, pending, budget, level)
+        accepted += records
+        rejected = pending[~taken]
+        if rejected.size == 0:
+            break
+        if level == _MAX_LEVEL:
+            face, _ = mesh.ptex_faces()
+            left = np.unique(frames.chart[rejected])
+            raise AssertionError(
+                f"LimitEvaluator: {left.size} chart(s) not tiled by exact patches after {_MAX_LEVEL} levels "
+                f"(charts {list_some(left)}, base faces {list_some(np.unique(face[left]))})"
+            )
+        child, stencil, kept, children, _ = refine_region(level_mesh, rejected)
+        child_frames = charts.frames(1) if level == 0 else frames.children()
+        sizes = level_mesh.face_sizes[rejected]
+        parent_budget = np.where(postponed[~taken], budget[rejected] - 1, isolation)
+        budget = np.full(len(kept), int(isolation))
+        budget[children] = np.repeat(parent_budget, sizes)
+        level_mesh, frames, pending = child, child_frames.take(kept), children
+        stencils.append(stencil)
+        level += 1
+    return _assemble(mesh, accepted, stencils, level)
 
-    # Rows of T0: the level-l vertices used by patches, then boundary patches' control points.
-    composites = [compose(matrices[:level], mesh.n_vertices) for level in range(len(meshes))]
-    used = {}
-    for pa in accepted:
-        ids = [pa.grid[pa.grid >= 0]]
-        ids += [cfg.reshape(-1) for _, cfg in pa.ev_config.values()]
-        used[pa.level] = np.union1d(used.get(pa.level, np.zeros(0, np.int64)), np.concatenate(ids))
-    level_rows, blocks, offset = {}, [], 0
-    for level in sorted(used):
-        rows = used[level]
-        lookup = np.full(meshes[level].n_vertices, -1, dtype=np.int64)
-        lookup[rows] = offset + np.arange(len(rows))
-        level_rows[level] = lookup
-        blocks.append(composites[level][rows])
-        offset += len(rows)
-    n_vertex_rows = offset
 
-    # Boundary B-spline patches: 16 control points each (phantom points), as sparse rows over T0.
-    b_rows, b_cols, b_vals = [], [], []
-    regular_rows, patch_base, patch_levels = [], [], []
-    ev_configs, ev_tables, ev_perms, ev_members = [], [], [], []
-    n_boundary, n_regular, first_patch = 0, 0, 0
-    for pa in accepted:
-        lookup = level_rows[pa.level]
-        base = np.zeros(len(pa.face), dtype=np.int64)
-        levels = np.zeros(len(pa.face), dtype=np.int64)
-        rows16 = np.zeros((len(pa.face), 16), dtype=np.int64)
-        interior = pa.kind == 0
-        rows16[interior] = lookup[pa.grid[interior]]
-        perm = _PERMS[pa.rot]  # control grids are stored in their cell's orientation
-        bnd = np.flatnonzero(pa.kind == 1)
-        if bnd.size:
-            side_keys = pa.sides[bnd]
-            for key in np.unique(side_keys, axis=0):
-                members = bnd[(side_keys == key).all(axis=1)]
-                e = phantom_matrix(tuple(bool(x) for x in key))
-                grid = pa.grid[members]
-                cols = np.where(grid >= 0, lookup[np.maximum(grid, 0)], 0)
-                rr, ss = np.nonzero(e)
-                out_row = n_boundary + 16 * np.arange(len(members))[:, None] + rr[None]
-                b_rows.append(out_row.reshape(-1))
-                b_cols.append(cols[:, ss].reshape(-1))
-                b_vals.append(np.broadcast_to(e[rr, ss], out_row.shape).reshape(-1))
-                rows16[members] = n_vertex_rows + n_boundary + 16 * np.arange(len(members))[:, None] + np.arange(16)
-                n_boundary += 16 * len(members)
-        regular = pa.kind != 2
-        rows16 = np.take_along_axis(rows16, perm, axis=1)
-        regular_rows.append(rows16[regular])
-        base[regular] = n_regular + np.arange(np.count_nonzero(regular))
-        n_regular += np.count_nonzero(regular)
-        for key, (idx, config) in pa.ev_config.items():
-            table = ev_table(*key)
-            levels[idx] = table.n_max
-            ev_configs.append(lookup[config])
-            ev_tables.append(table.table.reshape(-1, table.width))
-            # Grids are stored in their cell's orientation: a row permutation per patch.
-            ev_perms.append(np.concatenate([_PERMS[pa.rot[idx]], np.full((len(idx), 1), 16)], axis=1))
-            ev_members.append((first_patch + idx, table.table.shape[0]))
-        patch_base.append(base)
-        patch_levels.append(levels)
-        first_patch += len(pa.face)
-    patch_base = np.concatenate(patch_base)
-    vertex_part = sp.vstack(blocks, format="csr") if blocks else sp.csr_array((0, mesh.n_vertices))
-    if n_boundary:
-        boundary_part = sp.csr_array(
-            (np.concatenate(b_vals), (np.concatenate(b_rows), np.concatenate(b_cols))),
-            shape=(n_boundary, n_vertex_rows),
-        )
-        t0 = sp.vstack([vertex_part, boundary_part @ vertex_part], format="csr")
-    else:
-        t0 = vertex_part
-    # Extraordinary sub-patches follow the regular patches in the table of control grids.
-    start = n_regular
-    for members, n_sub in ev_members:
-        patch_base[members] = start + n_sub * np.arange(len(members))
-        start += n_sub * len(members)
+def _classify(mesh: Mesh, classes: CornerClasses, frames: Frames, faces, budget, level):
+    """Which of `faces` are exact patches. Returns `(taken (k,), postponed (k,), records)`."""
+    k = len(faces)
+    quad = mesh.face_sizes[faces] == 4
+    corner0 = mesh.face_offsets[faces]
+    corners = np.where(quad[:, None], corner0[:, None] + np.arange(4)[None], corner0[:, None])
+    verts = mesh.face_verts[corners]
+    usable = quad & classes.ring_quads[verts].all(axis=1) & classes.stationary[verts].all(axis=1)
+    irregular = ~classes.regular[corners]
+    n_irregular = irregular.sum(axis=1)
+    walker = Walker(mesh, classes.sharp)
+    taken = np.zeros(k, dtype=bool)
+    postponed = np.zeros(k, dtype=bool)
+    records = []
+    cells = frames.cells()
 
-    cell_info, chart_info = _cells(mesh, accepted, chart_level)
+    def record(idx, rot, **data):
+        f = faces[idx]
+        return _Accepted(level, frames.chart[f], frames.depth[f], cells[f], rot % 4, **data)
+
+    r_idx = np.flatnonzero(usable & (n_irregular == 0))
+    if r_idx.size:
+        grid, sides, ok = regular_grid(walker, corner0[r_idx])
+        r_idx, grid, sides = r_idx[ok], grid[ok], sides[ok]
+        taken[r_idx] = True
+        if r_idx.size:
+            records.append(record(r_idx, frames.rot[faces[r_idx]], grid=grid, missing=missing_slots(sides)))
+
+    e_idx = np.flatnonzero(usable & (n_irregular == 1))
+    q = np.argmax(irregular[e_idx], axis=1)
+    frame = corner0[e_idx] + q
+    fan_size = classes.fan_size[frame]
+    for size in np.unique(fan_size):
+        members = np.flatnonzero(fan_size == size)
+        fr = frame[members]
+        fan = fan_corners(mesh, classes.fan_start[fr], int(size))
+        slots = irregular_slots(walker, fr, fan)
+        signature = slot_signatures(mesh, classes, fr, slots, classes.fan_rank[fr])
+        keys, first, group = np.unique(signature, axis=0, return_index=True, return_inverse=True)
+        for g in range(len(keys)):
+            in_group = np.flatnonzero(group.reshape(-1) == g)
+            table = irregular_table(mesh, int(fr[first[g]]), int(size), keys[g])
+            if table is None:
+                continue
+            ok = table.check(slots[in_group])
+            in_group = in_group[ok]
+            idx = e_idx[members[in_group]]
+            wait = budget[faces[idx]] > 0
+            postponed[idx[wait]] = True
+            now = ~wait
+            taken[idx[now]] = True
+            if now.any():
+                rot = frames.rot[faces[idx[now]]] + q[members[in_group][now]]
+                records.append(record(idx[now], rot, table=table, config=slots[in_group[now]][:, table.selection]))
+    return taken, postponed, records
+
+
+def _assemble(mesh: Mesh, accepted: list, stencils: list, levels: int) -> PatchTables:
+    """Rows of `T0`, patch tables and quadtrees from the accepted patches of every level."""
+    used = [np.zeros(0, np.int64) for _ in range(levels + 1)]
+    for a in accepted:
+        ids = a.grid[a.grid >= 0] if a.grid is not None else a.config.reshape(-1)
+        used[a.level] = np.union1d(used[a.level], ids)
+    # Rows needed at each level: those used there and those the next level's needed rows are made of.
+    needed = [None] * (levels + 1)
+    needed[levels] = used[levels]
+    for level in range(levels, 0, -1):
+        block = stencils[level - 1][needed[level]]
+        needed[level - 1] = np.union1d(used[level - 1], np.unique(block.indices))
+    t0_forward, offsets = _t0_chain(mesh.n_vertices, stencils, used, needed)
+
+    def t0_rows(level, ids):
+        return offsets[level] + np.searchsorted(used[level], ids)
+
+    # Regular patches (cell orientation), then irregular ones grouped by configuration width.
+    regular = [a for a in accepted if a.grid is not None]
+    irregular = [a for a in accepted if a.grid is None]
+    rows, sides, leaves = [], [], []
+    n_patches = 0
+    for a in regular:
+        grid = np.where(a.grid >= 0, a.grid, a.grid[:, [_CENTRE_SLOT]])
+        perm = _PERMS[a.rot]
+        rows.append(np.take_along_axis(t0_rows(a.level, grid), perm, axis=1))
+        missing = np.take_along_axis(a.missing, perm, axis=1)[:, list(_SIDE_SLOTS)]
+        sides.append((missing * (1 << np.arange(4))[None]).sum(axis=1))
+        leaves.append((a, n_patches + np.arange(len(a.chart))))
+        n_patches += len(a.chart)
+    groups = []
+    for width in sorted({a.table.width for a in irregular}):
+        members = [a for a in irregular if a.table.width == width]
+        tables, bases = [], {}
+        g_rows, g_base, g_nmax = [], [], []
+        slices = 0
+        for a in members:
+            key = id(a.table)
+            if key not in bases:
+                bases[key] = slices
+                tables.append(a.table.table)
+                slices += len(a.table.table)
+            g_rows.append(t0_rows(a.level, a.config))
+            g_base.append(np.full(len(a.chart), bases[key]))
+            g_nmax.append(np.full(len(a.chart), a.table.n_max))
+            leaves.append((a, n_patches + np.arange(len(a.chart))))
+            n_patches += len(a.chart)
+        groups.append(IrregularGroup(np.concatenate(g_rows), np.concatenate(tables), np.concatenate(g_base),
+                                     np.concatenate(g_nmax)))
+    chart = np.concatenate([a.chart for a, _ in leaves])
+    depth = np.concatenate([a.depth for a, _ in leaves])
+    cell = np.concatenate([a.cell for a, _ in leaves])
+    leaf = np.concatenate([8 * ids + 2 * a.rot for a, ids in leaves])
+    node_info, entries = _quadtree(mesh.n_ptex_faces, chart, depth, cell, leaf)
     base_face, _ = mesh.ptex_faces()
     return PatchTables(
-        t0=t0,
-        regular_rows=np.concatenate(regular_rows).reshape(-1, 16),
-        ev_configs=tuple(ev_configs),
-        ev_tables=tuple(ev_tables),
-        ev_perms=tuple(ev_perms),
-        patch_base=patch_base,
-        patch_levels=np.concatenate(patch_levels),
-        cell_info=cell_info,
-        chart_info=chart_info,
+        t0_forward=tuple(t0_forward),
+        regular_rows=np.concatenate(rows).reshape(-1, 16) if rows else np.zeros((0, 16), np.int64),
+        regular_sides=np.concatenate(sides) if sides else np.zeros(0, np.int64),
+        groups=tuple(groups),
+        node_info=node_info,
+        entries=entries,
+        max_depth=int(depth.max(initial=0)),
+        levels=levels,
         chart_hole=effective_holes(mesh)[base_face],
         chart_face=base_face,
     )
 
 
-def _cells(mesh: Mesh, accepted: list, chart_level: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """`(cell_info (n_cells,), chart_info (n_charts,))`: per chart a `2^depth x 2^depth` grid of cells."""
-    base_face, _ = mesh.ptex_faces()
-    start_level = np.where(mesh.face_sizes[base_face] == 4, 0, 1)
-    depth = chart_level - start_level
-    chart_cells = np.zeros(mesh.n_ptex_faces + 1, dtype=np.int64)
-    np.cumsum(4**depth, out=chart_cells[1:])
-    cell_patch = np.zeros(chart_cells[-1], dtype=np.int64)
-    cell_rot = np.zeros(chart_cells[-1], dtype=np.int64)
-    first_patch = 0
-    for pa in accepted:
-        cells = chart_cells[pa.chart] + pa.cell
-        cell_patch[cells] = first_patch + np.arange(len(pa.face))
-        cell_rot[cells] = pa.rot
-        first_patch += len(pa.face)
-    return 4 * cell_patch + cell_rot, 8 * chart_cells[:-1] + depth
+def _t0_chain(n_vertices: int, stencils: list, used: list, needed: list):
+    """The chain of matrices base points -> `T0` = (used rows of level 0, of level 1, ...), carrying the used rows
+    of coarser levels through the later stages. Returns `(matrices, offsets)`: level `l`'s used rows start at
+    `offsets[l]` in `T0`."""
+    levels = len(stencils)
+    offsets = np.zeros(levels + 2, dtype=np.int64)
+    np.cumsum([len(u) for u in used], out=offsets[1:])
+    if levels == 0:
+        pick = sp.csr_array((np.ones(len(used[0])), (np.arange(len(used[0])), used[0])), shape=(len(used[0]), n_vertices))
+        return [pick], offsets
+    matrices = []
+    n_in, carried = n_vertices, 0  # the input of stage l: carried rows, then level l-1's needed rows
+    previous = np.arange(n_vertices)
+    for level in range(1, levels + 1):
+        prev_needed = needed[level - 1]
+        lookup = np.full(int(previous.max(initial=-1)) + 1, -1, dtype=np.int64)
+        lookup[previous] = np.arange(len(previous))
+        picks = carried + lookup[used[level - 1]]  # level l-1's used rows, kept
+        block = stencils[level - 1][needed[level]][:, prev_needed]
+        block = sp.csr_array((block.data, block.indices.astype(np.int64), block.indptr), shape=block.shape)
+        cols_map = carried + lookup[prev_needed]
+        n_carry = carried + len(used[level - 1])
+        identity_rows = np.concatenate([np.arange(carried), picks])
+        top = sp.csr_array((np.ones(n_carry), (np.arange(n_carry), identity_rows)), shape=(n_carry, n_in))
+        bottom = sp.csr_array((block.data, cols_map[block.indices], block.indptr), shape=(block.shape[0], n_in))
+        matrices.append(sp.csr_array(sp.vstack([top, bottom], format="csr")))
+        n_in, carried, previous = n_carry + block.shape[0], n_carry, needed[level]
+    return matrices, offsets
 
 
-# ------------------------------------------------------------------------------------------- patches
-
-
-@dataclasses.dataclass
-class _Patches:
-    """Accepted patches of one level (host arrays)."""
-
-    level: int
-    face: np.ndarray  # (p,) faces of the level-l mesh
-    chart: np.ndarray  # (p,)
-    cell: np.ndarray  # (p,) cell index within the chart
-    rot: np.ndarray  # (p,) rotation of the patch frame in its cell
-    kind: np.ndarray  # (p,) 0 interior regular, 1 boundary regular, 2 extraordinary
-    grid: np.ndarray  # (p, 16) level-l vertex ids of regular patches (-1 for phantom slots)
-    sides: np.ndarray  # (p, 4) bool
-    ev_config: dict  # signature -> (indices into this level's patches, (p_g, W) vertex ids)
-
-
-def _classify(mesh: Mesh, frames: Frames, faces: np.ndarray) -> tuple[np.ndarray, dict]:
-    """Which of `faces` (of `mesh`) are exact patches, and their data. Returns `(valid, info)`."""
-    walker = Walker(mesh)
-    kind, ring_quads = vertex_kinds(mesh)
-    p = len(faces)
-    quad = mesh.face_sizes[faces] == 4
-    corner0 = mesh.face_offsets[faces]
-    corners = corner0[:, None] + np.arange(4)[None]
-    corners = np.where(quad[:, None], corners, corner0[:, None])
-    fv = mesh.face_verts[corners]
-    k = kind[fv]
-    n_ev = (k == EXTRAORDINARY).sum(axis=1)
-    good = quad & ring_quads[fv].all(axis=1) & ~(k == INVALID).any(axis=1)
-    regular = good & (n_ev == 0)
-    single = good & (n_ev == 1)
-
-    grid = np.full((p, 16), -1, dtype=np.int64)
-    sides = np.ones((p, 4), dtype=bool)
-    valid = np.zeros(p, dtype=bool)
-    r_idx = np.flatnonzero(regular)
-    g, s, ok = regular_grid(walker, corner0[r_idx])
-    grid[r_idx], sides[r_idx] = g, s
-    valid[r_idx] = ok
-
-    q = np.argmax(k == EXTRAORDINARY, axis=1)
-    rot = (frames.rot[faces] + np.where(single, q, 0)) % 4
-    extraordinary = np.zeros(p, dtype=bool)
-    ev_config = {}
-    e_idx = np.flatnonzero(single)
-    frame = corner0[e_idx] + q[e_idx]
-    v = mesh.face_verts[frame]
-    boundary = mesh.is_boundary_vertex[v]
-    n_faces = mesh.vertex_n_faces[v]
-    rank = corner_rank(mesh, frame)
-    position = np.where(boundary, rank, 0)
-    keys = np.stack([boundary.astype(np.int64), n_faces, position], axis=1)
-    for key in np.unique(keys, axis=0) if len(keys) else []:
-        members = np.flatnonzero((keys == key).all(axis=1))
-        b, nf, pos = bool(key[0]), int(key[1]), int(key[2])
-        table = ev_table(b, nf, pos, mesh.boundary)
-        start = np.zeros(len(members), np.int64) if b else rank[members]
-        slots = ev_slots(walker, frame[members], start, nf)
-        ok = table.check(slots)
-        idx = e_idx[members]
-        valid[idx] = ok
-        extraordinary[idx[ok]] = True
-        ev_config[(b, nf, pos, mesh.boundary)] = (idx[ok], slots[ok][:, table.selection])
-    info = dict(grid=grid, sides=sides, rot=rot, extraordinary=extraordinary, ev_config=ev_config)
-    return valid, info
-
-
-def _build_patches(mesh: Mesh, max_level: int = _MAX_LEVEL):
-    """Refines charts until each is tiled by exact patches.
-
-    **Returns:** `(meshes, patches, matrices, chart_level)`: the meshes of levels `0..l`, the accepted `_Patches`
-    of every level, the per-level stencil matrices and `chart_level (n_charts,)`, the level tiling each chart.
-    """
-    n_charts = mesh.n_ptex_faces
-    chart_level = np.full(n_charts, -1, dtype=np.int64)
-    meshes, matrices, accepted = [mesh], [], []
-    charts = PtexCharts(mesh)
-    frames = charts.frames(0)
-    level = 0
+def _quadtree(n_charts: int, chart, depth, cell, leaf) -> tuple[np.ndarray, np.ndarray]:
+    """`(node_info, entries)` of the charts' quadtrees from their leaves (see the module docstring)."""
+    node_depth = [np.zeros(n_charts, dtype=np.int64)]
+    node_origin = [np.zeros((n_charts, 2), dtype=np.int64)]
+    node_of_leaf = chart.astype(np.int64)
+    active = np.arange(len(chart))
+    infos, entry_parts = [], []
+    n_nodes, n_entries, first_node = n_charts, 0, 0
     while True:
-        current = meshes[-1]
-        in_chart = frames.chart >= 0
-        pending_face = in_chart & (chart_level[np.maximum(frames.chart, 0)] < 0)
-        faces = np.flatnonzero(pending_face)
-        valid, info = _classify(current, frames, faces)
-        bad_charts = np.unique(frames.chart[faces[~valid]])
-        pending_charts = np.unique(frames.chart[faces])
-        good_charts = np.setdiff1d(pending_charts, bad_charts)
-        chart_level[good_charts] = level
-        take = np.isin(frames.chart[faces], good_charts)
-        if take.any():
-            sel = np.flatnonzero(take)
-            ev_config = {}
-            remap = np.full(len(faces), -1, dtype=np.int64)
-            remap[sel] = np.arange(len(sel))
-            for key, (idx, config) in info["ev_config"].items():
-                keep = take[idx]
-                if keep.any():
-                    ev_config[key] = (remap[idx[keep]], config[keep])
-            kinds = np.where(info["extraordinary"][sel], 2, np.where(info["sides"][sel].all(axis=1), 0, 1))
-            cell_ij = frames.cells()[faces[sel]]
-            depth = frames.depth[faces[sel]]
-            accepted.append(
-                _Patches(
-                    level,
-                    faces[sel],
-                    frames.chart[faces[sel]],
-                    cell_ij[:, 0] * (2**depth) + cell_ij[:, 1],
-                    info["rot"][sel],
-                    kinds,
-                    info["grid"][sel],
-                    info["sides"][sel],
-                    ev_config,
-                )
-            )
-        if (chart_level >= 0).all():
-            return meshes, accepted, matrices, chart_level
-        if level == max_level:
-            left = np.flatnonzero(chart_level < 0)
-            face, _ = mesh.ptex_faces()
-            raise NotImplementedError(
-                f"LimitEvaluator: {left.size} chart(s) are not tiled by exact patches after {max_level} "
-                f"levels of refinement (charts {list_some(left)}, base faces {list_some(np.unique(face[left]))}); "
-                "their neighbourhood has a feature without an exact evaluation rule (e.g. an interior "
-                "vertex with two faces)"
-            )
-        child, matrix = refine(current)
-        meshes.append(child)
-        matrices.append(matrix)
-        level += 1
-        frames = charts.frames(level)
+        count = n_nodes - first_node  # nodes of this generation: first_node .. n_nodes - 1
+        gen_depth = np.concatenate(node_depth)[first_node:]
+        gen_origin = np.concatenate(node_origin)[first_node:]
+        local_node = node_of_leaf[active] - first_node
+        k = np.full(count, 10**6, dtype=np.int64)
+        np.minimum.at(k, local_node, depth[active] - gen_depth[local_node])
+        if (k == 10**6).any():
+            raise AssertionError("a chart cell is covered by no patch")
+        size = 1 << k
+        first = n_entries + np.concatenate([[0], np.cumsum(size * size)[:-1]])
+        n_gen_entries = int((size * size).sum())
+        gen_entries = np.full(n_gen_entries, -1, dtype=np.int64)
+        infos.append(32 * first + k)
+        kl = k[local_node]
+        shift = depth[active] - gen_depth[local_node] - kl
+        ij = (cell[active] >> shift[:, None]) - (gen_origin[local_node] << kl[:, None])
+        slot = first[local_node] - n_entries + ij[:, 0] * size[local_node] + ij[:, 1]
+        at_leaf = shift == 0
+        gen_entries[slot[at_leaf]] = leaf[active[at_leaf]]
+        deeper = ~at_leaf
+        if deeper.any():
+            key, inverse = np.unique(slot[deeper], return_inverse=True)
+            inverse = inverse.reshape(-1)
+            new_nodes = n_nodes + np.arange(len(key))
+            gen_entries[key] = 2 * new_nodes + 1
+            leaf_of_key = np.zeros(len(key), dtype=np.int64)
+            leaf_of_key[inverse] = np.flatnonzero(deeper)
+            owner = local_node[leaf_of_key]
+            node_depth.append(gen_depth[owner] + k[owner])
+            node_origin.append((gen_origin[owner] << k[owner][:, None]) + ij[leaf_of_key])
+            node_of_leaf[active[deeper]] = new_nodes[inverse]
+        if (gen_entries < 0).any():
+            raise AssertionError("a chart cell is covered by no patch")
+        entry_parts.append(gen_entries)
+        n_entries += n_gen_entries
+        first_node = n_nodes
+        n_nodes += int(deeper.sum() and len(key))
+        active = active[deeper]
+        if active.size == 0:
+            break
+    return np.concatenate(infos), np.concatenate(entry_parts)

@@ -1,6 +1,22 @@
-"""Host-side patch topology: half-edge walks and the classification of quads into patches that can be
-evaluated exactly (regular B-spline patches, with phantom points at smooth boundaries, and patches with a
-single extraordinary corner). Where faces lie in their Ptex charts is `ccjax._ptex`.
+"""Host-side patch topology: corner classification, half-edge walks that stop at sharp edges, the control
+grids of regular patches and the neighbourhoods of patches with one irregular corner. Where faces lie in
+their Ptex charts is `ccjax._ptex`.
+
+**Sharp features as boundaries.** An infinitely sharp edge (a boundary edge, or sharpness `>= 10`) splits the
+surface: its edge point is the midpoint, and a vertex with two or more sharp edges (a `CREASE` or `CORNER`,
+OpenSubdiv's `Sdc::Crease` rules) moves using only the vertices along its sharp edges, or not at all. So the
+faces between two consecutive sharp edges of such a vertex (a *sector*) refine exactly as the faces of a
+boundary vertex: the walks below never cross a sharp edge (`Walker(mesh, cut=...)`), regular patches get
+phantom points `2 P0 - P1` beyond sharp edges as beyond boundaries, and irregular neighbourhoods list the
+sector's faces only. A vertex with fewer than two sharp edges (`SMOOTH`, `DART`, or a `CORNER` set by its
+own sharpness) couples all its faces: its neighbourhood is its whole ring.
+
+**Regular corners.** A corner of a quad is *regular* when its vertex is stationary (its own sharpness and
+that of its edges is 0 or infinite, so the rules never change under refinement) and it is a smooth vertex
+with four faces and no sharp edge, a `CREASE` whose sector holding the quad has two faces, or a `CORNER` with
+two or more sharp edges whose sector holding the quad is that quad alone. A quad whose corners are all regular
+is a bicubic B-spline patch (with phantom points); everything else is irregular (other valences, darts,
+valence-2 vertices, creases and corners with other sector sizes, semi-sharp features).
 
 Conventions used throughout:
 
@@ -11,29 +27,33 @@ Conventions used throughout:
 - A patch's frame is turned by `r` quarter turns in its chart cell (`ROTATIONS`, `INVERSE_ROTATIONS`).
 """
 
+import dataclasses
+
 import numpy as np
-from jaxtyping import Bool, Float, Int
+from jaxtyping import Bool, Float, Int, UInt8
 
 from .._ptex import CORNERS
+from .._refinement.refine import vertex_rules_of
+from .._refinement.rules import INFINITE_SHARPNESS, Rule
 from .._topology.mesh import Mesh
 
 __all__ = [
-    "EXTRAORDINARY",
-    "INVALID",
     "INVERSE_ROTATIONS",
-    "REGULAR",
     "ROTATIONS",
+    "CornerClasses",
     "Walker",
+    "classify_corners",
     "corner_rank",
-    "ev_slots",
+    "fan_corners",
+    "first_occurrences",
     "grid_permutations",
+    "irregular_slots",
+    "missing_slots",
     "phantom_matrix",
     "regular_grid",
-    "vertex_kinds",
+    "sharp_edges",
+    "slot_signatures",
 ]
-
-# Vertex kinds.
-REGULAR, EXTRAORDINARY, INVALID = 0, 1, 2
 
 # (s, t) of a quad frame rotated by r quarter turns, from the coordinates (a, b) in its cell:
 # s = c_s + A_sa a + A_sb b, t = c_t + A_ta a + A_tb b.
@@ -79,10 +99,15 @@ def grid_permutations() -> Int[np.ndarray, "4 16"]:
     return np.stack(perms)
 
 
+def sharp_edges(mesh: Mesh) -> Bool[np.ndarray, " n_edges"]:
+    """`(n_edges,)` bool: the infinitely sharp edges (boundary edges and sharpness `>= 10`)."""
+    return mesh.is_boundary_edge | (mesh.edge_sharpness >= INFINITE_SHARPNESS)
+
+
 class Walker:
     """Half-edge steps on a mesh, vectorised, with -1 propagation (a step off the boundary gives -1).
 
-    **Arguments:** `mesh`.
+    **Arguments:** `mesh`; `cut`, optional `(n_edges,)` bool: edges never crossed (treated as boundaries).
 
     Every method takes corners `c: Int[np.ndarray, "*batch"]` (-1 allowed) and returns an array of the same
     shape (corners, vertices or face sizes; -1, -1 or 0 where `c` is -1). A corner is also the *frame* of its
@@ -90,11 +115,14 @@ class Walker:
     translate a frame to the neighbouring quads, valid across regular vertices.
     """
 
-    def __init__(self, mesh: Mesh):
+    def __init__(self, mesh: Mesh, cut: Bool[np.ndarray, " n_edges"] | None = None):
         self.mesh = mesh
+        twin = mesh.corner_twin
+        if cut is not None:
+            twin = np.where(cut[mesh.corner_edge], -1, twin)
         self._next = np.append(mesh.corner_next, -1)
         self._prev = np.append(mesh.corner_prev, -1)
-        self._twin = np.append(mesh.corner_twin, -1)
+        self._twin = np.append(twin, -1)
         self._vert = np.append(mesh.face_verts, -1)
         self._size = np.append(mesh.face_sizes[mesh.corner_face], 0)
 
@@ -107,7 +135,7 @@ class Walker:
         return self._prev[c]
 
     def twin(self, c: Int[np.ndarray, "*batch"]) -> Int[np.ndarray, "*batch"]:
-        """The corner across the outgoing half-edge (`mesh.corner_twin`)."""
+        """The corner across the outgoing half-edge (-1 at boundaries and cut edges)."""
         return self._twin[c]
 
     def vert(self, c: Int[np.ndarray, "*batch"]) -> Int[np.ndarray, "*batch"]:
@@ -157,29 +185,118 @@ class Walker:
         return {o: paths[o](c) for o in offsets}
 
 
-# ----------------------------------------------------------------------------------------- vertex kinds
+# ------------------------------------------------------------------------------------------- corner classes
 
 
-def vertex_kinds(mesh: Mesh) -> tuple[Int[np.ndarray, " n_vertices"], Bool[np.ndarray, " n_vertices"]]:
-    """Classifies vertices for patch building.
+@dataclasses.dataclass(frozen=True)
+class CornerClasses:
+    """How the corners of a mesh enter patches (see the module docstring).
 
-    **Arguments:** `mesh`.
+    **Attributes:**
 
-    **Returns:** `(kind, ring_quads)`: `kind (n_vertices,)` is `REGULAR` (interior with 4 faces, smooth
-    boundary with 2 faces, or a corner with 1 face under `boundary="edge_and_corner"`), `EXTRAORDINARY`
-    (interior with 3 or more faces other than 4, or a smooth boundary vertex with another number of faces)
-    or `INVALID` (isolated, or interior with 2 faces); `ring_quads (n_vertices,)` whether every face around
-    the vertex is a quad.
+    - `rule`: `UInt8[np.ndarray, "n_vertices"]`, OpenSubdiv's vertex `Rule` (`vertex_rules_of`).
+    - `stationary`: `Bool[np.ndarray, "n_vertices"]`, the vertex's sharpness and its edges' are 0 or infinite.
+    - `ring_quads`: `Bool[np.ndarray, "n_vertices"]`, every face around the vertex is a quad.
+    - `sharp`: `Bool[np.ndarray, "n_edges"]`, the infinitely sharp edges (never crossed by walks).
+    - `regular`: `Bool[np.ndarray, "n_corners"]`, the corner is a regular corner of its quad.
+    - `fan_start`, `fan_size`, `fan_rank`: `Int[np.ndarray, "n_corners"]`, the first corner of the corner's
+      fan (its sector; at a vertex with fewer than two sharp edges the whole ring, starting at the corner
+      itself), the fan's number of faces, and the corner's position in it.
+    - `open_fan`: `Bool[np.ndarray, "n_corners"]`, the fan is a sector bounded by sharp edges.
     """
-    n = mesh.vertex_n_faces
-    boundary = mesh.is_boundary_vertex
-    corner_mode = mesh.boundary == "edge_and_corner"
-    regular = np.where(boundary, (n == 2) | (corner_mode & (n == 1)), n == 4)
-    invalid = (n == 0) | (~boundary & (n <= 2))
-    kind = np.where(invalid, INVALID, np.where(regular, REGULAR, EXTRAORDINARY))
+
+    rule: UInt8[np.ndarray, " n_vertices"]
+    stationary: Bool[np.ndarray, " n_vertices"]
+    ring_quads: Bool[np.ndarray, " n_vertices"]
+    sharp: Bool[np.ndarray, " n_edges"]
+    regular: Bool[np.ndarray, " n_corners"]
+    fan_start: Int[np.ndarray, " n_corners"]
+    fan_size: Int[np.ndarray, " n_corners"]
+    fan_rank: Int[np.ndarray, " n_corners"]
+    open_fan: Bool[np.ndarray, " n_corners"]
+
+
+def classify_corners(mesh: Mesh) -> CornerClasses:
+    """The `CornerClasses` of `mesh` (vectorised; any polygons, tags and boundary mode)."""
+    nv = mesh.n_vertices
+    sharp = sharp_edges(mesh)
+    semi_edge = ~sharp & (mesh.edge_sharpness > 0.0)
+    vs = mesh.vertex_sharpness
+    semi_vertex = (vs > 0.0) & (vs < INFINITE_SHARPNESS)
+    stationary = ~semi_vertex & (np.bincount(mesh.edges[semi_edge].ravel(), minlength=nv) == 0)
+    rule = vertex_rules_of(mesh)
+    n_sharp = np.bincount(mesh.edges[sharp].ravel(), minlength=nv)
     non_quad = mesh.face_sizes[mesh.corner_face] != 4
-    ring_quads = np.bincount(mesh.face_verts[non_quad], minlength=mesh.n_vertices) == 0
-    return kind, ring_quads
+    ring_quads = np.bincount(mesh.face_verts[non_quad], minlength=nv) == 0
+
+    # Sectors along each vertex's ring (vertex_corners order; consecutive corners share an edge, the
+    # outgoing edge of one being the incoming edge of the next). A sector starts where the incoming edge
+    # of a corner is sharp; only vertices with two or more sharp edges are split.
+    order = mesh.vertex_corners
+    offsets = mesh.vertex_corner_offsets
+    n_faces = np.diff(offsets)
+    vertex = np.repeat(np.arange(nv), n_faces)
+    rank = np.arange(mesh.n_corners) - offsets[vertex]
+    split = n_sharp >= 2
+    starts = sharp[mesh.corner_edge[mesh.corner_prev[order]]] & split[vertex]
+    # Rotate each split ring so that it begins with a sector start (every split ring has one).
+    first = np.full(nv, np.iinfo(np.int64).max)
+    np.minimum.at(first, vertex[starts], rank[starts])
+    first = np.where(split, first, 0)
+    n_v = np.maximum(n_faces[vertex], 1)
+    shifted = (rank - first[vertex]) % n_v
+    position = offsets[vertex] + shifted  # entry of the rotated ring
+    rotated_corner = np.empty(mesh.n_corners, dtype=np.int64)
+    rotated_corner[position] = order
+    rotated_start = np.zeros(mesh.n_corners, dtype=bool)
+    rotated_start[position] = starts
+    entries = np.arange(mesh.n_corners)
+    flag = rotated_start | (entries == offsets[vertex])  # rotation keeps each ring in its entries
+    head = np.maximum.accumulate(np.where(flag, entries, 0))
+    sector = np.cumsum(flag) - 1
+    sector_size = np.bincount(sector)[sector]
+    # Back to corners.
+    fan_start = np.empty(mesh.n_corners, dtype=np.int64)
+    fan_size = np.empty(mesh.n_corners, dtype=np.int64)
+    fan_rank = np.empty(mesh.n_corners, dtype=np.int64)
+    fan_start[rotated_corner] = rotated_corner[head]
+    fan_size[rotated_corner] = sector_size
+    fan_rank[rotated_corner] = entries - head
+    whole = ~split[mesh.face_verts]
+    corners = np.arange(mesh.n_corners)
+    fan_start = np.where(whole, corners, fan_start)
+    fan_size = np.where(whole, mesh.vertex_n_faces[mesh.face_verts], fan_size)
+    fan_rank = np.where(whole, 0, fan_rank)
+
+    r = rule[mesh.face_verts]
+    v = mesh.face_verts
+    regular = stationary[v] & ring_quads[v] & (
+        ((r == Rule.SMOOTH) & (n_faces[v] == 4) & ~mesh.is_boundary_vertex[v])
+        | ((r == Rule.CREASE) & split[v] & (fan_size == 2))
+        | ((r == Rule.CORNER) & split[v] & (fan_size == 1))
+    )
+    return CornerClasses(rule, stationary, ring_quads, sharp, regular, fan_start, fan_size, fan_rank, ~whole)
+
+
+def corner_rank(mesh: Mesh, corners: Int[np.ndarray, "*batch"]) -> Int[np.ndarray, "*batch"]:
+    """Position of each corner in its vertex's `vertex_corners` ring.
+
+    **Arguments:** `mesh`; `corners`, corner ids.
+
+    **Returns:** ranks, shaped like `corners`.
+    """
+    pos = np.empty(mesh.n_corners, dtype=np.int64)
+    pos[mesh.vertex_corners] = np.arange(mesh.n_corners)
+    return pos[corners] - mesh.vertex_corner_offsets[mesh.face_verts[corners]]
+
+
+def fan_corners(mesh: Mesh, start: Int[np.ndarray, " p"], size: int) -> Int[np.ndarray, "p size"]:
+    """The `size` corners of fans starting at corners `start (p,)`, in ring order (wrapping around the vertex)."""
+    v = mesh.face_verts[start]
+    off = mesh.vertex_corner_offsets[v]
+    n = mesh.vertex_n_faces[v]
+    rank = corner_rank(mesh, start)
+    return mesh.vertex_corners[off[:, None] + (rank[:, None] + np.arange(size)[None]) % n[:, None]]
 
 
 # ------------------------------------------------------------------------------------- regular patches
@@ -192,12 +309,14 @@ def regular_grid(
 ) -> tuple[Int[np.ndarray, "p 16"], Bool[np.ndarray, "p 4"], Bool[np.ndarray, " p"]]:
     """The 4x4 B-spline control grid of quads.
 
-    **Arguments:** `walker` on the mesh; `frames (p,)`, the quads' frame corners.
+    **Arguments:** `walker` on the mesh (cut at sharp edges); `frames (p,)`, the quads' frame corners.
 
     **Returns:** `(grid, sides, ok)`: `grid (p, 16)` vertex ids (-1 where a boundary leaves a slot empty),
     `sides (p, 4)` bool whether the quad on the left, right, bottom, top exists, and `ok (p,)` whether the
-    grid is consistent (every slot seen from two quads agrees, empty slots are exactly the rows and columns
-    beyond missing sides, and the vertices are distinct).
+    grid is consistent (every slot seen from two quads agrees, and empty slots are exactly the rows and
+    columns beyond missing sides). A vertex may fill two slots (around a valence-2 vertex, or on a tiny
+    closed mesh): the B-spline of the grid is still the limit surface when the four corners are regular,
+    since refinement only applies the regular rules of those corners and of their edges and faces.
     """
     p = len(frames)
     neighbour = walker.neighbour_frames(frames, _GRID_FACES)
@@ -214,25 +333,20 @@ def regular_grid(
             ok &= (seen < 0) | (v < 0) | (seen == v)
             grid[:, slot] = np.where(seen >= 0, seen, v)
     sides = np.stack([neighbour[o] >= 0 for o in [(-1, 0), (1, 0), (0, -1), (0, 1)]], axis=1)
+    ok &= ((grid < 0) == missing_slots(sides)).all(axis=1)
+    return grid, sides, ok
+
+
+def missing_slots(sides: Bool[np.ndarray, "p 4"]) -> Bool[np.ndarray, "p 16"]:
+    """`(p, 16)` bool: the grid slots beyond missing sides (left, right, bottom, top), filled by phantoms."""
     a = np.repeat(np.arange(-1, 3), 4)
     b = np.tile(np.arange(-1, 3), 4)
-    expected_missing = (
+    return (
         ((a == -1)[None] & ~sides[:, [0]])
         | ((a == 2)[None] & ~sides[:, [1]])
         | ((b == -1)[None] & ~sides[:, [2]])
         | ((b == 2)[None] & ~sides[:, [3]])
     )
-    ok &= ((grid < 0) == expected_missing).all(axis=1)
-    ok &= _distinct(grid)
-    return grid, sides, ok
-
-
-def _distinct(ids: np.ndarray) -> np.ndarray:
-    """`(p,)`: whether the non-negative entries of each row of `ids (p, k)` are distinct."""
-    if ids.shape[1] < 2:
-        return np.ones(len(ids), dtype=bool)
-    s = np.sort(ids, axis=1)
-    return ~((np.diff(s, axis=1) == 0) & (s[:, 1:] >= 0)).any(axis=1)
 
 
 def _extrapolation_1d(low_missing: bool, high_missing: bool) -> np.ndarray:
@@ -252,56 +366,91 @@ def phantom_matrix(sides: tuple[bool, bool, bool, bool]) -> Float[np.ndarray, "1
 
     **Returns:** `(16, 16)` float64, applied to the grid with zeros in its empty slots.
 
-    Linear extrapolation `2 P0 - P1` across a smooth boundary reproduces Catmull-Clark's boundary rules
-    exactly (the boundary curve is the cubic B-spline of the boundary points, and corners with one face
-    under `"edge_and_corner"` interpolate), as in OpenSubdiv's regular boundary patches.
+    Linear extrapolation `2 P0 - P1` across a boundary or an infinitely sharp edge reproduces Catmull-Clark's
+    crease rules exactly (the crease curve is the cubic B-spline of its points, and corners interpolate), as
+    in OpenSubdiv's regular boundary patches.
     """
     left, right, bottom, top = sides
     return np.kron(_extrapolation_1d(not left, not right), _extrapolation_1d(not bottom, not top))
 
 
-# ------------------------------------------------------------------------------ extraordinary patches
+# ------------------------------------------------------------------------------ irregular neighbourhoods
 
-_EV_EXTRA_FACES = [(1, -1), (1, 0), (1, 1), (0, 1), (-1, 1)]
+EXTRA_FACES = [(1, -1), (1, 0), (1, 1), (0, 1), (-1, 1)]
 
 
-def ev_slots(
-    walker: Walker, frames: Int[np.ndarray, " p"], ring_start: Int[np.ndarray, " p"], n_faces: int
+def irregular_slots(
+    walker: Walker, frames: Int[np.ndarray, " p"], fan: Int[np.ndarray, "p n_fan"]
 ) -> Int[np.ndarray, "p slots"]:
-    """Vertex slots of the neighbourhood of quads whose frame corner is an extraordinary vertex.
+    """Vertex slots of the neighbourhood of quads with one irregular corner, at the frame corner.
 
-    The slots list, for each of the `n_faces` faces around the frame's vertex (in `vertex_corners` order
-    from `ring_start`), the face's four vertices from that corner, then the four vertices of each of the
-    quads at offsets (1,-1), (1,0), (1,1), (0,1), (-1,1) (-1 where a boundary removes them). The union is
-    the patch's one-ring neighbourhood (Stam's 2N + 8 points in the interior case); which slots are the
-    same vertex is fixed by the local topology and read off a canonical mesh (see `stam`).
+    The slots list, for each face of the irregular vertex's fan (`fan`, corners at that vertex in ring order:
+    its sector, or its whole ring), the face's four vertices from that corner, then the four vertices of each
+    of the quads at offsets (1,-1), (1,0), (1,1), (0,1), (-1,1) of the frame (-1 where a boundary or a sharp
+    edge removes them). The union is the patch's neighbourhood (Stam's `2N + 8` points in the smooth interior
+    case); which slots are the same vertex is fixed by the local topology (`slot_signatures`).
 
-    **Arguments:** `walker` on the mesh; `frames (p,)`, frame corners at the extraordinary vertex;
-    `ring_start (p,)`, the rank in `vertex_corners` of the ring's first face; `n_faces`, the vertex's faces.
+    **Arguments:** `walker` on the mesh (cut at sharp edges); `frames (p,)`, frame corners at the irregular
+    vertex; `fan (p, n_fan)`, the fans.
 
-    **Returns:** `(p, 4 n_faces + 20)` int64 vertex ids (-1 for empty slots).
+    **Returns:** `(p, 4 n_fan + 20)` int64 vertex ids (-1 for empty slots).
     """
-    mesh = walker.mesh
-    v = mesh.face_verts[frames]
-    off = mesh.vertex_corner_offsets[v]
-    ring = mesh.vertex_corners[off[:, None] + (ring_start[:, None] + np.arange(n_faces)[None]) % n_faces]
-    fan = walker.quad_verts(ring).reshape(len(frames), 4 * n_faces)
-    extra = walker.neighbour_frames(frames, _EV_EXTRA_FACES)
-    parts = [fan]
-    for o in _EV_EXTRA_FACES:
+    parts = [walker.quad_verts(fan).reshape(len(frames), -1)]
+    extra = walker.neighbour_frames(frames, EXTRA_FACES)
+    for o in EXTRA_FACES:
         fr = extra[o]
         ok = (fr >= 0) & (walker.face_size(fr) == 4)
         parts.append(np.where(ok[:, None], walker.quad_verts(fr), -1))
     return np.concatenate(parts, axis=1)
 
 
-def corner_rank(mesh: Mesh, corners: Int[np.ndarray, "*batch"]) -> Int[np.ndarray, "*batch"]:
-    """Position of each corner in its vertex's `vertex_corners` ring.
+def first_occurrences(slots: Int[np.ndarray, "p s"]) -> Int[np.ndarray, "p s"]:
+    """`(p, s)`: for every slot, the first slot of its row holding the same vertex (-1 for empty slots)."""
+    p, s = slots.shape
+    order = np.argsort(slots, axis=1, kind="stable")
+    sorted_ = np.take_along_axis(slots, order, axis=1)
+    run_start = np.ones((p, s), dtype=bool)
+    run_start[:, 1:] = sorted_[:, 1:] != sorted_[:, :-1]
+    index = np.where(run_start, np.arange(s)[None], 0)
+    index = np.maximum.accumulate(index, axis=1)
+    first_sorted = np.take_along_axis(order, index, axis=1)
+    out = np.empty_like(slots)
+    np.put_along_axis(out, order, first_sorted, axis=1)
+    return np.where(slots >= 0, out, -1)
 
-    **Arguments:** `mesh`; `corners`, corner ids.
 
-    **Returns:** ranks, shaped like `corners`.
+def slot_signatures(
+    mesh: Mesh,
+    classes: CornerClasses,
+    frames: Int[np.ndarray, " p"],
+    slots: Int[np.ndarray, "p s"],
+    fan_rank: Int[np.ndarray, " p"],
+) -> Int[np.ndarray, "p k"]:
+    """Rows that determine the local subdivision rules of irregular neighbourhoods (equal rows, equal tables).
+
+    A row holds the patch's position in its fan, whether the fan is open, which slots are the same vertex,
+    the vertex rules of the quad's four corners, and which slot edges at those corners are infinitely sharp:
+    all that the refinement of the neighbourhood depends on.
+
+    **Arguments:** `mesh`, `classes`; `frames (p,)` frame corners; `slots (p, s)` from `irregular_slots`;
+    `fan_rank (p,)` the quad's position in its fan.
+
+    **Returns:** `(p, k)` int64.
     """
-    pos = np.empty(mesh.n_corners, dtype=np.int64)
-    pos[mesh.vertex_corners] = np.arange(mesh.n_corners)
-    return pos[corners] - mesh.vertex_corner_offsets[mesh.face_verts[corners]]
+    p, s = slots.shape
+    n_faces_in_slots = s // 4
+    corner_slots = 4 * fan_rank[:, None] + np.arange(4)[None]
+    corners = np.take_along_axis(slots, corner_slots, axis=1)  # (p, 4) the quad's vertices
+    faces = slots.reshape(p, n_faces_in_slots, 4)
+    a, b = faces, np.roll(faces, -1, axis=2)
+    present = (a >= 0) & (b >= 0)
+    at_corner = (a[..., None] == corners[:, None, None, :]).any(-1) | (b[..., None] == corners[:, None, None, :]).any(-1)
+    pairs = np.stack([np.maximum(a, 0), np.maximum(b, 0)], axis=-1).reshape(-1, 2)
+    edge = mesh.edge_index(pairs).reshape(p, n_faces_in_slots, 4)
+    sharp = present & at_corner & (edge >= 0) & classes.sharp[np.maximum(edge, 0)]
+    rules = classes.rule[corners].astype(np.int64)
+    return np.concatenate(
+        [fan_rank[:, None], classes.open_fan[frames][:, None].astype(np.int64), first_occurrences(slots), rules,
+         sharp.reshape(p, -1).astype(np.int64)],
+        axis=1,
+    )
