@@ -55,6 +55,8 @@ if TYPE_CHECKING:
     from ._limit.evaluator import LimitSecondDerivatives as LimitSecondDerivatives
     from ._limit.limit_operator import LimitOperator as LimitOperator
     from ._limit.limit_operator import limit_operator as limit_operator
+    from ._limit.project import Projection as Projection
+    from ._limit.project import project as project
     from ._operators.stencil import StencilOperator as StencilOperator
     from ._operators.subdivision import SubdivisionOperator as SubdivisionOperator
     from ._operators.subdivision import subdivision_operator as subdivision_operator
@@ -70,6 +72,8 @@ _DEVICE_NAMES = {
     "LimitSecondDerivatives": ("._limit.evaluator", "LimitSecondDerivatives"),
     "LimitOperator": ("._limit.limit_operator", "LimitOperator"),
     "limit_operator": ("._limit.limit_operator", "limit_operator"),
+    "project": ("._limit.project", "project"),
+    "Projection": ("._limit.project", "Projection"),
     "fit_cage": ("._fit.fit", "fit_cage"),
     "Lifted": ("._fit.lifted", "Lifted"),
     "ClosestPoint": ("._fit.closest_point", "ClosestPoint"),

@@ -26,24 +26,59 @@ import dataclasses
 from collections.abc import Sequence
 
 import numpy as np
-from jaxtyping import Float, Int
+from jaxtyping import Bool, Float, Int
 
 from ._refinement.refine import refine
+from ._refinement.rules import INFINITE_SHARPNESS
 from ._topology.mesh import Mesh
 
-__all__ = ["CORNERS", "Frames", "PtexCharts"]
+__all__ = ["CORNERS", "Frames", "PtexCharts", "WalkTables", "rotate", "walk_hop"]
 
 # Corner k of the unit square (a chart's or a quad's corner order).
 CORNERS = np.array([[0, 0], [1, 0], [1, 1], [0, 1]], dtype=np.int64)
 
 
-def _rotate(vec, r):
-    """Rotates 2-vectors `vec (..., 2)` by `r` (broadcastable) quarter turns counter-clockwise, exactly."""
+_COS = np.array([1, 0, -1, 0], dtype=np.int64)
+_SIN = np.array([0, 1, 0, -1], dtype=np.int64)
+
+
+def rotate(xp, vec, r):
+    """Rotates 2-vectors `vec (..., 2)` by `r` (broadcastable) quarter turns counter-clockwise, exactly.
+
+    `xp` is the array namespace (`numpy` or `jax.numpy`)."""
     x, y = vec[..., 0], vec[..., 1]
-    r = np.asarray(r) % 4
-    out_x = np.select([r == 0, r == 1, r == 2, r == 3], [x, -y, -x, y])
-    out_y = np.select([r == 0, r == 1, r == 2, r == 3], [y, x, -y, -x])
-    return np.stack([out_x, out_y], axis=-1)
+    r = r % 4
+    c, s = xp.asarray(_COS)[r].astype(x.dtype), xp.asarray(_SIN)[r].astype(x.dtype)
+    return xp.stack([c * x - s * y, s * x + c * y], axis=-1)
+
+
+def _rotate(vec, r):
+    return rotate(np, np.asarray(vec), np.asarray(r))
+
+
+def walk_hop(xp, twin, quad, st):
+    """One step of the walk across level-1 quads (see the module docstring), for every point at once.
+
+    **Arguments:** `xp` (`numpy` or `jax.numpy`); `twin (4 n_quads,)`, the level-1 corner twins (-1 where a
+    side may not be crossed); `quad (n,)`, the level-1 quads; `st (n, 2)`, the points in their local
+    coordinates.
+
+    **Returns:** `(quad, st, moving)`: the points moved across the side they left by (by the same depth,
+    mirrored along the side) or clamped at a side that may not be crossed; `moving`, which had left.
+    """
+    s, t = st[..., 0], st[..., 1]
+    excess = xp.stack([-t, s - 1.0, t - 1.0, -s], axis=-1)  # outward depth past sides 0..3
+    side = xp.argmax(excess, axis=-1)
+    depth = xp.max(excess, axis=-1)
+    moving = depth > 0
+    across = twin[4 * quad + side]
+    blocked = moving & (across < 0)
+    go = moving & (across >= 0)
+    along = xp.take_along_axis(xp.stack([s, t, 1.0 - s, 1.0 - t], axis=-1), side[..., None], axis=-1)[..., 0]
+    entered = _enter_side(xp, 1.0 - along, depth, across % 4)
+    st = xp.where(go[..., None], entered, xp.where(blocked[..., None], xp.clip(st, 0.0, 1.0), st))
+    quad = xp.where(go, across // 4, quad)
+    return quad, st, moving
 
 
 @dataclasses.dataclass(frozen=True)
@@ -249,31 +284,52 @@ class PtexCharts:
     def _walk_level1(self, quad, st, max_hops):
         twin = self._mesh(1).corner_twin
         for _ in range(max_hops):
-            s, t = st[:, 0], st[:, 1]
-            excess = np.stack([-t, s - 1.0, t - 1.0, -s], axis=1)  # outward depth past sides 0..3
-            side = np.argmax(excess, axis=1)
-            depth = excess[np.arange(len(side)), side]
-            moving = depth > 0
+            quad, st, moving = walk_hop(np, twin, quad, st)
             if not moving.any():
                 break
-            across = twin[4 * quad + side]
-            blocked = moving & (across < 0)
-            st[blocked] = np.clip(st[blocked], 0.0, 1.0)
-            go = np.flatnonzero(moving & (across >= 0))
-            along = _along_side(st[go], side[go])
-            quad[go] = across[go] // 4
-            st[go] = _enter_side(1.0 - along, depth[go], across[go] % 4)
         return quad, np.clip(st, 0.0, 1.0)
 
+    def walk_tables(self, blocked_charts: Bool[np.ndarray, " n_charts"] | None = None) -> "WalkTables":
+        """The arrays of the walk across level-1 quads, for walking on the device (`walk_hop`).
 
-def _along_side(st, side):
-    """Position along side `side` (0..3) of a quad, in the side's direction (corner `side` to `side + 1`)."""
-    s, t = st[:, 0], st[:, 1]
-    return np.choose(side, [s, t, 1.0 - s, 1.0 - t])
+        **Arguments:** `blocked_charts`, optional `(n_charts,)` bool: charts never entered (holes).
+        """
+        frames = self.frames(1)
+        fine = self._mesh(1)
+        twin = fine.corner_twin.copy()
+        if blocked_charts is not None:
+            twin = np.where((twin >= 0) & blocked_charts[frames.chart[np.maximum(twin, 0) // 4]], -1, twin)
+        crease = (fine.edge_sharpness >= INFINITE_SHARPNESS)[fine.corner_edge] & (fine.corner_twin >= 0)
+        cells, offsets, table = self._lookup(1)
+        return WalkTables(frames.chart, frames.origin, frames.rot, frames.depth, twin, crease, cells, offsets[:-1],
+                          table)
 
 
-def _enter_side(along, depth, side):
-    """Local coordinates at `along` on side `side`, `depth` inward (the inverse of `_along_side`)."""
-    s = np.choose(side, [along, 1.0 - depth, 1.0 - along, depth])
-    t = np.choose(side, [depth, along, 1.0 - depth, 1.0 - along])
-    return np.stack([s, t], axis=1)
+@dataclasses.dataclass(frozen=True)
+class WalkTables:
+    """Level-1 quads as arrays (`PtexCharts.walk_tables`).
+
+    **Attributes:** the frames of the level-1 quads (`chart`, `origin (n, 2)`, `rot`, `depth`); `twin (4 n,)`,
+    their corner twins (-1 at boundaries and into blocked charts); `crease (4 n,)`, sides on infinitely sharp
+    edges; `cells`, `first (n_charts,)` and `table`: the quad of cell `(i, j)` of chart `c` is
+    `table[first[c] + i cells[c] + j]`.
+    """
+
+    chart: Int[np.ndarray, " n"]
+    origin: Float[np.ndarray, "n 2"]
+    rot: Int[np.ndarray, " n"]
+    depth: Int[np.ndarray, " n"]
+    twin: Int[np.ndarray, " c"]
+    crease: Bool[np.ndarray, " c"]
+    cells: Int[np.ndarray, " n_charts"]
+    first: Int[np.ndarray, " n_charts"]
+    table: Int[np.ndarray, " n"]
+
+
+def _enter_side(xp, along, depth, side):
+    """Local coordinates at `along` on side `side`, `depth` inward (the inverse of the position along a side)."""
+    choices_s = xp.stack([along, 1.0 - depth, 1.0 - along, depth], axis=-1)
+    choices_t = xp.stack([depth, along, 1.0 - depth, 1.0 - along], axis=-1)
+    s = xp.take_along_axis(choices_s, side[..., None], axis=-1)[..., 0]
+    t = xp.take_along_axis(choices_t, side[..., None], axis=-1)[..., 0]
+    return xp.stack([s, t], axis=-1)

@@ -1,14 +1,14 @@
 """`LimitEvaluator`: exact evaluation of the Catmull-Clark limit surface at any `(chart, u, v)`, on the device.
 
-The topology work is done once on the host (`patch_tables`: the patches tiling every chart, the table `T0` of
-the control points they use, the extraordinary sub-patch tables). Per call:
+The topology work is done once on the host (`patch_tables`: the patches tiling every chart in a quadtree,
+the chain of sparse matrices giving the control rows `T0` they use, the irregular sub-patch tables). Per call:
 
-1. `control_table(points)`: every (sub-)patch as a 17-row grid (16 B-spline control points and a base point,
-   see `patch_kernel.patch_sum`), linear in `points`; its cost does not depend on the number of points.
-2. Per point `(chart, u, v)`: its cell in the chart (one lookup), `(u, v)` rotated into the patch frame
-   (extraordinary corner at the origin) to pick the sub-patch from `n = floor(-log2 max(s, t)) + 1`, and the
-   bicubic B-spline of that grid and its derivatives in `(u, v)` directly (`patch_sum`: 17 fused gathers per
-   output channel, a single wide scatter-add in reverse mode).
+1. `control_rows(points)`: `T0`, linear in `points` (one `StencilOperator`); its cost does not depend on the
+   number of points evaluated.
+2. Per point `(chart, u, v)`: its leaf in the chart's quadtree (one lookup per tree level; one for charts
+   tiled by patches of one size), `(u, v)` in the leaf's cell, for an irregular patch turned into the frame of
+   its irregular corner to pick the sub-patch from `n = floor(-log2 max(s, t)) + 1`, and the bicubic B-spline
+   of that patch and its derivatives in `(u, v)` directly (`patch_kernel.patch_eval`).
 """
 
 from typing import NamedTuple
@@ -22,10 +22,12 @@ from jaxtyping import Array, ArrayLike, Bool, Float, Int
 from .._errors import InputError, list_some
 from .._operators.stencil import StencilOperator, default_dtype
 from .._operators.vectors import safe_normalize
+from .._ptex import PtexCharts
 from .._topology.mesh import Mesh
-from .patch_kernel import patch_sum
-from .patch_tables import patch_tables
-from .patches import INVERSE_ROTATIONS, ROTATIONS
+from .patch_kernel import patch_eval
+from .patch_math import CHANNELS
+from .patch_tables import ISOLATION, patch_tables
+from .walk import ChartWalk
 
 __all__ = ["LimitEvaluator", "LimitFirstDerivatives", "LimitPosition", "LimitSecondDerivatives"]
 
@@ -73,9 +75,9 @@ _Params = Float[ArrayLike, " n"]
 
 
 @eqx.filter_jit
-def _evaluate_jit(evaluator: "LimitEvaluator", points, chart, u, v, order: int):
+def _evaluate_jit(evaluator: "LimitEvaluator", points, chart, u, v, order: int, convention: str):
     """Compiled once per input shape, so eager calls do not dispatch hundreds of small ops."""
-    return evaluator._evaluate(evaluator.control_table(points), chart, u, v, order)
+    return evaluator.evaluate_rows(evaluator.control_rows(points), chart, u, v, order, convention)
 
 
 def _clamp01(x: jax.Array) -> jax.Array:
@@ -100,72 +102,90 @@ class LimitEvaluator(eqx.Module):
       `LimitPosition(position)`;
     - `ev.normals(points, chart, u, v)` -> unit normals `(n, 3)` (`du x dv`, normalised).
 
+    Every cage `ccjax.refine` accepts is evaluated exactly: any polygons, boundaries in every mode, holes,
+    semi-sharp and infinitely sharp creases and corners, darts, Chaikin creasing, `triangle_rule="smooth"`,
+    interior vertices of valence 2.
+
     Charts follow OpenSubdiv's Ptex convention (`Far::PtexIndices`, `mesh.ptex_faces()`): one chart per
     quad, `u` along corner 0 -> 1 and `v` along corner 0 -> 3; one chart per corner `j` of any other face,
     the child quad `(corner j, midpoint of edge j, centre, midpoint of edge j - 1)` of the first
     refinement, `u` from corner `j` toward the midpoint of edge `j`, `v` toward the midpoint of edge `j - 1`
     (as `Bfr::Parameterization`'s normalised sub-face coordinates). On an all-quad mesh chart = face.
 
-    Everything is an equinox Module whose tables are pytree leaves (its only static field is a bool): it works
-    under `jit`, `vmap`, `grad`, `jvp`, `jacfwd`, and evaluators of equal topology share compiled code.
+    **Derivative convention.** Derivatives are with respect to the chart's own `(u, v)` in `[0, 1]^2`. On the
+    charts of non-quad faces OpenSubdiv's patch evaluation (`Far::PatchTable`, `Bfr::Surface`) parameterises
+    the sub-face as a quadrant of half size, so its first derivatives there are exactly 2x ours and its second
+    derivatives 4x (positions agree); `evaluate(..., convention="opensubdiv")` returns those.
+
+    Everything is an equinox Module whose tables are pytree leaves (its static fields are small ints): it
+    works under `jit`, `vmap`, `grad`, `jvp`, `jacfwd`, and evaluators of equal topology share compiled code.
     Outputs are linear in `points` and piecewise polynomial in `(u, v)`, differentiable in both (no NaN at
     `u = v = 0` or on seams; cell and level selection carry no gradient).
 
-    Accuracy: regular patches are the bicubic B-spline (exact); extraordinary patches use tabulated
-    powers of the local subdivision matrix (`stam`), exact except inside a square of relative size
-    `<= 1e-10` at the extraordinary vertex, where values interpolate the exact limit point (the value at
-    the vertex is the limit point, the normal there the exact limit normal). Measured in float64: dyadic
-    points agree with the limit stencils of the refined vertices to ~1e-15 of the bounding box on all of
-    OpenSubdiv's test shapes tried (valences 3 to 64, boundaries, non-quads). Float32 keeps the same
-    relative precision near extraordinary vertices (sub-patches are stored as scaled offsets).
+    Accuracy: regular patches are bicubic B-splines (exact, phantom points beyond boundaries and
+    infinitely sharp edges); semi-sharp features are refined until their sharpness has decayed (at most 10
+    levels, only along them); patches with one irregular corner use tabulated powers of its local subdivision
+    matrix (`stam`), exact except inside a square of relative size `<= 1e-10` at the irregular vertex, where
+    values interpolate the exact limit point (the value at the vertex is the limit point, the normal there
+    the exact limit normal where the surface has a tangent plane). Measured in float64: dyadic points agree
+    with the limit masks of the refined vertices (an independent route: `ccjax.limit_operator`) to ~1e-15 of
+    the bounding box on all of OpenSubdiv's test shapes that refinement accepts. Float32 keeps the same
+    relative precision near irregular vertices (sub-patches are stored as scaled offsets).
 
-    Cost: `jacfwd` with respect to the control points pushes one tangent control table per direction
-    (memory `n_directions x n_grids x 17 x d`); prefer `jvp`/`vjp`/`grad`, or `jacrev` for few outputs.
+    Cost: `isolation` (default 2) extra levels of refinement around irregular patches leave most of the surface
+    to regular patches (16 rows per point) and few points to irregular ones (`W` rows and a table per point);
+    `isolation=0` builds faster and holds fewer rows. `jacfwd` with respect to the control points pushes one
+    tangent `T0` per direction; prefer `jvp`/`vjp`/`grad`, or `jacrev` for few outputs.
 
     Bad input (concrete, outside `jit`): chart indices out of range, `u`/`v` outside `[0, 1]` or not finite,
     unequal lengths, points on a hole face (`mesh.holes`, or faces that `boundary="none"` drops) raise
     `InputError`. Inside `jit` (traced input) `u, v` are clamped to `[0, 1]` and chart indices to
     `[0, n_charts - 1]` (documented clamping, derivative 1 at the ends); a point on a hole face raises
     through `equinox.error_if` at run time.
-
-    Not supported (raise `NotImplementedError` at construction, naming the elements): creases and sharp
-    corners (semi-sharp or infinite), and charts that no refinement level tiles with exact patches (interior
-    vertices with two faces).
     """
 
     t0_op: StencilOperator
-    ev_configs: tuple[Int[Array, "p w"], ...]
-    ev_tables: tuple[Float[Array, "r w"], ...]
-    ev_perms: tuple[Int[Array, "p 17"], ...]
-    regular_rows: Int[Array, "n_regular 16"]  # rows of T0 holding regular patches' control points
-    patch_base: Int[Array, " n_patches"]  # first control grid of each patch
-    patch_levels: Int[Array, " n_patches"]  # n_max of extraordinary patches, 0 for regular ones
-    cell_info: Int[Array, " n_cells"]  # 4 * patch + rotation of the patch frame in the cell
-    chart_info: Int[Array, " n_charts"]  # 8 * first cell + log2 of the chart's grid size
+    regular_rows: Int[Array, "n_regular 16"]  # rows of T0 of each regular patch, in its cell's orientation
+    regular_sides: Int[Array, " n_regular"]  # bits 0-3: missing left, right, bottom, top side
+    group_rows: tuple[Int[Array, "p w"], ...]  # rows of T0 of each irregular patch's configuration
+    group_tables: tuple[Float[Array, "n_slices 17 w"], ...]  # sub-patch tables of each group
+    patch_info: Int[Array, " n_patches"]  # 64 * first table slice + n_max of irregular patches, 0 for regular
+    node_info: Int[Array, " n_nodes"]  # 32 * first entry + log2 of the node's grid size
+    entries: Int[Array, " n_entries"]  # leaf 32 patch + 8 extra + 2 rotation, or child node 2 node + 1
     chart_hole: Bool[Array, " n_charts"]  # charts of hole faces (no surface)
     chart_face: Int[Array, " n_charts"]  # base face of each chart (for error messages)
+    chart_subface: Bool[Array, " n_charts"]  # charts of non-quad faces (OpenSubdiv's derivative convention)
+    walk: ChartWalk  # level-1 quads, for walking points across chart seams (`project`)
     has_holes: bool = eqx.field(static=True)
+    nested: bool = eqx.field(static=True)
+    phantoms: bool = eqx.field(static=True)
 
-    def __init__(self, mesh: Mesh, *, dtype=None):
+    def __init__(self, mesh: Mesh, *, dtype=None, isolation: int = ISOLATION):
         """**Arguments:**
 
-        - `mesh`: the control cage (any polygons, boundaries and holes; no creases yet).
+        - `mesh`: the control cage (anything `ccjax.refine` accepts).
         - `dtype`: floating dtype of the device tables (default: JAX's default float).
+        - `isolation`: extra levels of refinement around irregular patches (speed against memory).
         """
         dtype = np.dtype(dtype or default_dtype())
-        tables = patch_tables(mesh)
-        self.t0_op = StencilOperator.from_scipy(tables.t0, dtype=dtype)
-        self.ev_configs = tuple(jnp.asarray(c, dtype=jnp.int32) for c in tables.ev_configs)
-        self.ev_tables = tuple(jnp.asarray(t.astype(dtype)) for t in tables.ev_tables)
-        self.ev_perms = tuple(jnp.asarray(q, dtype=jnp.int32) for q in tables.ev_perms)
+        tables = patch_tables(mesh, isolation)
+        forward = list(tables.t0_forward)
+        self.t0_op = StencilOperator.from_factors(forward, [m.T for m in reversed(forward)], dtype=dtype)
         self.regular_rows = jnp.asarray(tables.regular_rows, dtype=jnp.int32)
-        self.patch_base = jnp.asarray(tables.patch_base, dtype=jnp.int32)
-        self.patch_levels = jnp.asarray(tables.patch_levels, dtype=jnp.int32)
-        self.cell_info = jnp.asarray(tables.cell_info, dtype=jnp.int32)
-        self.chart_info = jnp.asarray(tables.chart_info, dtype=jnp.int32)
+        self.regular_sides = jnp.asarray(tables.regular_sides, dtype=jnp.int32)
+        self.group_rows = tuple(jnp.asarray(g.rows, dtype=jnp.int32) for g in tables.groups)
+        self.group_tables = tuple(jnp.asarray(g.tables.astype(dtype)) for g in tables.groups)
+        info = [np.zeros(tables.n_regular, np.int64)] + [64 * g.slice_base + g.n_max for g in tables.groups]
+        self.patch_info = jnp.asarray(np.concatenate(info), dtype=jnp.int32)
+        self.node_info = jnp.asarray(tables.node_info, dtype=jnp.int32)
+        self.entries = jnp.asarray(tables.entries, dtype=jnp.int32)
         self.chart_hole = jnp.asarray(tables.chart_hole)
         self.chart_face = jnp.asarray(tables.chart_face, dtype=jnp.int32)
+        self.chart_subface = jnp.asarray(mesh.face_sizes[tables.chart_face] != 4)
+        self.walk = ChartWalk(PtexCharts(mesh).walk_tables(blocked_charts=tables.chart_hole), dtype)
         self.has_holes = bool(tables.chart_hole.any())
+        self.nested = bool(tables.nested)
+        self.phantoms = bool(tables.regular_sides.any())
 
     # ------------------------------------------------------------------------------------------ public
 
@@ -177,12 +197,12 @@ class LimitEvaluator(eqx.Module):
     @property
     def n_charts(self) -> int:
         """Number of Ptex charts (`mesh.n_ptex_faces`)."""
-        return self.chart_info.shape[0]
+        return self.chart_face.shape[0]
 
     @property
     def n_patches(self) -> int:
-        """Number of patches tiling the charts (regular and extraordinary)."""
-        return self.patch_base.shape[0]
+        """Number of patches tiling the charts (regular and irregular)."""
+        return self.patch_info.shape[0]
 
     def __call__(self, points: _Points, chart: _Charts, u: _Params, v: _Params) -> Float[Array, "n d"]:
         """Limit positions at `(chart[i], u[i], v[i])`.
@@ -198,19 +218,24 @@ class LimitEvaluator(eqx.Module):
         return self.evaluate(points, chart, u, v, derivatives=0).position
 
     def evaluate(
-        self, points: _Points, chart: _Charts, u: _Params, v: _Params, derivatives: int = 1
+        self, points: _Points, chart: _Charts, u: _Params, v: _Params, derivatives: int = 1, *,
+        convention: str = "ccjax",
     ) -> LimitPosition | LimitFirstDerivatives | LimitSecondDerivatives:
         """Limit positions and partial derivatives with respect to `(u, v)`.
 
-        **Arguments:** `points`, `chart`, `u`, `v` as for `__call__`; `derivatives`: 0, 1 or 2, the highest order.
+        **Arguments:** `points`, `chart`, `u`, `v` as for `__call__`; `derivatives`: 0, 1 or 2, the highest order;
+        `convention`: `"ccjax"` (derivatives in the chart's `(u, v)`) or `"opensubdiv"` (on charts of non-quad
+        faces, first derivatives 2x and second derivatives 4x, as OpenSubdiv's patch evaluation).
 
         **Returns:** `LimitPosition(position)`, `LimitFirstDerivatives(position, du, dv)` or
         `LimitSecondDerivatives(position, du, dv, duu, duv, dvv)`, each field `(n, d)`.
         """
         if derivatives not in (0, 1, 2):
             raise ValueError(f"derivatives must be 0, 1 or 2, got {derivatives!r}")
+        if convention not in ("ccjax", "opensubdiv"):
+            raise ValueError(f"convention must be 'ccjax' or 'opensubdiv', got {convention!r}")
         points, chart, u, v = self._check(points, chart, u, v)
-        return _RESULTS[derivatives](*_evaluate_jit(self, points, chart, u, v, derivatives))
+        return _RESULTS[derivatives](*_evaluate_jit(self, points, chart, u, v, derivatives, convention))
 
     def normals(self, points: _Points, chart: _Charts, u: _Params, v: _Params) -> Float[Array, "n 3"]:
         """Unit normals `du x dv / |du x dv|` at `(chart[i], u[i], v[i])`.
@@ -222,27 +247,38 @@ class LimitEvaluator(eqx.Module):
         _, du, dv = self.evaluate(points, chart, u, v, derivatives=1)
         return safe_normalize(jnp.cross(du, dv))
 
-    def control_table(self, points: _Points) -> Float[Array, "n_grids 17 d"]:
-        """Every (sub-)patch as a 17-row grid (see `patch_kernel.patch_sum`), linear in `points`.
+    def control_rows(self, points: _Points) -> Float[Array, "n_rows d"]:
+        """`T0`: the control rows every patch reads (refined vertices of every level used), linear in `points`.
 
-        Regular patches first (one each: 16 control points and a zero base point), then `3 n_max + 1`
-        per extraordinary patch. This is the per-call precomputation; its cost does not depend on the
-        number of points evaluated.
+        This is the per-call precomputation; its cost does not depend on the number of points evaluated.
 
         **Arguments:** `points`, `(n_vertices, d)` control points.
 
-        **Returns:** `(n_grids, 17, d)`.
+        **Returns:** `(n_rows, d)`.
         """
-        t0 = self.t0_op(points)
-        d = t0.shape[-1]
-        regular = t0[self.regular_rows]
-        parts = [jnp.concatenate([regular, jnp.zeros_like(regular[:, :1])], axis=1)]
-        for config, table, perm in zip(self.ev_configs, self.ev_tables, self.ev_perms):
-            local = t0[config]  # (p, W, d)
-            grids = jnp.einsum("rw,pwd->prd", table.astype(t0.dtype), local).reshape(len(config), -1, 17, d)
-            grids = jnp.take_along_axis(grids, perm[:, None, :, None], axis=2)
-            parts.append(grids.reshape(-1, 17, d))
-        return jnp.concatenate(parts, axis=0)
+        return self.t0_op(points)
+
+    def evaluate_rows(
+        self, rows: Float[Array, "n_rows d"], chart: Int[Array, " n"], u: Float[Array, " n"], v: Float[Array, " n"],
+        order: int, convention: str = "ccjax",
+    ) -> tuple[Float[Array, "n d"], ...]:
+        """Positions and derivatives up to `order` from control rows `rows = control_rows(points)`, without input
+        checks (for use inside `jit` by other layers; `chart`, `u`, `v` must be in range).
+
+        **Returns:** a tuple of `(n, d)` arrays: position, then `du, dv`, then `duu, duv, dvv`.
+        """
+        channels = CHANNELS[: (1, 3, 6)[order]]
+        patch, rot, a, b, cells = self._locate(chart, u, v)
+        # Materialise the per-point scalars: the fused contractions would otherwise redo the lookups.
+        patch, rot, a, b, cells = jax.lax.optimization_barrier((patch, rot, a, b, cells))
+        out = patch_eval(channels, rows, self.regular_rows, self.regular_sides, self.patch_info,
+                         tuple(zip(self.group_rows, self.group_tables)), patch, rot, a, b, cells,
+                         phantoms=self.phantoms)
+        results = [out[:, k] for k in range(len(channels))]
+        if convention == "opensubdiv" and order > 0:
+            scale = jnp.where(self.chart_subface[chart], 2.0, 1.0).astype(rows.dtype)[:, None]
+            results = [r if k == 0 else r * (scale if k < 3 else scale * scale) for k, r in enumerate(results)]
+        return tuple(results)
 
     # ----------------------------------------------------------------------------------------- private
 
@@ -290,51 +326,35 @@ class LimitEvaluator(eqx.Module):
             points = eqx.error_if(points, self.chart_hole[chart].any(), "LimitEvaluator: a point lies on a hole face")
         return points, chart, _clamp01(jnp.asarray(u, dtype=dtype)), _clamp01(jnp.asarray(v, dtype=dtype))
 
-    def _evaluate(self, table, chart, u, v, order):
-        dtype = table.dtype
-        # Cell of the chart's grid and the patch frame.
-        info = self.chart_info[chart]
-        depth = info & 7
-        size = jnp.left_shift(1, depth)
-        scale = size.astype(dtype)
-        su, sv = u * scale, v * scale
-        i = jnp.clip(jnp.floor(jax.lax.stop_gradient(su)).astype(jnp.int32), 0, size - 1)
-        j = jnp.clip(jnp.floor(jax.lax.stop_gradient(sv)).astype(jnp.int32), 0, size - 1)
-        a = su - i.astype(dtype)
-        b = sv - j.astype(dtype)
-        cell_info = self.cell_info[jnp.right_shift(info, 3) + i * size + j]
-        patch, r = jnp.right_shift(cell_info, 2), cell_info & 3
-        rot = jnp.asarray(ROTATIONS, dtype=dtype)[r]  # (n, 6): frame (s, t) from cell (a, b)
-        inv = jnp.asarray(INVERSE_ROTATIONS, dtype=dtype)[r]
-        s = rot[:, 0] + rot[:, 1] * a + rot[:, 2] * b
-        t = rot[:, 3] + rot[:, 4] * a + rot[:, 5] * b
+    def _locate(self, chart, u, v):
+        """The leaf of each point in its chart's quadtree: `(patch, rot, a, b, cells)` (see `stencils.locate`)."""
+        dtype = u.dtype
+        uu, vv = jax.lax.stop_gradient(u), jax.lax.stop_gradient(v)
 
-        # Sub-patch of extraordinary patches, chosen in the frame (extraordinary corner at the origin).
-        n_max = self.patch_levels[patch]
-        m = jax.lax.stop_gradient(jnp.maximum(s, t))
-        _, exponent = jnp.frexp(jnp.where(m > 0, m, 1.0))
-        level = jnp.where(m > 0, jnp.maximum(1 - exponent, 1), n_max + 1)
-        deep = level > n_max
-        level = jnp.minimum(level, n_max)
-        h = jnp.ldexp(jnp.ones_like(s), -level)
-        s_high = jax.lax.stop_gradient(s) >= h
-        t_high = jax.lax.stop_gradient(t) >= h
-        k = jnp.where(s_high, jnp.where(t_high, 2, 1), 3)
-        extraordinary = n_max > 0
-        sub = jnp.where(deep, 3 * n_max, 3 * (level - 1) + k - 1)
-        sub = jnp.where(extraordinary, sub, 0)
-        h = jnp.where(extraordinary, h, 1.0)
-        s_shift = jnp.where(extraordinary & ~deep & s_high, 1.0, 0.0)
-        t_shift = jnp.where(extraordinary & ~deep & t_high & (k != 1), 1.0, 0.0)
-        s_local = s / h - s_shift
-        t_local = t / h - t_shift
-        # Back to the cell's orientation, in which the control grids are stored: the patch channels are
-        # then derivatives in (u, v) directly.
-        a_local = inv[:, 0] + inv[:, 1] * s_local + inv[:, 2] * t_local
-        b_local = inv[:, 3] + inv[:, 4] * s_local + inv[:, 5] * t_local
-        grid = self.patch_base[patch] + sub
-        # Materialise the per-point scalars: the fused contractions would otherwise redo the lookups.
-        a_local, b_local, grid, h, scale = jax.lax.optimization_barrier((a_local, b_local, grid, h, scale))
-        channels = ((0, 0), (1, 0), (0, 1), (2, 0), (1, 1), (0, 2))[: (1, 3, 6)[order]]
-        out = patch_sum(channels, table, grid, a_local, b_local, h, scale)
-        return tuple(out[:, c] for c in range(len(channels)))
+        def step(state):
+            node, depth, i0, j0, entry, open_ = state
+            info = self.node_info[node]
+            k, first = info & 31, jnp.right_shift(info, 5)
+            size = jnp.left_shift(1, k)
+            i = jnp.clip(jnp.floor(jnp.ldexp(uu, depth + k)).astype(jnp.int32) - i0 * size, 0, size - 1)
+            j = jnp.clip(jnp.floor(jnp.ldexp(vv, depth + k)).astype(jnp.int32) - j0 * size, 0, size - 1)
+            e = self.entries[first + i * size + j]
+            entry = jnp.where(open_, e, entry)
+            i0 = jnp.where(open_, i0 * size + i, i0)
+            j0 = jnp.where(open_, j0 * size + j, j0)
+            depth = jnp.where(open_, depth + k, depth)
+            inner = open_ & ((e & 1) == 1)
+            return jnp.where(inner, jnp.right_shift(e, 1), node), depth, i0, j0, entry, inner
+
+        zero = jnp.zeros_like(chart)
+        state = step((chart, zero, zero, zero, zero, jnp.ones(chart.shape, bool)))
+        if self.nested:
+            state = jax.lax.while_loop(lambda s: s[5].any(), step, state)
+        _, depth, i0, j0, entry, _ = state
+        extra = jnp.right_shift(entry, 3) & 3  # the leaf spans 2^extra entries along each side
+        depth = depth - extra
+        i0, j0 = jnp.right_shift(i0, extra), jnp.right_shift(j0, extra)
+        cells = jnp.ldexp(jnp.ones_like(u), depth)
+        a = u * cells - i0.astype(dtype)
+        b = v * cells - j0.astype(dtype)
+        return jnp.right_shift(entry, 5), jnp.right_shift(entry, 1) & 3, a, b, cells

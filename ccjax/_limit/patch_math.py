@@ -51,12 +51,12 @@ def fold_phantoms(xp, w: list, low_missing, high_missing) -> list:
     """Folds the weights of phantom control points into the points they are made of.
 
     A missing point `-1` is `2 P0 - P1`, a missing point `2` is `2 P1 - P0` (`patches.phantom_matrix`), so its
-    weight moves to those points. `low_missing`, `high_missing`: bool arrays shaped like the weights.
+    weight moves to those points. `low_missing`, `high_missing`: 0/1 float arrays shaped like the weights
+    (arithmetic rather than selects: cheaper in fused device loops).
     """
     w0, w1, w2, w3 = w
-    w1 = w1 + xp.where(low_missing, 2.0 * w0, 0.0) - xp.where(high_missing, w3, 0.0)
-    w2 = w2 + xp.where(high_missing, 2.0 * w3, 0.0) - xp.where(low_missing, w0, 0.0)
-    return [xp.where(low_missing, 0.0, w0), w1, w2, xp.where(high_missing, 0.0, w3)]
+    return [w0 * (1.0 - low_missing), w1 + low_missing * 2.0 * w0 - high_missing * w3,
+            w2 + high_missing * 2.0 * w3 - low_missing * w0, w3 * (1.0 - high_missing)]
 
 
 def channel_scale(h, c, order: tuple[int, int]):

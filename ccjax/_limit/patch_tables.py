@@ -16,10 +16,12 @@
    that patches use, level after level (`t0_forward`, applied by a `StencilOperator`).
 3. Regular patches are 16 rows of `T0` each (in the orientation of their chart cell) with the sides beyond
    which phantom points replace missing rows; irregular patches are the `W` rows of their configuration and a
-   table of `3 n_max + 1` sub-patches shared by every patch of that configuration (`groups`, one per `W`).
+   table of `3 n_max + 1` sub-patches shared by every patch of that configuration (`groups`: one group, every
+   configuration padded to the widest, so that the device compiles a single loop for them).
 4. Per chart, a quadtree of cells: `node_info[node] = 32 first_entry + log2(size)` describes a
-   `size x size` grid of entries, `entries[e]` is a leaf `8 patch + 2 rotation` (the patch and the quarter
-   turns of its frame in the cell) or a child node `2 node + 1`. Node `c` is the root of chart `c`.
+   `size x size` grid of entries (a node spans up to 3 levels), `entries[e]` is a leaf
+   `32 patch + 8 extra + 2 rotation` (the patch, `log2` of the entries it spans along each side, and the
+   quarter turns of its frame in the cell) or a child node `2 node + 1`. Node `c` is the root of chart `c`.
 """
 
 import dataclasses
@@ -48,6 +50,7 @@ from .stam import irregular_table
 __all__ = ["ISOLATION", "IrregularGroup", "PatchTables", "patch_tables"]
 
 ISOLATION = 2  # default extra levels of refinement around irregular patches
+_ROOT_LEVELS = 3  # a quadtree node spans up to 3 levels (64 cells): most charts are one lookup
 _MAX_LEVEL = 24  # safety net: semi-sharp tags vanish after 10 levels, irregular corners separate after 2
 
 _PERMS = grid_permutations()
@@ -57,7 +60,7 @@ _SIDE_SLOTS = (1, 13, 4, 7)  # slots (-1, 0), (2, 0), (0, -1), (0, 2): present i
 
 @dataclasses.dataclass(frozen=True)
 class IrregularGroup:
-    """The irregular patches whose configurations have `W` vertices.
+    """The irregular patches, their configurations padded to the widest, `W` vertices.
 
     **Attributes:** `rows (p, W)`, the rows of `T0` of each patch's configuration; `tables (n_slices, 17, W)`
     float64, the sub-patch tables of the group's configurations one after the other; `slice_base (p,)`, the
@@ -81,9 +84,11 @@ class PatchTables:
       its cell's orientation (missing slots point at a present row; their weight is zero).
     - `regular_sides`: `Int[np.ndarray, "n_regular"]`, bits 0-3: the left, right, bottom, top side (in the
       cell's orientation) is missing, its grid row or column is made of phantom points.
-    - `groups`: the `IrregularGroup`s; irregular patch ids follow the regular ones, group after group.
+    - `groups`: the `IrregularGroup` (none without irregular patches); irregular patch ids follow the regular
+      ones.
     - `node_info`, `entries`: the quadtrees of the charts.
-    - `max_depth`: the deepest leaf (levels below its chart's root).
+    - `max_depth`: the deepest leaf (levels below its chart's root); `nested`: whether any chart's quadtree has
+      more than one node (lookups loop over node levels).
     - `levels`: the deepest refinement level used.
     - `chart_hole`: `Bool[np.ndarray, "n_charts"]`, charts of hole faces (no surface there).
     - `chart_face`: `Int[np.ndarray, "n_charts"]`, the base face of each chart.
@@ -96,6 +101,7 @@ class PatchTables:
     node_info: Int[np.ndarray, " n_nodes"]
     entries: Int[np.ndarray, " n_entries"]
     max_depth: int
+    nested: bool
     levels: int
     chart_hole: Bool[np.ndarray, " n_charts"]
     chart_face: Int[np.ndarray, " n_charts"]
@@ -264,19 +270,22 @@ def _assemble(mesh: Mesh, accepted: list, stencils: list, levels: int) -> PatchT
         sides.append((missing * (1 << np.arange(4))[None]).sum(axis=1))
         leaves.append((a, n_patches + np.arange(len(a.chart))))
         n_patches += len(a.chart)
+    # Irregular patches: one group, configurations padded to the widest (one compiled loop on the device;
+    # padded columns repeat a row of the configuration and weigh nothing).
     groups = []
-    for width in sorted({a.table.width for a in irregular}):
-        members = [a for a in irregular if a.table.width == width]
+    if irregular:
+        width = max(a.table.width for a in irregular)
         tables, bases = [], {}
         g_rows, g_base, g_nmax = [], [], []
         slices = 0
-        for a in members:
+        for a in irregular:
             key = id(a.table)
+            pad = width - a.table.width
             if key not in bases:
                 bases[key] = slices
-                tables.append(a.table.table)
+                tables.append(np.pad(a.table.table, ((0, 0), (0, 0), (0, pad))))
                 slices += len(a.table.table)
-            g_rows.append(t0_rows(a.level, a.config))
+            g_rows.append(t0_rows(a.level, np.pad(a.config, ((0, 0), (0, pad)), mode="edge")))
             g_base.append(np.full(len(a.chart), bases[key]))
             g_nmax.append(np.full(len(a.chart), a.table.n_max))
             leaves.append((a, n_patches + np.arange(len(a.chart))))
@@ -286,7 +295,7 @@ def _assemble(mesh: Mesh, accepted: list, stencils: list, levels: int) -> PatchT
     chart = np.concatenate([a.chart for a, _ in leaves])
     depth = np.concatenate([a.depth for a, _ in leaves])
     cell = np.concatenate([a.cell for a, _ in leaves])
-    leaf = np.concatenate([8 * ids + 2 * a.rot for a, ids in leaves])
+    leaf = np.concatenate([32 * ids + 2 * a.rot for a, ids in leaves])
     node_info, entries = _quadtree(mesh.n_ptex_faces, chart, depth, cell, leaf)
     base_face, _ = mesh.ptex_faces()
     return PatchTables(
@@ -297,6 +306,7 @@ def _assemble(mesh: Mesh, accepted: list, stencils: list, levels: int) -> PatchT
         node_info=node_info,
         entries=entries,
         max_depth=int(depth.max(initial=0)),
+        nested=len(node_info) > mesh.n_ptex_faces,
         levels=levels,
         chart_hole=effective_holes(mesh)[base_face],
         chart_face=base_face,
@@ -333,53 +343,60 @@ def _t0_chain(n_vertices: int, stencils: list, used: list, needed: list):
     return matrices, offsets
 
 
-def _quadtree(n_charts: int, chart, depth, cell, leaf) -> tuple[np.ndarray, np.ndarray]:
-    """`(node_info, entries)` of the charts' quadtrees from their leaves (see the module docstring)."""
-    node_depth = [np.zeros(n_charts, dtype=np.int64)]
-    node_origin = [np.zeros((n_charts, 2), dtype=np.int64)]
+def _quadtree(n_charts: int, chart, depth, cell, leaf, cap: int = _ROOT_LEVELS) -> tuple[np.ndarray, np.ndarray]:
+    """`(node_info, entries)` of the charts' quadtrees from their leaves (see the module docstring).
+
+    A node covering a square at depth `D` is a uniform grid at depth `D + k`, `k` the depth of its deepest
+    leaf below `D` but at most `cap`: shallower leaves fill every cell they cover, deeper ones hang from child
+    nodes. So a chart whose patches are at most `cap` levels deep is one lookup.
+    """
+    node_depth = np.zeros(n_charts, dtype=np.int64)
+    node_origin = np.zeros((n_charts, 2), dtype=np.int64)
     node_of_leaf = chart.astype(np.int64)
     active = np.arange(len(chart))
     infos, entry_parts = [], []
-    n_nodes, n_entries, first_node = n_charts, 0, 0
-    while True:
+    n_entries, first_node, n_nodes = 0, 0, n_charts
+    while active.size:
         count = n_nodes - first_node  # nodes of this generation: first_node .. n_nodes - 1
-        gen_depth = np.concatenate(node_depth)[first_node:]
-        gen_origin = np.concatenate(node_origin)[first_node:]
-        local_node = node_of_leaf[active] - first_node
-        k = np.full(count, 10**6, dtype=np.int64)
-        np.minimum.at(k, local_node, depth[active] - gen_depth[local_node])
-        if (k == 10**6).any():
-            raise AssertionError("a chart cell is covered by no patch")
+        local = node_of_leaf[active] - first_node
+        k = np.zeros(count, dtype=np.int64)
+        np.maximum.at(k, local, depth[active] - node_depth[local])
+        k = np.minimum(k, cap)
         size = 1 << k
-        first = n_entries + np.concatenate([[0], np.cumsum(size * size)[:-1]])
-        n_gen_entries = int((size * size).sum())
-        gen_entries = np.full(n_gen_entries, -1, dtype=np.int64)
+        first = n_entries + np.concatenate([[0], np.cumsum(size * size)[:-1]]).astype(np.int64)
+        gen_entries = np.full(int((size * size).sum()), -1, dtype=np.int64)
         infos.append(32 * first + k)
-        kl = k[local_node]
-        shift = depth[active] - gen_depth[local_node] - kl
-        ij = (cell[active] >> shift[:, None]) - (gen_origin[local_node] << kl[:, None])
-        slot = first[local_node] - n_entries + ij[:, 0] * size[local_node] + ij[:, 1]
-        at_leaf = shift == 0
-        gen_entries[slot[at_leaf]] = leaf[active[at_leaf]]
-        deeper = ~at_leaf
-        if deeper.any():
-            key, inverse = np.unique(slot[deeper], return_inverse=True)
-            inverse = inverse.reshape(-1)
+        kl = k[local]
+        below = depth[active] - node_depth[local]  # leaf depth below the node
+        # Leaves at most k below the node: fill the 2^(k - below) x 2^(k - below) cells they cover.
+        shallow = below <= kl
+        for extra in np.unique(kl[shallow] - below[shallow]):
+            sel = np.flatnonzero(shallow & (kl - below == extra))
+            side = 1 << extra
+            origin = (cell[active[sel]] << extra) - (node_origin[local[sel]] << kl[sel, None])
+            di, dj = np.meshgrid(np.arange(side), np.arange(side), indexing="ij")
+            ii = origin[:, :1] + di.reshape(1, -1)
+            jj = origin[:, 1:] + dj.reshape(1, -1)
+            slot = (first[local[sel]] - n_entries)[:, None] + ii * size[local[sel], None] + jj
+            gen_entries[slot] = (leaf[active[sel]] + 8 * extra)[:, None]
+        deep = ~shallow
+        new_depth, new_origin = np.zeros(0, np.int64), np.zeros((0, 2), np.int64)
+        if deep.any():
+            shift = below[deep] - kl[deep]
+            ij = (cell[active[deep]] >> shift[:, None]) - (node_origin[local[deep]] << kl[deep, None])
+            slot = first[local[deep]] - n_entries + ij[:, 0] * size[local[deep]] + ij[:, 1]
+            key, index, inverse = np.unique(slot, return_index=True, return_inverse=True)
             new_nodes = n_nodes + np.arange(len(key))
             gen_entries[key] = 2 * new_nodes + 1
-            leaf_of_key = np.zeros(len(key), dtype=np.int64)
-            leaf_of_key[inverse] = np.flatnonzero(deeper)
-            owner = local_node[leaf_of_key]
-            node_depth.append(gen_depth[owner] + k[owner])
-            node_origin.append((gen_origin[owner] << k[owner][:, None]) + ij[leaf_of_key])
-            node_of_leaf[active[deeper]] = new_nodes[inverse]
+            owner = local[deep][index]
+            new_depth = node_depth[owner] + k[owner]
+            new_origin = (node_origin[owner] << k[owner][:, None]) + ij[index]
+            node_of_leaf[active[deep]] = new_nodes[inverse.reshape(-1)]
         if (gen_entries < 0).any():
             raise AssertionError("a chart cell is covered by no patch")
         entry_parts.append(gen_entries)
-        n_entries += n_gen_entries
-        first_node = n_nodes
-        n_nodes += int(deeper.sum() and len(key))
-        active = active[deeper]
-        if active.size == 0:
-            break
+        n_entries += len(gen_entries)
+        first_node, n_nodes = n_nodes, n_nodes + len(new_depth)
+        node_depth, node_origin = new_depth, new_origin
+        active = active[deep]
     return np.concatenate(infos), np.concatenate(entry_parts)

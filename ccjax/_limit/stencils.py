@@ -41,8 +41,10 @@ def locate(tables: PatchTables, chart: Int[np.ndarray, " n"], u: Float[np.ndarra
         inner = open_ & (e & 1 == 1)
         node = np.where(inner, e >> 1, node)
         open_ = inner
+    extra = (entry >> 3) & 3  # the leaf spans 2^extra entries along each side
+    depth, i0, j0 = depth - extra, i0 >> extra, j0 >> extra
     cells = np.ldexp(1.0, depth)
-    return entry >> 3, (entry >> 1) & 3, u * cells - i0, v * cells - j0, cells
+    return entry >> 5, (entry >> 1) & 3, u * cells - i0, v * cells - j0, cells
 
 
 def limit_stencils(
@@ -73,7 +75,7 @@ def limit_stencils(
     if regular.size:
         p = patch[regular]
         bits = tables.regular_sides[p]
-        missing = [(bits >> s) & 1 == 1 for s in range(4)]
+        missing = [((bits >> s) & 1).astype(np.float64) for s in range(4)]
         for c, order in enumerate(channels):
             ws = fold_phantoms(np, bspline_weights(np, a[regular], order[0]), missing[0], missing[1])
             wt = fold_phantoms(np, bspline_weights(np, b[regular], order[1]), missing[2], missing[3])

@@ -1,0 +1,263 @@
+"""`project`: closest points on the limit surface, batched and jit-compatible, differentiable by implicit
+differentiation.
+
+Method, per query `q` (all queries at once):
+
+1. Seed: the limit surface is evaluated at `seeds_per_side^2` sites of every chart (cell centres of a regular
+   grid) and each query starts at its nearest site (a KD-tree on the host, `jax.pure_callback`); or at `init`.
+2. Projected Newton on the exact surface: the gradient `g = (S_u . r, S_v . r)` and Hessian
+   `H = [S_i . S_j + S_ij . r]` of `|S(chart, u, v) - q|^2 / 2` (`r = S - q`), Levenberg-Marquardt damping,
+   steps accepted only where they bring the point closer. Points leaving their chart walk into the next one
+   (`walk.ChartWalk`); at a boundary, the side of a hole or an infinitely sharp crease (where the surface has a
+   kink) they stop on the side, and a coordinate on a side the gradient pushes across is held fixed (an
+   active bound). Points held at a crease then restart on the other side of it for a second round, and each
+   keeps the closer of its two answers: the foot point may be on the crease curve itself or beyond it.
+3. Implicit differentiation (`jax.custom_jvp`, a tangent linear in the control points and the queries, so it
+   transposes for reverse mode): at the solution `F = (S_u . r, S_v . r) = 0` on the free coordinates, so
+   `d(u, v) = -J^-1 dF` with `J = dF / d(u, v)`, `d foot = S_u du + S_v dv + S(d points)` and
+   `d distance = n . (d foot - d q)`, `n = r / |r|`. No derivative flows through the iterations.
+
+Accuracy: Newton converges quadratically to the exact foot point of the limit surface (to rounding, ~1e-15 of
+the size in float64, ~1e-7 in float32) when the seed lies in its basin. A query whose closest point is not
+unique (equidistant from two sheets, the centre of a sphere) gets one of them, and its derivatives are those
+of that branch; at a query on the surface the distance is 0 and its derivative there is taken as 0.
+"""
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jaxtyping import Array, ArrayLike, Float, Int
+from scipy.spatial import cKDTree
+
+from .._errors import InputError
+from .._operators.vectors import safe_normalize
+from .evaluator import LimitEvaluator
+
+__all__ = ["Projection", "project"]
+
+
+class Projection(NamedTuple):
+    """`project(...)`: the foot points of the queries on the limit surface.
+
+    **Attributes:** `chart: Int[Array, "n"]`, `u`, `v`: `Float[Array, "n"]` (the foot points' parameters);
+    `foot_points: Float[Array, "n 3"]`; `distance: Float[Array, "n"]`.
+    """
+
+    chart: Int[Array, " n"]
+    u: Float[Array, " n"]
+    v: Float[Array, " n"]
+    foot_points: Float[Array, "n 3"]
+    distance: Float[Array, " n"]
+
+
+def project(
+    ev: LimitEvaluator,
+    points: Float[ArrayLike, "n_vertices 3"],
+    queries: Float[ArrayLike, "n 3"],
+    *,
+    init: tuple[Int[ArrayLike, " n"], Float[ArrayLike, " n"], Float[ArrayLike, " n"]] | None = None,
+    steps: int = 12,
+    seeds_per_side: int = 3,
+) -> Projection:
+    """Closest points of `queries` on the limit surface of `points` (see the module docstring for the method).
+
+    **Arguments:**
+
+    - `ev`: the `LimitEvaluator` of the cage.
+    - `points`: `(n_vertices, 3)` control points.
+    - `queries`: `(n, 3)` points to project.
+    - `init`: optional starting parameters `(chart (n,), u (n,), v (n,))` instead of the KD-tree seeds (e.g.
+      the previous foot points of an iteration).
+    - `steps`: Newton steps per round (static).
+    - `seeds_per_side`: seed sites per chart side (static): `seeds_per_side^2` per chart.
+
+    **Returns:** a `Projection(chart, u, v, foot_points, distance)`. Works under `jit` and `vmap`; `jvp`, `vjp`,
+    `grad` of `foot_points` and `distance` (and `u`, `v`) with respect to `points` and `queries` are exact
+    (implicit differentiation).
+
+    !!! Example
+        ```python
+        ev = ccjax.LimitEvaluator(mesh)
+        chart, u, v, foot, distance = ccjax.project(ev, points, queries)
+        ```
+    """
+    points = jnp.asarray(points)
+    queries = jnp.asarray(queries, dtype=points.dtype)
+    if points.ndim != 2 or points.shape != (ev.n_vertices, 3):
+        raise InputError(f"points must have shape (n_vertices, 3) = ({ev.n_vertices}, 3), got {points.shape}")
+    if queries.ndim != 2 or queries.shape[1] != 3:
+        raise InputError(f"queries must have shape (n, 3), got {queries.shape}")
+    if not isinstance(queries, jax.core.Tracer) and not np.isfinite(np.asarray(queries)).all():
+        bad = np.flatnonzero(~np.isfinite(np.asarray(queries)).all(axis=1))
+        raise InputError(f"queries must be finite; row(s) {bad[:5].tolist()} are not")
+    fixed_points, fixed_queries = jax.lax.stop_gradient(points), jax.lax.stop_gradient(queries)
+    rows = ev.control_rows(fixed_points)
+    if init is None:
+        chart, uv = _seeds(ev, rows, fixed_queries, seeds_per_side)
+    else:
+        chart = jnp.clip(jnp.asarray(init[0]).astype(jnp.int32), 0, ev.n_charts - 1)
+        uv = jnp.clip(jnp.stack([jnp.asarray(init[1]), jnp.asarray(init[2])], axis=1).astype(points.dtype), 0.0, 1.0)
+    chart, uv, active = _solve(ev, rows, fixed_queries, chart, uv, steps)
+    u, v, foot, distance = _attach(ev, points, queries, chart, uv[:, 0], uv[:, 1], active)
+    return Projection(chart, u, v, foot, distance)
+
+
+# ------------------------------------------------------------------------------------------------ seeds
+
+
+def _sites(n_charts: int, per_side: int, dtype):
+    g = (np.arange(per_side) + 0.5) / per_side
+    uu, vv = np.meshgrid(g, g, indexing="ij")
+    chart = np.repeat(np.arange(n_charts), per_side * per_side)
+    u = np.tile(uu.ravel(), n_charts)
+    v = np.tile(vv.ravel(), n_charts)
+    return jnp.asarray(chart, jnp.int32), jnp.asarray(u, dtype), jnp.asarray(v, dtype)
+
+
+def _nearest(sites, queries):
+    """Host: the nearest site of each query (scipy KD-tree)."""
+    sites, queries = np.asarray(sites, np.float64), np.asarray(queries, np.float64)
+    _, index = cKDTree(sites).query(queries, workers=-1)
+    return index.astype(np.int32)
+
+
+def _seeds(ev, rows, queries, per_side):
+    chart, u, v = _sites(ev.n_charts, per_side, rows.dtype)
+    keep = ~ev.chart_hole[chart]  # no surface on hole charts: their sites are moved far away
+    position = ev.evaluate_rows(rows, chart, u, v, 0)[0]
+    position = jnp.where(keep[:, None], position, jnp.inf)
+    position = jnp.where(jnp.isfinite(position), position, 1e30)
+    index = jax.pure_callback(
+        _nearest, jax.ShapeDtypeStruct((queries.shape[0],), jnp.int32), position, queries,
+        vmap_method="sequential",
+    )
+    return chart[index], jnp.stack([u[index], v[index]], axis=1)
+
+
+# ------------------------------------------------------------------------------------------------ Newton
+
+
+def _geometry(ev, rows, chart, uv):
+    return ev.evaluate_rows(rows, chart, uv[:, 0], uv[:, 1], 2)
+
+
+def _active(ev, chart, uv, g, cross_creases):
+    """`(n, 2)` bool: coordinates held on a side that may not be crossed, the gradient pushing across it."""
+    blocked = ev.walk.blocked(chart, uv, cross_creases=cross_creases)  # (n, 4): -u, +u, -v, +v
+    active_u = (blocked[:, 0] & (g[:, 0] > 0)) | (blocked[:, 1] & (g[:, 0] < 0))
+    active_v = (blocked[:, 2] & (g[:, 1] > 0)) | (blocked[:, 3] & (g[:, 1] < 0))
+    return jnp.stack([active_u, active_v], axis=1)
+
+
+def _system(geometry, queries):
+    """Gradient `(n, 2)` and Hessian `(n, 2, 2)` of `|S - q|^2 / 2`, and the squared distance."""
+    position, su, sv, suu, suv, svv = geometry
+    r = position - queries
+    g = jnp.stack([jnp.sum(su * r, axis=1), jnp.sum(sv * r, axis=1)], axis=1)
+    h00 = jnp.sum(su * su, axis=1) + jnp.sum(suu * r, axis=1)
+    h01 = jnp.sum(su * sv, axis=1) + jnp.sum(suv * r, axis=1)
+    h11 = jnp.sum(sv * sv, axis=1) + jnp.sum(svv * r, axis=1)
+    hess = jnp.stack([jnp.stack([h00, h01], axis=1), jnp.stack([h01, h11], axis=1)], axis=1)
+    return g, hess, jnp.sum(r * r, axis=1)
+
+
+def _reduced_solve(hess, rhs, active):
+    """Solves `hess x = rhs` on the free coordinates (`active` ones are 0); 2x2, guarded against singularity."""
+    free = ~active
+    a = jnp.where(free[:, 0], hess[:, 0, 0], 1.0)
+    d = jnp.where(free[:, 1], hess[:, 1, 1], 1.0)
+    b = jnp.where(free[:, 0] & free[:, 1], hess[:, 0, 1], 0.0)
+    r0 = jnp.where(free[:, 0], rhs[:, 0], 0.0)
+    r1 = jnp.where(free[:, 1], rhs[:, 1], 0.0)
+    det = a * d - b * b
+    tiny = jnp.finfo(hess.dtype).tiny ** 0.5
+    det = jnp.where(jnp.abs(det) > tiny, det, jnp.where(det < 0, -tiny, tiny))
+    return jnp.stack([(d * r0 - b * r1) / det, (a * r1 - b * r0) / det], axis=1)
+
+
+def _round(ev, rows, queries, chart, uv, steps, cross_creases):
+    """`steps` projected Levenberg-Marquardt-Newton steps. Returns `(chart, uv, distance^2, active)`."""
+    geometry = _geometry(ev, rows, chart, uv)
+    g, hess, f = _system(geometry, queries)
+    mu = jnp.full(f.shape, 1e-3, f.dtype)
+
+    def step(_, state):
+        chart, uv, geometry, g, hess, f, mu = state
+        active = _active(ev, chart, uv, g, cross_creases)
+        scale = jnp.stack([hess[:, 0, 0], hess[:, 1, 1]], axis=1)
+        damped = hess + (mu[:, None] * jnp.maximum(jnp.abs(scale), 1e-30))[:, :, None] * jnp.eye(2, dtype=f.dtype)
+        delta = -_reduced_solve(damped, g, active)
+        delta = delta * jnp.minimum(1.0, 0.5 / jnp.maximum(jnp.abs(delta).max(axis=1), 1e-30))[:, None]
+        new_chart, new_uv = ev.walk.walk(chart, uv + delta, cross_creases=cross_creases)
+        new_geometry = _geometry(ev, rows, new_chart, new_uv)
+        new_g, new_hess, new_f = _system(new_geometry, queries)
+        better = new_f <= f
+        keep = lambda new, old: jnp.where(better.reshape((-1,) + (1,) * (new.ndim - 1)), new, old)
+        state = (keep(new_chart, chart), keep(new_uv, uv), tuple(keep(a, b) for a, b in zip(new_geometry, geometry)),
+                 keep(new_g, g), keep(new_hess, hess), keep(new_f, f),
+                 jnp.where(better, jnp.maximum(mu * 0.2, 1e-12), jnp.minimum(mu * 5.0, 1e12)))
+        return state
+
+    state = jax.lax.fori_loop(0, steps, step, (chart, uv, geometry, g, hess, f, mu))
+    chart, uv, _, g, _, f, _ = state
+    return chart, uv, f, _active(ev, chart, uv, g, cross_creases)
+
+
+def _solve(ev, rows, queries, chart, uv, steps):
+    """Two rounds (see the module docstring). Returns `(chart, uv, active)`."""
+    chart, uv, f, active = _round(ev, rows, queries, chart, uv, steps, cross_creases=False)
+    # Points held on a crease restart just across it.
+    at_crease = _at_crease(ev, chart, uv, active)
+    push = jnp.where(active, jnp.where(uv > 0.5, 1.0, -1.0), 0.0) * 1e-6
+    other_chart, other_uv = ev.walk.walk(chart, uv + push, cross_creases=True)
+    other_chart = jnp.where(at_crease, other_chart, chart)
+    other_uv = jnp.where(at_crease[:, None], other_uv, uv)
+    chart2, uv2, f2, active2 = _round(ev, rows, queries, other_chart, other_uv, steps, cross_creases=False)
+    second = at_crease & (f2 < f)
+    pick = lambda a, b: jnp.where(second.reshape((-1,) + (1,) * (a.ndim - 1)), a, b)
+    return pick(chart2, chart), pick(uv2, uv), pick(active2, active)
+
+
+def _at_crease(ev, chart, uv, active):
+    """Points held on a side that is a crease (crossable when creases are)."""
+    hard = ev.walk.blocked(chart, uv, cross_creases=True)
+    soft = ev.walk.blocked(chart, uv, cross_creases=False)
+    crease = soft & ~hard  # (n, 4)
+    on_u = active[:, 0] & (crease[:, 0] | crease[:, 1])
+    on_v = active[:, 1] & (crease[:, 2] | crease[:, 3])
+    return on_u | on_v
+
+
+# ----------------------------------------------------------------------------------- implicit derivatives
+
+
+@jax.custom_jvp
+def _attach(ev, points, queries, chart, u, v, active):
+    """`(u, v, foot, distance)` at the solution `(chart, u, v)`, with derivatives by the implicit function theorem."""
+    rows = ev.control_rows(points)
+    foot = ev.evaluate_rows(rows, chart, u, v, 0)[0]
+    return u, v, foot, jnp.linalg.norm(foot - queries, axis=1)
+
+
+@_attach.defjvp
+def _attach_jvp(primals, tangents):
+    ev, points, queries, chart, u, v, active = primals
+    _, d_points, d_queries, _, _, _, _ = tangents
+    rows = ev.control_rows(points)
+    geometry = ev.evaluate_rows(rows, chart, u, v, 2)
+    position, su, sv = geometry[:3]
+    g, hess, _ = _system(geometry, queries)
+    r = position - queries
+    # Linear in (d_points, d_queries): the surface of the tangent control points at fixed parameters.
+    d_position, d_su, d_sv = ev.evaluate_rows(ev.control_rows(d_points), chart, u, v, 1)
+    moved = d_position - d_queries
+    d_f = jnp.stack([jnp.sum(d_su * r, axis=1) + jnp.sum(su * moved, axis=1),
+                     jnp.sum(d_sv * r, axis=1) + jnp.sum(sv * moved, axis=1)], axis=1)
+    d_uv = -_reduced_solve(hess, d_f, active)
+    d_foot = su * d_uv[:, :1] + sv * d_uv[:, 1:] + d_position
+    normal = safe_normalize(r)
+    d_distance = jnp.sum(normal * (d_foot - d_queries), axis=1)
+    out = (u, v, position, jnp.linalg.norm(r, axis=1))
+    return out, (d_uv[:, 0], d_uv[:, 1], d_foot, d_distance)
