@@ -104,10 +104,25 @@ def _regular_weights(a, b, c, bits, order, phantoms):
     return [ws[k // 4] * wt[k % 4] * scale for k in range(16)]
 
 
-def _plain_weights(a, b, h, c, order):
-    ws, wt = bspline_weights(jnp, a, order[0]), bspline_weights(jnp, b, order[1])
-    scale = channel_scale(h, c, order)
-    return [ws[k // 4] * wt[k % 4] * scale for k in range(16)]
+def _channel_weights(a, b, h, c, channels):
+    """`(B, C, 16)`: the weights of every channel on a grid in the cell's orientation (one array, so that all
+    channels contract in one product)."""
+    rows = []
+    for order in channels:
+        ws = jnp.stack(bspline_weights(jnp, a, order[0]), axis=-1)
+        wt = jnp.stack(bspline_weights(jnp, b, order[1]), axis=-1)
+        rows.append((ws[:, :, None] * wt[:, None, :]).reshape(-1, 16) * channel_scale(h, c, order)[:, None])
+    return jnp.stack(rows, axis=1)
+
+
+def _binary_exponent(x):
+    """`floor(log2 x)` of positive normal floats, exactly (from the exponent bits; subnormals give the
+    smallest exponent, deep enough for any table)."""
+    if x.dtype == jnp.float64:
+        bits = jax.lax.bitcast_convert_type(x, jnp.int64)
+        return (jnp.right_shift(bits, 52) & 0x7FF).astype(jnp.int32) - 1023
+    bits = jax.lax.bitcast_convert_type(x.astype(jnp.float32), jnp.int32)
+    return (jnp.right_shift(bits, 23) & 0xFF) - 127
 
 
 def _materialise(n_regular: int, n: int) -> bool:
@@ -148,7 +163,8 @@ def _irregular_point(patch_info, tables, patch, rot, a, b):
     """Sub-patch of irregular points: `(slice (B,), a_local, b_local, h)` (`patch_math.sub_patch`)."""
     info = patch_info[patch]
     s, t = to_frame(jnp, a, b, rot)
-    sub, h, s_shift, t_shift = sub_patch(jnp, jax.lax.stop_gradient(s), jax.lax.stop_gradient(t), info & 63)
+    sub, h, s_shift, t_shift = sub_patch(jnp, jax.lax.stop_gradient(s), jax.lax.stop_gradient(t), info & 63,
+                                         _binary_exponent)
     a_local, b_local = from_frame(jnp, s / h - s_shift, t / h - t_shift, rot)
     slice_ = jnp.clip(jnp.right_shift(info, 6) + sub, 0, tables.shape[0] - 1)
     return slice_, a_local, b_local, h.astype(a.dtype)
@@ -193,14 +209,12 @@ def _impl(*args, channels, n_groups, phantoms):
             slice_, aa, bb, hh = _irregular_point(patch_info, tables, patch[selection], rr, a[selection],
                                                   b[selection])
             grid, limit = _irregular_rows(t0, rows, tables, e, slice_, rr)
-            cc = c[selection]
-            values = []
-            for order in channels:
-                w = _plain_weights(aa, bb, hh, cc, order)
-                value = sum(w[k][:, None] * grid[:, k] for k in range(16))
-                values.append(value + limit if order == (0, 0) else value)
+            weights = _channel_weights(aa, bb, hh, c[selection], channels)  # (B, C, 16)
+            values = jnp.einsum("bck,bkd->bcd", weights, grid)
+            position = jnp.asarray([order == (0, 0) for order in channels], values.dtype)
+            values = values + position[None, :, None] * limit[:, None, :]
             target = jnp.where(valid, selection, n)
-            return result.at[target].set(jnp.stack(values, axis=1), mode="drop")
+            return result.at[target].set(values, mode="drop")
 
         result = _chunks((patch >= start) & (patch < stop), body, result)
     return result
@@ -267,17 +281,12 @@ def _transpose(ct, *args, channels, n_groups, phantoms):
             rr = rot[selection]
             slice_, aa, bb, hh = _irregular_point(patch_info, tables, patch[selection], rr, a[selection],
                                                   b[selection])
-            cc = c[selection]
             g = jnp.where(valid[:, None, None], ct[selection], 0.0)  # (B, C, d)
-            grid_ct = sum(
-                jnp.stack(_plain_weights(aa, bb, hh, cc, order), axis=1)[:, :, None] * g[:, r, None, :]
-                for r, order in enumerate(channels)
-            )  # (B, 16, d) in the cell's orientation
+            weights = _channel_weights(aa, bb, hh, c[selection], channels)  # (B, C, 16)
+            grid_ct = jnp.einsum("bck,bcd->bkd", weights, g)  # in the cell's orientation
             frame_ct = jnp.take_along_axis(grid_ct, inverse[rr][:, :, None], axis=1)
-            limit_ct = jnp.zeros_like(frame_ct[:, :1])
-            for r, order in enumerate(channels):
-                if order == (0, 0):
-                    limit_ct = limit_ct + g[:, r, None]
+            position = jnp.asarray([order == (0, 0) for order in channels], g.dtype)
+            limit_ct = jnp.einsum("c,bcd->bd", position, g)[:, None]
             full = jnp.concatenate([frame_ct, limit_ct], axis=1)
             config_ct = jnp.einsum("bkw,bkd->bwd", tables[slice_].astype(ct.dtype), full)
             return t0_ct.at[rows[e].reshape(-1)].add(config_ct.reshape(-1, d), mode="promise_in_bounds")

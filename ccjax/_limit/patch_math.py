@@ -78,19 +78,22 @@ def from_frame(xp, s, t, rot):
     return r[..., 0] + r[..., 1] * s + r[..., 2] * t, r[..., 3] + r[..., 4] * s + r[..., 5] * t
 
 
-def sub_patch(xp, s, t, n_max):
+def sub_patch(xp, s, t, n_max, binary_exponent=None):
     """The sub-patch of an irregular patch holding frame point `(s, t)` (irregular corner at the origin).
 
     Level `n = floor(-log2 max(s, t)) + 1` (`2^-n <= max(s, t) < 2^-(n-1)`), child `k` (1: `s` high, 2: both,
     3: `t` high); below `2^-n_max` the deep square. `s`, `t` must carry no gradient here (selection only).
+    `binary_exponent(m)` gives `floor(log2 m)` of positive floats exactly (default: from `xp.frexp`).
 
     **Returns:** `(sub, h, s_shift, t_shift)`: the slice `3 (n - 1) + k - 1` of the patch's table (`3 n_max` for
     the deep square), the sub-patch size `2^-n`, and the offsets such that the sub-patch's own coordinates
     are `(s / h - s_shift, t / h - t_shift)`.
     """
     m = xp.maximum(s, t)
-    _, exponent = xp.frexp(xp.where(m > 0, m, 1.0))
-    level = xp.where(m > 0, xp.maximum(1 - exponent, 1), n_max + 1)
+    positive = m > 0
+    safe = xp.where(positive, m, 1.0)
+    exponent = binary_exponent(safe) if binary_exponent is not None else xp.frexp(safe)[1] - 1
+    level = xp.where(positive, xp.maximum(-exponent, 1), n_max + 1)
     deep = level > n_max
     level = xp.minimum(level, n_max)
     h = xp.ldexp(xp.ones_like(s), -level)

@@ -23,6 +23,7 @@ unique (equidistant from two sheets, the centre of a sphere) gets one of them, a
 of that branch; at a query on the surface the distance is 0 and its derivative there is taken as 0.
 """
 
+import functools
 from typing import NamedTuple
 
 import jax
@@ -58,8 +59,9 @@ def project(
     queries: Float[ArrayLike, "n 3"],
     *,
     init: tuple[Int[ArrayLike, " n"], Float[ArrayLike, " n"], Float[ArrayLike, " n"]] | None = None,
-    steps: int = 12,
-    seeds_per_side: int = 3,
+    steps: int = 16,
+    seeds_per_side: int = 4,
+    starts: int = 1,
 ) -> Projection:
     """Closest points of `queries` on the limit surface of `points` (see the module docstring for the method).
 
@@ -70,8 +72,11 @@ def project(
     - `queries`: `(n, 3)` points to project.
     - `init`: optional starting parameters `(chart (n,), u (n,), v (n,))` instead of the KD-tree seeds (e.g.
       the previous foot points of an iteration).
-    - `steps`: Newton steps per round (static).
+    - `steps`: the most Newton steps per round (static; points stop when their step falls below ~1e-7 in
+      float32, 1e-13 in float64).
     - `seeds_per_side`: seed sites per chart side (static): `seeds_per_side^2` per chart.
+    - `starts`: Newton runs per query from its `starts` nearest sites, the closest answer kept (static; more
+      starts find the global closest point more reliably where sheets of the surface come close).
 
     **Returns:** a `Projection(chart, u, v, foot_points, distance)`. Works under `jit` and `vmap`; `jvp`, `vjp`,
     `grad` of `foot_points` and `distance` (and `u`, `v`) with respect to `points` and `queries` are exact
@@ -94,13 +99,21 @@ def project(
         raise InputError(f"queries must be finite; row(s) {bad[:5].tolist()} are not")
     fixed_points, fixed_queries = jax.lax.stop_gradient(points), jax.lax.stop_gradient(queries)
     rows = ev.control_rows(fixed_points)
+    n = queries.shape[0]
     if init is None:
-        chart, uv = _seeds(ev, rows, fixed_queries, seeds_per_side)
+        chart, uv = _seeds(ev, rows, fixed_queries, seeds_per_side, starts)
+        targets = jnp.repeat(fixed_queries, starts, axis=0)
     else:
         chart = jnp.clip(jnp.asarray(init[0]).astype(jnp.int32), 0, ev.n_charts - 1)
         uv = jnp.clip(jnp.stack([jnp.asarray(init[1]), jnp.asarray(init[2])], axis=1).astype(points.dtype), 0.0, 1.0)
-    chart, uv, active = _solve(ev, rows, fixed_queries, chart, uv, steps)
-    u, v, foot, distance = _attach(ev, points, queries, chart, uv[:, 0], uv[:, 1], active)
+        targets, starts = fixed_queries, 1
+    chart, uv, active, geometry = _solve(ev, rows, targets, chart, uv, steps)
+    if starts > 1:
+        distance2 = jnp.sum((geometry[0] - targets) ** 2, axis=1).reshape(n, starts)
+        best = jnp.arange(n) * starts + jnp.argmin(distance2, axis=1)
+        chart, uv, active = chart[best], uv[best], active[best]
+        geometry = tuple(x[best] for x in geometry)
+    u, v, foot, distance = _attach(ev, points, queries, chart, uv[:, 0], uv[:, 1], active, geometry)
     return Projection(chart, u, v, foot, distance)
 
 
@@ -116,23 +129,23 @@ def _sites(n_charts: int, per_side: int, dtype):
     return jnp.asarray(chart, jnp.int32), jnp.asarray(u, dtype), jnp.asarray(v, dtype)
 
 
-def _nearest(sites, queries):
-    """Host: the nearest site of each query (scipy KD-tree)."""
+def _nearest(sites, queries, k):
+    """Host: the `k` nearest sites of each query (scipy KD-tree), `(n, k)`."""
     sites, queries = np.asarray(sites, np.float64), np.asarray(queries, np.float64)
-    _, index = cKDTree(sites).query(queries, workers=-1)
-    return index.astype(np.int32)
+    _, index = cKDTree(sites).query(queries, k=k, workers=-1)
+    return index.reshape(len(queries), k).astype(np.int32)
 
 
-def _seeds(ev, rows, queries, per_side):
+def _seeds(ev, rows, queries, per_side, starts):
+    """`(chart (n starts,), uv (n starts, 2))`: the `starts` nearest sites of each query, query after query."""
     chart, u, v = _sites(ev.n_charts, per_side, rows.dtype)
-    keep = ~ev.chart_hole[chart]  # no surface on hole charts: their sites are moved far away
     position = ev.evaluate_rows(rows, chart, u, v, 0)[0]
-    position = jnp.where(keep[:, None], position, jnp.inf)
-    position = jnp.where(jnp.isfinite(position), position, 1e30)
+    # No surface on hole charts: their sites are moved far away.
+    position = jnp.where(ev.chart_hole[chart][:, None], 1e30, position)
     index = jax.pure_callback(
-        _nearest, jax.ShapeDtypeStruct((queries.shape[0],), jnp.int32), position, queries,
-        vmap_method="sequential",
-    )
+        functools.partial(_nearest, k=starts), jax.ShapeDtypeStruct((queries.shape[0], starts), jnp.int32),
+        position, queries, vmap_method="sequential",
+    ).reshape(-1)
     return chart[index], jnp.stack([u[index], v[index]], axis=1)
 
 
@@ -177,47 +190,65 @@ def _reduced_solve(hess, rhs, active):
     return jnp.stack([(d * r0 - b * r1) / det, (a * r1 - b * r0) / det], axis=1)
 
 
-def _round(ev, rows, queries, chart, uv, steps, cross_creases):
-    """`steps` projected Levenberg-Marquardt-Newton steps. Returns `(chart, uv, distance^2, active)`."""
+def _solve(ev, rows, queries, chart, uv, steps):
+    """Projected Levenberg-Marquardt-Newton steps until every point has converged (at most `steps`), in one
+    loop (one compiled evaluation). On a cage with infinitely sharp creases a second round follows: points held
+    on a crease restart just across it, and each keeps the closer of its two answers.
+
+    **Returns:** `(chart, uv, active, geometry)`.
+    """
     geometry = _geometry(ev, rows, chart, uv)
     g, hess, f = _system(geometry, queries)
-    mu = jnp.full(f.shape, 1e-3, f.dtype)
+    n = f.shape[0]
+    dtype = f.dtype
+    tolerance = 1e-13 if dtype == jnp.float64 else 3e-7  # step in (u, v) below which a point has converged
+    rounds = 2 if ev.walk.creased else 1
+    mu = jnp.full(n, 1e-3, dtype)
+    done = jnp.zeros(n, bool)
+    first = (chart, uv, geometry, f, done)  # the first round's answer, and which points restarted
 
-    def step(_, state):
-        chart, uv, geometry, g, hess, f, mu = state
-        active = _active(ev, chart, uv, g, cross_creases)
+    def step(state):
+        i, round_, chart, uv, geometry, g, hess, f, mu, done, first = state
+        active = _active(ev, chart, uv, g, False)
         scale = jnp.stack([hess[:, 0, 0], hess[:, 1, 1]], axis=1)
-        damped = hess + (mu[:, None] * jnp.maximum(jnp.abs(scale), 1e-30))[:, :, None] * jnp.eye(2, dtype=f.dtype)
+        damped = hess + (mu[:, None] * jnp.maximum(jnp.abs(scale), 1e-30))[:, :, None] * jnp.eye(2, dtype=dtype)
         delta = -_reduced_solve(damped, g, active)
         delta = delta * jnp.minimum(1.0, 0.5 / jnp.maximum(jnp.abs(delta).max(axis=1), 1e-30))[:, None]
-        new_chart, new_uv = ev.walk.walk(chart, uv + delta, cross_creases=cross_creases)
+        delta = jnp.where(done[:, None], 0.0, delta)
+        # At the end of the first round, points held on a crease are pushed across it instead.
+        switch = (round_ + 1 < rounds) & (done.all() | (i >= steps))
+        restart = switch & _at_crease(ev, chart, uv, active)
+        push = jnp.where(active, jnp.where(uv > 0.5, 1e-6, -1e-6), 0.0)
+        delta = jnp.where(switch, jnp.where(restart[:, None], push, 0.0), delta)
+        new_chart, new_uv = ev.walk.walk(chart, uv + delta, cross_creases=switch)
         new_geometry = _geometry(ev, rows, new_chart, new_uv)
         new_g, new_hess, new_f = _system(new_geometry, queries)
-        better = new_f <= f
+        better = ((new_f <= f) & ~done) | restart
         keep = lambda new, old: jnp.where(better.reshape((-1,) + (1,) * (new.ndim - 1)), new, old)
+        converged = better & (jnp.abs(delta).max(axis=1) < tolerance)
+        mu = jnp.where(better, jnp.maximum(mu * 0.2, 1e-12), jnp.minimum(mu * 5.0, 1e12))
+        stalled = mu >= 1e12
+        mu = jnp.where(restart, 1e-3, mu)
+        done = jnp.where(switch, done & ~restart, done | converged | stalled)
+        first = jax.tree.map(lambda a, b: jnp.where(switch, a, b), (chart, uv, geometry, f, restart), first)
         state = (keep(new_chart, chart), keep(new_uv, uv), tuple(keep(a, b) for a, b in zip(new_geometry, geometry)),
-                 keep(new_g, g), keep(new_hess, hess), keep(new_f, f),
-                 jnp.where(better, jnp.maximum(mu * 0.2, 1e-12), jnp.minimum(mu * 5.0, 1e12)))
-        return state
+                 keep(new_g, g), keep(new_hess, hess), keep(new_f, f), mu, done, first)
+        return (i + 1, round_ + switch.astype(jnp.int32)) + state
 
-    state = jax.lax.fori_loop(0, steps, step, (chart, uv, geometry, g, hess, f, mu))
-    chart, uv, _, g, _, f, _ = state
-    return chart, uv, f, _active(ev, chart, uv, g, cross_creases)
+    def more(state):
+        i, round_, done = state[0], state[1], state[9]
+        return (round_ < rounds) & ~((round_ == rounds - 1) & (done.all() | (i >= rounds * steps)))
 
-
-def _solve(ev, rows, queries, chart, uv, steps):
-    """Two rounds (see the module docstring). Returns `(chart, uv, active)`."""
-    chart, uv, f, active = _round(ev, rows, queries, chart, uv, steps, cross_creases=False)
-    # Points held on a crease restart just across it.
-    at_crease = _at_crease(ev, chart, uv, active)
-    push = jnp.where(active, jnp.where(uv > 0.5, 1.0, -1.0), 0.0) * 1e-6
-    other_chart, other_uv = ev.walk.walk(chart, uv + push, cross_creases=True)
-    other_chart = jnp.where(at_crease, other_chart, chart)
-    other_uv = jnp.where(at_crease[:, None], other_uv, uv)
-    chart2, uv2, f2, active2 = _round(ev, rows, queries, other_chart, other_uv, steps, cross_creases=False)
-    second = at_crease & (f2 < f)
+    state = (jnp.int32(0), jnp.int32(0), chart, uv, geometry, g, hess, f, mu, done, first)
+    state = jax.lax.while_loop(more, step, state)
+    chart, uv, geometry, g, _, f = state[2:8]
+    chart1, uv1, geometry1, f1, restarted = state[10]
+    second = ~restarted | (f < f1)
     pick = lambda a, b: jnp.where(second.reshape((-1,) + (1,) * (a.ndim - 1)), a, b)
-    return pick(chart2, chart), pick(uv2, uv), pick(active2, active)
+    chart, uv = pick(chart, chart1), pick(uv, uv1)
+    geometry = tuple(pick(a, b) for a, b in zip(geometry, geometry1))
+    g, _, _ = _system(geometry, queries)
+    return chart, uv, _active(ev, chart, uv, g, False), geometry
 
 
 def _at_crease(ev, chart, uv, active):
@@ -234,19 +265,17 @@ def _at_crease(ev, chart, uv, active):
 
 
 @jax.custom_jvp
-def _attach(ev, points, queries, chart, u, v, active):
-    """`(u, v, foot, distance)` at the solution `(chart, u, v)`, with derivatives by the implicit function theorem."""
-    rows = ev.control_rows(points)
-    foot = ev.evaluate_rows(rows, chart, u, v, 0)[0]
+def _attach(ev, points, queries, chart, u, v, active, geometry):
+    """`(u, v, foot, distance)` at the solution `(chart, u, v)` (where `geometry`, the surface and its derivatives
+    up to order 2, was evaluated), with derivatives by the implicit function theorem."""
+    foot = geometry[0]
     return u, v, foot, jnp.linalg.norm(foot - queries, axis=1)
 
 
 @_attach.defjvp
 def _attach_jvp(primals, tangents):
-    ev, points, queries, chart, u, v, active = primals
-    _, d_points, d_queries, _, _, _, _ = tangents
-    rows = ev.control_rows(points)
-    geometry = ev.evaluate_rows(rows, chart, u, v, 2)
+    ev, points, queries, chart, u, v, active, geometry = primals
+    _, d_points, d_queries = tangents[:3]
     position, su, sv = geometry[:3]
     g, hess, _ = _system(geometry, queries)
     r = position - queries

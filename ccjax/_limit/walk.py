@@ -22,7 +22,9 @@ _DIRECTIONS = jnp.array([[-1, 0], [1, 0], [0, -1], [0, 1]])
 
 
 class ChartWalk(eqx.Module):
-    """Level-1 quads of a cage as device arrays (see `_ptex.WalkTables`), and walks across them."""
+    """Level-1 quads of a cage as device arrays (see `_ptex.WalkTables`), and walks across them.
+
+    `creased` (static): whether some side is an infinitely sharp crease."""
 
     chart: Int[Array, " n"]
     origin: Float[Array, "n 2"]
@@ -33,6 +35,7 @@ class ChartWalk(eqx.Module):
     cells: Int[Array, " n_charts"]
     first: Int[Array, " n_charts"]
     table: Int[Array, " n"]
+    creased: bool = eqx.field(static=True)
 
     def __init__(self, tables: WalkTables, dtype):
         self.chart = jnp.asarray(tables.chart, dtype=jnp.int32)
@@ -44,9 +47,12 @@ class ChartWalk(eqx.Module):
         self.cells = jnp.asarray(tables.cells, dtype=jnp.int32)
         self.first = jnp.asarray(tables.first, dtype=jnp.int32)
         self.table = jnp.asarray(tables.table, dtype=jnp.int32)
+        self.creased = bool(tables.crease.any())
 
-    def _twin(self, cross_creases: bool):
-        return self.twin if cross_creases else jnp.where(self.crease, -1, self.twin)
+    def _twin(self, cross_creases):
+        if cross_creases is True:
+            return self.twin
+        return jnp.where(self.crease & ~jnp.asarray(cross_creases), -1, self.twin)
 
     def locate(self, chart: Int[Array, " n"], uv: Float[Array, "n 2"]) -> tuple[Int[Array, " n"], Float[Array, "n 2"]]:
         """The level-1 quad holding each chart point (`uv` clamped) and the point in its local coordinates."""
@@ -67,8 +73,8 @@ class ChartWalk(eqx.Module):
     ) -> tuple[Int[Array, " n"], Float[Array, "n 2"]]:
         """Moves chart points with `uv` outside `[0, 1]^2` into the chart they walk into (clamped where blocked).
 
-        **Arguments:** `chart (n,)`, `uv (n, 2)`; `hops`, the most level-1 quads crossed (static); whether
-        infinitely sharp creases may be crossed.
+        **Arguments:** `chart (n,)`, `uv (n, 2)`; `hops`, the most level-1 quads crossed (static);
+        `cross_creases`, whether infinitely sharp creases may be crossed (a bool, possibly traced).
 
         **Returns:** `(chart, uv)`, every `uv` in `[0, 1]^2`; points inside their chart are unchanged.
         """
