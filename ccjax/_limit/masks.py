@@ -62,7 +62,7 @@ from .._refinement.refine import refine
 from .._refinement.rules import Rule
 from .._topology.mesh import Mesh
 from .patches import classify_corners, sharp_edges
-from .regions import faces_touching, refine_region
+from .regions import faces_touching, refine_region, scatter_max, scatter_min
 
 __all__ = ["limit_masks", "subdominant_eigenvalue", "vertex_limit_masks"]
 
@@ -271,8 +271,7 @@ class _Rings:
         split = (n_sharp >= 2)[row] & np.isin(rule, [Rule.CREASE, Rule.CORNER])
         dart = rule == Rule.DART
         # Leading edge: edge 0 if it is sharp, else the last sharp edge (cyclically before edge 0).
-        last_sharp = np.full(len(vertices), -1, dtype=np.int64)
-        np.maximum.at(last_sharp, row[sharp], rank[sharp])
+        last_sharp = scatter_max(len(vertices), row[sharp], rank[sharp], -1)
         lead = np.where(np.append(sharp, False)[start[:-1]], 0, last_sharp)
         shift = np.where(split | dart, lead[row], 0)
         order = (rank + shift) % np.maximum(n, 1)
@@ -281,8 +280,7 @@ class _Rings:
         sharp_rot = sharp[start[row] + order]
         # Sector length of split vertices: up to the next sharp edge after edge 0.
         later = sharp_rot & (rank > 0)
-        next_sharp = np.full(len(vertices), 10**9, dtype=np.int64)
-        np.minimum.at(next_sharp, row[later], rank[later])
+        next_sharp = scatter_min(len(vertices), row[later], rank[later], 10**9)
         size = np.where((n_sharp >= 2) & np.isin(classes.rule[vertices], [Rule.CREASE, Rule.CORNER]),
                         np.minimum(next_sharp, counts), counts)
         self.open = (n_sharp >= 2) & np.isin(classes.rule[vertices], [Rule.CREASE, Rule.CORNER])

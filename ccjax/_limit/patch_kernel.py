@@ -187,18 +187,22 @@ def _impl(*args, channels, n_groups, phantoms):
     if n_regular:
         index = jnp.where(patch < n_regular, patch, 0)
         bits = regular_sides[index] if phantoms else None
-        grids = t0[regular_rows] if _materialise(n_regular, n) else None
-        for r, order in enumerate(channels):
-            w = _regular_weights(a, b, c, bits, order, phantoms)
-            # Each channel gathers its own rows, so that XLA fuses gather and sum into one loop per channel
-            # (identical gathers would be merged and materialised, 2-3x slower): the clamp bound, never
-            # reached, differs per channel to keep them distinct.
-            p = jnp.minimum(index, n_regular - 1 + r)
-            if grids is not None:
+        if _materialise(n_regular, n):
+            grids = t0[regular_rows]
+            for r, order in enumerate(channels):
+                w = _regular_weights(a, b, c, bits, order, phantoms)
+                # Each channel gathers its own rows (the table is small and stays in cache), so that XLA
+                # fuses gather and sum into one loop per channel (identical gathers would be merged and
+                # materialised, 2-3x slower): the clamp bound, never reached, differs per channel.
+                p = jnp.minimum(index, n_regular - 1 + r)
                 out.append(sum(w[k][:, None] * grids[:, k, :][p] for k in range(16)))
-            else:
-                out.append(sum(w[k][:, None] * t0[regular_rows[:, k][p]] for k in range(16)))
-        result = jnp.stack(out, axis=1)
+            result = jnp.stack(out, axis=1)
+        else:
+            # Large tables: every row is read once per point for all channels (one fused loop over
+            # (point, channel, coordinate)), the weights computed inline.
+            w = [_regular_weights(a, b, c, bits, order, phantoms) for order in channels]
+            result = sum(jnp.stack([wc[k] for wc in w], axis=1)[:, :, None] * t0[regular_rows[:, k][index]][:, None, :]
+                         for k in range(16))
     else:
         result = jnp.zeros((n, len(channels), d), t0.dtype)
     for (start, stop), (rows, tables) in zip(_group_ranges(regular_rows, groups), groups):

@@ -44,7 +44,7 @@ from .patches import (
     regular_grid,
     slot_signatures,
 )
-from .regions import refine_region
+from .regions import refine_region, scatter_max
 from .stam import irregular_table
 
 __all__ = ["ISOLATION", "IrregularGroup", "PatchTables", "patch_tables"]
@@ -221,10 +221,10 @@ def _classify(mesh: Mesh, classes: CornerClasses, frames: Frames, faces, budget,
         fan = fan_corners(mesh, classes.fan_start[fr], int(size))
         slots = irregular_slots(walker, fr, fan)
         signature = slot_signatures(mesh, classes, fr, slots, classes.fan_rank[fr])
-        keys, first, group = np.unique(signature, axis=0, return_index=True, return_inverse=True)
-        for g in range(len(keys)):
-            in_group = np.flatnonzero(group.reshape(-1) == g)
-            table = irregular_table(mesh, int(fr[first[g]]), int(size), keys[g])
+        first, group = _unique_rows(signature)
+        for g in range(len(first)):
+            in_group = np.flatnonzero(group == g)
+            table = irregular_table(mesh, int(fr[first[g]]), int(size), signature[first[g]])
             if table is None:
                 continue
             ok = table.check(slots[in_group])
@@ -240,12 +240,26 @@ def _classify(mesh: Mesh, classes: CornerClasses, frames: Frames, faces, budget,
     return taken, postponed, records
 
 
+def _unique_rows(rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """`(first, group)`: the first row of each distinct row of `rows (p, k)` and each row's group, by a 64-bit
+    hash of the rows (then checked exactly: rows of a group are equal to its first row)."""
+    weights = np.random.default_rng(12345).integers(1, 2**62, rows.shape[1], dtype=np.int64)
+    with np.errstate(over="ignore"):
+        hashes = (rows.astype(np.int64) * weights[None]).sum(axis=1)
+    _, first, group = np.unique(hashes, return_index=True, return_inverse=True)
+    group = group.reshape(-1)
+    if not (rows == rows[first[group]]).all():  # a hash collision: fall back to exact row comparison
+        _, first, group = np.unique(rows, axis=0, return_index=True, return_inverse=True)
+        group = group.reshape(-1)
+    return first, group
+
+
 def _assemble(mesh: Mesh, accepted: list, stencils: list, levels: int) -> PatchTables:
     """Rows of `T0`, patch tables and quadtrees from the accepted patches of every level."""
-    used = [np.zeros(0, np.int64) for _ in range(levels + 1)]
+    ids = [[np.zeros(0, np.int64)] for _ in range(levels + 1)]
     for a in accepted:
-        ids = a.grid[a.grid >= 0] if a.grid is not None else a.config.reshape(-1)
-        used[a.level] = np.union1d(used[a.level], ids)
+        ids[a.level].append(a.grid[a.grid >= 0] if a.grid is not None else a.config.reshape(-1))
+    used = [np.unique(np.concatenate(i)) for i in ids]
     # Rows needed at each level: those used there and those the next level's needed rows are made of.
     needed = [None] * (levels + 1)
     needed[levels] = used[levels]
@@ -359,9 +373,7 @@ def _quadtree(n_charts: int, chart, depth, cell, leaf, cap: int = _ROOT_LEVELS) 
     while active.size:
         count = n_nodes - first_node  # nodes of this generation: first_node .. n_nodes - 1
         local = node_of_leaf[active] - first_node
-        k = np.zeros(count, dtype=np.int64)
-        np.maximum.at(k, local, depth[active] - node_depth[local])
-        k = np.minimum(k, cap)
+        k = np.minimum(scatter_max(count, local, depth[active] - node_depth[local], 0), cap)
         size = 1 << k
         first = n_entries + np.concatenate([[0], np.cumsum(size * size)[:-1]]).astype(np.int64)
         gen_entries = np.full(int((size * size).sum()), -1, dtype=np.int64)

@@ -36,6 +36,7 @@ from .._ptex import CORNERS
 from .._refinement.refine import vertex_rules_of
 from .._refinement.rules import INFINITE_SHARPNESS, Rule
 from .._topology.mesh import Mesh
+from .regions import scatter_min
 
 __all__ = [
     "INVERSE_ROTATIONS",
@@ -240,8 +241,7 @@ def classify_corners(mesh: Mesh) -> CornerClasses:
     split = n_sharp >= 2
     starts = sharp[mesh.corner_edge[mesh.corner_prev[order]]] & split[vertex]
     # Rotate each split ring so that it begins with a sector start (every split ring has one).
-    first = np.full(nv, np.iinfo(np.int64).max)
-    np.minimum.at(first, vertex[starts], rank[starts])
+    first = scatter_min(nv, vertex[starts], rank[starts], np.iinfo(np.int64).max)
     first = np.where(split, first, 0)
     n_v = np.maximum(n_faces[vertex], 1)
     shifted = (rank - first[vertex]) % n_v

@@ -26,7 +26,7 @@ from jaxtyping import Bool, Int
 from .._refinement.refine import refine
 from .._topology.mesh import Mesh
 
-__all__ = ["Region", "face_corners", "faces_touching", "refine_region", "ring", "submesh"]
+__all__ = ["Region", "face_corners", "faces_touching", "refine_region", "ring", "scatter_max", "scatter_min", "submesh"]
 
 
 def face_corners(mesh: Mesh, faces: Int[np.ndarray, " k"]) -> Int[np.ndarray, " n"]:
@@ -35,6 +35,22 @@ def face_corners(mesh: Mesh, faces: Int[np.ndarray, " k"]) -> Int[np.ndarray, " 
     sizes = mesh.face_sizes[faces]
     start = np.repeat(mesh.face_offsets[faces] - np.cumsum(sizes) + sizes, sizes)
     return start + np.arange(int(sizes.sum()))
+
+
+def scatter_max(n: int, index: Int[np.ndarray, " k"], values: np.ndarray, fill) -> np.ndarray:
+    """`(n,)`: the largest of `values` at each `index` (`fill` where none); `np.maximum.at`, vectorised."""
+    out = np.full(n, fill, dtype=np.result_type(values, np.asarray(fill)))
+    order = np.argsort(values, kind="stable")
+    out[index[order]] = values[order]  # the last (largest) write wins
+    return out
+
+
+def scatter_min(n: int, index: Int[np.ndarray, " k"], values: np.ndarray, fill) -> np.ndarray:
+    """`(n,)`: the smallest of `values` at each `index` (`fill` where none); `np.minimum.at`, vectorised."""
+    out = np.full(n, fill, dtype=np.result_type(values, np.asarray(fill)))
+    order = np.argsort(values, kind="stable")[::-1]
+    out[index[order]] = values[order]  # the last (smallest) write wins
+    return out
 
 
 def faces_touching(mesh: Mesh, vertices: Bool[np.ndarray, " n_vertices"]) -> Bool[np.ndarray, " n_faces"]:
