@@ -307,11 +307,47 @@ def test_typed_results_and_one_compilation_for_equal_meshes():
     assert jax.eval_shape(lambda: ev(x, chart, u, v)).shape == (3, 3)
 
 
-def test_unsupported_features_raise_not_implemented():
-    # Two quads glued along their boundary: interior vertices with two faces.
+@pytest.mark.parametrize("name", ["cubes_infsharp", "val2_interior"])
+def test_device_evaluation_equals_the_host_stencils_on_creased_cages(name, x64):
+    """Creases (infinite and semi-sharp), corners, valence-2 vertices, n-gons: the device kernel equals the
+    host stencils of the same tables (`stencils.limit_stencils`, checked exact in `test_patch_tables`), in
+    positions and all derivatives, at random points and near irregular vertices; and OpenSubdiv's derivative
+    convention doubles first (quadruples second) derivatives on the charts of non-quad faces only."""
+    from ccjax._limit.patch_tables import patch_tables
+    from ccjax._limit.stencils import limit_stencils
+
+    mesh, x = shape(name)
+    ev = LimitEvaluator(mesh)
+    rng = np.random.default_rng(4)
+    n = 2000
+    chart = rng.integers(0, mesh.n_ptex_faces, n)
+    u, v = rng.random(n), rng.random(n)
+    u[:40], v[:40] = 0.5 ** np.arange(1, 41), 0.0  # toward chart corners (irregular vertices among them)
+    expected = [s @ x for s in limit_stencils(patch_tables(mesh), chart, u, v, 2)]
+    evaluate = jax.jit(lambda e, p, c, a, b: (e.evaluate(p, c, a, b, 2), e.evaluate(p, c, a, b, 2, convention="opensubdiv")))
+    got, osd = evaluate(ev, jnp.asarray(x), chart, u, v)
+    for k, (g, e) in enumerate(zip(got, expected)):
+        scale = np.abs(e).max()
+        tolerance = 1e-12 if k < 3 else 1e-6  # second derivatives deep at irregular vertices are rounding noise
+        np.testing.assert_allclose(g, e, atol=tolerance * scale)
+    subface = mesh.face_sizes[mesh.ptex_faces()[0][chart]] != 4
+    assert subface.any() == (name == "val2_interior")
+    for k, (a, b) in enumerate(zip(got, osd)):
+        factor = np.where(subface, 2.0 ** (0 if k == 0 else 1 if k < 3 else 2), 1.0)[:, None]
+        np.testing.assert_allclose(b, a * factor, rtol=1e-15)
+    with pytest.raises(ValueError, match="convention"):
+        ev.evaluate(jnp.asarray(x), chart[:1], u[:1], v[:1], convention="blender")
+
+
+def test_cages_without_exact_patches_before_are_evaluated_now():
+    """Two quads glued along their boundary (every vertex interior with valence 2): exact limit points at the
+    corners of the charts (the masks' eigenvector limits)."""
+    from ccjax._limit.masks import limit_masks
+
     pillow = ccjax.Mesh([[0, 1, 2, 3], [3, 2, 1, 0]])
-    with pytest.raises(NotImplementedError, match="charts"):
-        LimitEvaluator(pillow)
-    creased = shape("cube")[0].with_tags(edge_sharpness={(0, 1): 10.0})
-    with pytest.raises(NotImplementedError, match="crease"):
-        LimitEvaluator(creased)
+    x = np.array([[0.0, 0, 0], [1, 0, 0], [1, 1, 0.3], [0, 1, 0]])
+    ev = LimitEvaluator(pillow, dtype=np.float32)
+    got = ev(jnp.asarray(x, jnp.float32), np.arange(2), np.zeros(2), np.zeros(2))  # corner 0 of each face
+    np.testing.assert_allclose(got, (limit_masks(pillow)[0] @ x)[[0, 3]], atol=1e-6)
+    with pytest.raises(ValueError, match="isolation"):
+        LimitEvaluator(pillow, isolation=-1)

@@ -211,7 +211,7 @@ def _solve(ev, rows, queries, chart, uv, steps):
         i, round_, chart, uv, geometry, g, hess, f, mu, done, first = state
         active = _active(ev, chart, uv, g, False)
         scale = jnp.stack([hess[:, 0, 0], hess[:, 1, 1]], axis=1)
-        damped = hess + (mu[:, None] * jnp.maximum(jnp.abs(scale), 1e-30))[:, :, None] * jnp.eye(2, dtype=dtype)
+        damped = hess + (mu[:, None] * jnp.maximum(jnp.abs(scale), 1e-30))[:, :, None] * jnp.eye(2, dtype=dtype)[None]
         delta = -_reduced_solve(damped, g, active)
         delta = delta * jnp.minimum(1.0, 0.5 / jnp.maximum(jnp.abs(delta).max(axis=1), 1e-30))[:, None]
         delta = jnp.where(done[:, None], 0.0, delta)
