@@ -1,32 +1,53 @@
 """Several levels of refinement on the host: the meshes of every level, the per-level stencil matrices and
 their product, and refining positions with numpy/scipy alone (no JAX)."""
 
-from typing import NamedTuple
+import functools
 
 import numpy as np
 import scipy.sparse as sp
 from jaxtyping import Float
 
+from .._errors import InputError
 from .._inputs import check_positions
 from .._topology.mesh import Mesh
-from .refine import refine
+from .._topology.validate import MAX_INDEX
+from .refine import child_mesh, stencils
 
-__all__ = ["Hierarchy", "compose", "hierarchy", "subdivide"]
+__all__ = ["Hierarchy", "check_levels", "compose", "hierarchy", "subdivide"]
 
 
-class Hierarchy(NamedTuple):
+class Hierarchy:
     """`levels` refinements of a mesh (host only). Unpacks as `(meshes, matrices)`.
 
     **Attributes:** `meshes`, the `levels + 1` meshes of levels `0..levels`; `matrices`, the `levels` per-level
-    stencil matrices (scipy CSR, `matrices[l]` maps level-`l` points to level `l + 1`).
+    stencil matrices (scipy CSR, `matrices[l]` maps level-`l` points to level `l + 1`), assembled on first use
+    (many uses need only the meshes, and `subdivision_operator` builds its device tables from the meshes).
     """
 
-    meshes: tuple[Mesh, ...]
-    matrices: tuple[sp.csr_array, ...]
+    def __init__(self, meshes: tuple[Mesh, ...], matrices: tuple[sp.csr_array, ...] | None = None):
+        self.meshes = tuple(meshes)
+        if matrices is not None:
+            self.__dict__["matrices"] = tuple(matrices)
+
+    @functools.cached_property
+    def matrices(self) -> tuple[sp.csr_array, ...]:
+        return tuple(stencils(mesh) for mesh in self.meshes[:-1])
+
+    def __iter__(self):
+        return iter((self.meshes, self.matrices))
+
+    def __len__(self) -> int:
+        return 2
+
+    def __getitem__(self, index):
+        return (self.meshes, self.matrices)[index]
+
+    def __repr__(self) -> str:
+        return f"Hierarchy(levels={self.levels}, mesh={self.mesh!r})"
 
     @property
     def levels(self) -> int:
-        return len(self.matrices)
+        return len(self.meshes) - 1
 
     @property
     def mesh(self) -> Mesh:
@@ -40,15 +61,29 @@ class Hierarchy(NamedTuple):
 
 
 def hierarchy(mesh: Mesh, levels: int) -> Hierarchy:
-    """Refines `mesh` `levels` times on the host: the meshes of every level and the per-level matrices."""
-    if isinstance(levels, bool) or not isinstance(levels, (int, np.integer)) or levels < 0:
-        raise ValueError(f"levels must be a non-negative integer, got {levels!r}")
-    meshes, matrices = [mesh], []
+    """Refines `mesh` `levels` times on the host: the meshes of every level (the per-level matrices follow on
+    first use of `Hierarchy.matrices`)."""
+    levels = check_levels(mesh, levels)
+    meshes = [mesh]
     for _ in range(int(levels)):
-        child, matrix = refine(meshes[-1])
-        meshes.append(child)
-        matrices.append(matrix)
-    return Hierarchy(tuple(meshes), tuple(matrices))
+        meshes.append(child_mesh(meshes[-1]))
+    return Hierarchy(tuple(meshes))
+
+
+def check_levels(mesh: Mesh, levels) -> int:
+    """`levels` as an int, or an `InputError` unless it is an integer `>= 0` whose level-`levels` mesh fits int32
+    tables (every level multiplies the corners by 4)."""
+    if not isinstance(mesh, Mesh):
+        raise InputError(f"expected a ccjax.Mesh, got {type(mesh).__name__}")
+    if isinstance(levels, (bool, np.bool_)) or not isinstance(levels, (int, np.integer)) or levels < 0:
+        raise InputError(f"levels must be a non-negative integer, got {levels!r}")
+    corners = mesh.n_corners * 4 ** int(levels)
+    if corners > MAX_INDEX:
+        raise InputError(
+            f"levels={int(levels)} is too deep for this mesh: its level-{int(levels)} mesh would have {corners:.3g} "
+            f"face corners, beyond the {MAX_INDEX} that ccjax's int32 tables index"
+        )
+    return int(levels)
 
 
 def compose(matrices, n_in: int) -> sp.csr_array:
@@ -66,6 +101,7 @@ def subdivide(mesh: Mesh, positions, levels: int) -> tuple[Mesh, Float[np.ndarra
 
     **Returns:** `(fine_mesh, fine_positions (fine_mesh.n_vertices, d))` as float64.
     """
+    check_levels(mesh, levels)
     points = check_positions(mesh, positions)
     meshes, matrices = hierarchy(mesh, levels)
     for matrix in matrices:

@@ -17,6 +17,7 @@ BUNDLED_SCANS = tuple(sorted(_SCAN_FILES))
 
 SCAN_FORMATS = (".ply", ".obj", ".off", ".stl", ".glb", ".xyz", ".txt", ".pts", ".npy", ".npz")
 _POINT_FORMATS = (".xyz", ".txt", ".pts")
+_MERGE_LIMIT = 1e10
 
 
 def load_scan(path: str | os.PathLike, *, n_points: int | None = None, seed: int = 0) -> tuple[Float[np.ndarray, "n 3"], "trimesh.Trimesh | None"]:
@@ -36,6 +37,8 @@ def load_scan(path: str | os.PathLike, *, n_points: int | None = None, seed: int
 
     Raises `FileNotFoundError`, `InputError` for unreadable or empty files and NaN coordinates.
     """
+    if n_points is not None:
+        _check_count(n_points)
     path = os.fspath(path)
     if not os.path.exists(path):
         raise FileNotFoundError(f"no such file: {path}")
@@ -62,11 +65,28 @@ def load_scan(path: str | os.PathLike, *, n_points: int | None = None, seed: int
 
 
 def sample_surface(surface: "trimesh.Trimesh", n_points: int, *, seed: int = 0) -> Float[np.ndarray, "n_points 3"]:
-    """`(n_points, 3)` points uniformly distributed (by area) on a `trimesh.Trimesh`, reproducibly."""
+    """`(n_points, 3)` points uniformly distributed (by area) on a `trimesh.Trimesh`, reproducibly.
+
+    Raises `InputError` for a surface without area (no faces, or only degenerate ones) or a bad `n_points`.
+    """
     import trimesh
 
+    _check_count(n_points)
+    with np.errstate(over="ignore", invalid="ignore"):  # coordinates near 1e300 overflow the areas
+        area = np.asarray(surface.area_faces, dtype=np.float64) if len(surface.faces) else np.zeros(0)
+        total = float(area.sum())
+    if not np.isfinite(total):
+        raise InputError(f"cannot sample a surface whose area overflows float64 (coordinates up to "
+                         f"{np.abs(surface.vertices).max():.3g}): rescale it")
+    if not total > 0:
+        raise InputError(f"cannot sample a surface without area ({len(surface.faces)} faces, total area {total:g})")
     points, _ = trimesh.sample.sample_surface(surface, int(n_points), seed=seed)
     return np.asarray(points, dtype=np.float64)
+
+
+def _check_count(n_points) -> None:
+    if isinstance(n_points, (bool, np.bool_)) or not isinstance(n_points, (int, np.integer)) or n_points < 1:
+        raise InputError(f"n_points must be a positive integer, got {n_points!r}")
 
 
 def _read_xyz(path: str) -> np.ndarray:
@@ -98,7 +118,13 @@ def _read_numpy(path: str) -> np.ndarray:
         if "vertices" in data.files and "faces" in data.files:
             import trimesh
 
-            surface = trimesh.Trimesh(np.asarray(data["vertices"], np.float64), np.asarray(data["faces"]), process=False)
+            vertices = check_points(data["vertices"], name=f"{path}: vertices")
+            faces = np.asarray(data["faces"])
+            if (faces.ndim != 2 or faces.shape[1] != 3 or not np.issubdtype(faces.dtype, np.integer)
+                    or (faces.size and (faces.min() < 0 or faces.max() >= len(vertices)))):
+                raise InputError(f"{path}: 'faces' must be an (m, 3) int array of indices into 'vertices' "
+                                 f"({len(vertices)} of them), got shape {faces.shape} and dtype {faces.dtype}")
+            surface = trimesh.Trimesh(vertices, faces, process=False)
         return data["points"], surface
     return data, None
 
@@ -107,7 +133,7 @@ def bundled_scan(name: str = "spot") -> tuple[Float[np.ndarray, "n 3"], "trimesh
     """`(points (n, 3), trimesh.Trimesh)` of a bundled scan: `"spot"` (20,000 points on Crane's Spot)."""
 
     if name not in _SCAN_FILES:
-        raise ValueError(f"unknown bundled scan {name!r}; available: {list(BUNDLED_SCANS)}")
+        raise InputError(f"unknown bundled scan {name!r}; available: {list(BUNDLED_SCANS)}")
     return load_scan(bundled_path(_SCAN_FILES[name]))
 
 
@@ -123,9 +149,15 @@ def _read_trimesh(path: str, ext: str):
         if not geometries:
             return np.zeros((0, 3)), None
         loaded = trimesh.util.concatenate(geometries) if len(geometries) > 1 else geometries[0]
-    vertices = np.asarray(getattr(loaded, "vertices", np.zeros((0, 3))), dtype=np.float64).reshape(-1, 3)
+    vertices = np.asarray(getattr(loaded, "vertices", np.zeros((0, 3))), dtype=np.float64)
+    if vertices.ndim != 2 or vertices.shape[1] != 3:
+        raise InputError(f"{path}: the {ext} file holds vertices of shape {vertices.shape}, not (n, 3)")
     faces = getattr(loaded, "faces", None)
     if isinstance(loaded, trimesh.Trimesh) and faces is not None and len(faces):
-        surface = trimesh.Trimesh(vertices=vertices, faces=np.asarray(faces), process=True)
+        check_points(vertices, name=path)  # NaN before trimesh merges vertices
+        # trimesh merges vertices by hashing coordinates as int64 at 1e-8: beyond ~1e10 that overflows, so
+        # scans that large are kept as read.
+        merge = bool(np.abs(vertices).max() < _MERGE_LIMIT)
+        surface = trimesh.Trimesh(vertices=vertices, faces=np.asarray(faces), process=merge)
         return np.asarray(surface.vertices, dtype=np.float64), surface
     return vertices, None
