@@ -15,16 +15,6 @@ from ccjax import InputError, LimitEvaluator
 N = 256  # queries per call: one compilation per evaluator
 
 
-def _dense(ev, x, per_side=64):
-    """The exact surface at `per_side^2` points of every chart (cell centres)."""
-    g = (np.arange(per_side) + 0.5) / per_side
-    u, v = np.meshgrid(g, g, indexing="ij")
-    chart = np.repeat(np.arange(ev.n_charts), per_side**2)
-    u, v = np.tile(u.ravel(), ev.n_charts), np.tile(v.ravel(), ev.n_charts)
-    keep = ~np.asarray(ev.chart_hole)[chart]
-    return np.asarray(ev(jnp.asarray(x), chart[keep], u[keep], v[keep]))
-
-
 def _queries(ev, x, scale, seed):
     rng = np.random.default_rng(seed)
     chart = rng.integers(0, ev.n_charts, N)
@@ -38,26 +28,68 @@ def projector():
     return jax.jit(lambda e, p, q: ccjax.project(e, p, q))
 
 
-@pytest.mark.parametrize("name", ["spot", "cubes_infsharp"])
-def test_foot_points_agree_with_a_brute_force_search_and_surface_points_return_themselves(name, projector, x64):
-    """Within 1e-6 of the diagonal of the closest point of a dense sampling (less its sampling error,
-    bounded by the distance to it); on a creased cage many foot points lie on the creases."""
+def _brute_force(ev, x, queries, per_side=32, candidates=4, side=17, rounds=7):
+    """Derivative-free closest points (no Newton, no chart walk): the `candidates` nearest samples of a dense
+    sampling (`per_side^2` per chart), then in each sample's chart a `side x side` grid search on a window
+    around the best point so far, shrunk 4x per round (final spacing ~1e-6 of a chart).
+
+    **Returns:** `(distance (n,), foot (n, 3))`."""
+    g = (np.arange(per_side) + 0.5) / per_side
+    u, v = (a.ravel() for a in np.meshgrid(g, g, indexing="ij"))
+    chart = np.repeat(np.arange(ev.n_charts), per_side**2)
+    u, v = np.tile(u, ev.n_charts), np.tile(v, ev.n_charts)
+    keep = ~np.asarray(ev.chart_hole)[chart]
+    chart, u, v = chart[keep], u[keep], v[keep]
+    dense = np.asarray(ev(jnp.asarray(x), chart, u, v))
+    _, index = cKDTree(dense).query(queries, k=candidates)  # (n, k)
+    c, cu, cv = chart[index].ravel(), u[index].ravel(), v[index].ravel()
+    q = np.repeat(queries, candidates, axis=0)
+    offsets = np.linspace(-1, 1, side)
+    ou, ov = (a.ravel() for a in np.meshgrid(offsets, offsets, indexing="ij"))
+    width = 1.0 / per_side
+    for _ in range(rounds):
+        uu = np.clip(cu[:, None] + width * ou, 0, 1).ravel()
+        vv = np.clip(cv[:, None] + width * ov, 0, 1).ravel()
+        p = np.asarray(ev(jnp.asarray(x), np.repeat(c, side * side), uu, vv)).reshape(len(c), side * side, 3)
+        best = np.argmin(np.sum((p - q[:, None]) ** 2, axis=2), axis=1)
+        cu, cv = uu.reshape(len(c), -1)[np.arange(len(c)), best], vv.reshape(len(c), -1)[np.arange(len(c)), best]
+        width /= 4
+    foot = np.asarray(ev(jnp.asarray(x), c, cu, cv)).reshape(len(queries), candidates, 3)
+    distance = np.linalg.norm(foot - queries[:, None], axis=2)
+    pick = np.argmin(distance, axis=1)
+    return distance[np.arange(len(queries)), pick], foot[np.arange(len(queries)), pick]
+
+
+def _check_against_brute_force(name, projector):
+    """Foot points and distances within 1e-6 of the diagonal of a brute-force search (never worse); the
+    results are on the surface; queries on the surface return themselves."""
     mesh, x = shape(name)
     ev = LimitEvaluator(mesh)
     surface, queries = _queries(ev, x, 0.01, seed=1)
     result = projector(ev, jnp.asarray(x), jnp.asarray(queries))
-    dense = _dense(ev, x)
-    brute, nearest = cKDTree(dense).query(queries)
-    spacing = cKDTree(dense).query(dense, k=2)[0][:, 1].max()
-    distance = np.asarray(result.distance)
-    assert (distance <= brute + 1e-6 * diagonal(x)).all()  # never worse than the sampling
-    assert (brute - distance <= spacing**2 / diagonal(x) + 1e-6 * diagonal(x)).mean() > 0.99
-    foot = np.asarray(result.foot_points)
+    brute, brute_foot = _brute_force(ev, x, queries)
+    distance, foot = np.asarray(result.distance), np.asarray(result.foot_points)
+    tol = 1e-6 * diagonal(x)
+    assert (distance <= brute + tol).all()  # never worse than the search
+    assert (np.abs(distance - brute) <= tol).all()
+    assert (np.linalg.norm(foot - brute_foot, axis=1) <= tol).mean() > 0.99  # unique foot points
     np.testing.assert_allclose(np.linalg.norm(foot - queries, axis=1), distance, atol=1e-12)
     np.testing.assert_allclose(ev(jnp.asarray(x), result.chart, result.u, result.v), foot, atol=1e-12)
     back = projector(ev, jnp.asarray(x), jnp.asarray(surface))
     assert float(back.distance.max()) < 1e-9 * diagonal(x)
     np.testing.assert_allclose(back.foot_points, surface, atol=1e-9 * diagonal(x))
+
+
+def test_foot_points_agree_with_a_brute_force_search_on_a_creased_cage(projector, x64):
+    """Infinitely sharp creases and corners: many foot points lie on the creases; queries inside the solid
+    near an edge have a local closest point on each face."""
+    _check_against_brute_force("cubes_infsharp", projector)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", ["spot", "cubes_semisharp", "car"])
+def test_foot_points_agree_with_a_brute_force_search(name, projector, x64):
+    _check_against_brute_force(name, projector)
 
 
 @pytest.fixture(scope="module")

@@ -61,7 +61,7 @@ def project(
     init: tuple[Int[ArrayLike, " n"], Float[ArrayLike, " n"], Float[ArrayLike, " n"]] | None = None,
     steps: int = 16,
     seeds_per_side: int = 4,
-    starts: int = 1,
+    starts: int = 2,
 ) -> Projection:
     """Closest points of `queries` on the limit surface of `points` (see the module docstring for the method).
 
@@ -75,8 +75,9 @@ def project(
     - `steps`: the most Newton steps per round (static; points stop when their step falls below ~1e-7 in
       float32, 1e-13 in float64).
     - `seeds_per_side`: seed sites per chart side (static): `seeds_per_side^2` per chart.
-    - `starts`: Newton runs per query from its `starts` nearest sites, the closest answer kept (static; more
-      starts find the global closest point more reliably where sheets of the surface come close).
+    - `starts`: Newton runs per query from its `starts` nearest sites, the closest answer kept (static). The
+      distance has local minima where sheets come close and inside the solid near a sharp edge (one on each
+      face): the default 2 finds the global one there; 1 halves the cost.
 
     **Returns:** a `Projection(chart, u, v, foot_points, distance)`. Works under `jit` and `vmap`; `jvp`, `vjp`,
     `grad` of `foot_points` and `distance` (and `u`, `v`) with respect to `points` and `queries` are exact
@@ -202,6 +203,7 @@ def _solve(ev, rows, queries, chart, uv, steps):
     n = f.shape[0]
     dtype = f.dtype
     tolerance = 1e-13 if dtype == jnp.float64 else 3e-7  # step in (u, v) below which a point has converged
+    eps = jnp.finfo(dtype).eps
     rounds = 2 if ev.walk.creased else 1
     mu = jnp.full(n, 1e-3, dtype)
     done = jnp.zeros(n, bool)
@@ -223,7 +225,9 @@ def _solve(ev, rows, queries, chart, uv, steps):
         new_chart, new_uv = ev.walk.walk(chart, uv + delta, cross_creases=switch)
         new_geometry = _geometry(ev, rows, new_chart, new_uv)
         new_g, new_hess, new_f = _system(new_geometry, queries)
-        better = ((new_f <= f) & ~done) | restart
+        # Within rounding of f (float32 resolves |S - q|^2 only to ~sqrt(eps) in (u, v)) the gradient decides.
+        level = (new_f < f) | ((new_f <= f * (1 + 16 * eps)) & (_norm2(new_g) < _norm2(g)))
+        better = (level & ~done) | restart
         keep = lambda new, old: jnp.where(better.reshape((-1,) + (1,) * (new.ndim - 1)), new, old)
         converged = better & (jnp.abs(delta).max(axis=1) < tolerance)
         mu = jnp.where(better, jnp.maximum(mu * 0.2, 1e-12), jnp.minimum(mu * 5.0, 1e12))
@@ -249,6 +253,10 @@ def _solve(ev, rows, queries, chart, uv, steps):
     geometry = tuple(pick(a, b) for a, b in zip(geometry, geometry1))
     g, _, _ = _system(geometry, queries)
     return chart, uv, _active(ev, chart, uv, g, False), geometry
+
+
+def _norm2(g):
+    return jnp.sum(g * g, axis=1)
 
 
 def _at_crease(ev, chart, uv, active):

@@ -95,7 +95,8 @@ class StencilOperator(eqx.Module):
                 f"operator of shape {self.shape} expects {self.shape[1]} vertices along axis -2 "
                 f"(or a 1-D array of that length), got an array of shape {x.shape}"
             )
-        if not isinstance(x, jax.core.Tracer) and not bool(jnp.isfinite(x).all()):
+        if not isinstance(x, jax.core.Tracer) and not np.isfinite(np.asarray(x)).all():
+            # numpy, not jnp: inside a `jit` trace jnp stages even concrete (closed-over) arrays.
             _raise_not_finite(np.asarray(x), axis, "")
         arrays = jax.lax.stop_gradient(self.arrays)
         t_arrays = jax.lax.stop_gradient(self.t_arrays)
