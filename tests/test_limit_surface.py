@@ -8,6 +8,7 @@ import pytest
 from helpers import grid, shape, torus
 
 import ccjax
+from ccjax._ptex import PtexCharts
 
 
 @pytest.fixture(scope="module")
@@ -47,9 +48,9 @@ def test_sharpness_path_equals_the_limit_stencils_of_the_tagged_mesh(x64):
     clamped = jax.jit(lambda s: surf(x, s, vertices))(jnp.asarray(edges + 2.5))
     np.testing.assert_allclose(np.asarray(clamped), np.asarray(surf(x, np.minimum(edges + 2.5, 2.0), vertices)),
                                atol=1e-12)
-    # the mesh's own tags (up to 3.5) are beyond 2 levels: the default call says so
-    with pytest.raises(NotImplementedError, match="levels >= 4"):
-        surf(x)
+    # the mesh's own tags (up to 3.5) reach beyond 2 levels: the default call is still exact (local refinement)
+    np.testing.assert_allclose(np.asarray(surf(x)), np.asarray(ccjax.limit_operator(mesh, 2).positions(x)),
+                               atol=1e-13)
 
 
 def test_evaluate_batches_and_equals_the_evaluator(cube, x64):
@@ -137,15 +138,17 @@ def test_sample_is_area_uniform_and_reparameterised(cube, x64):
     assert batched.position.shape == (2, 10, 3) and batched.weight.shape == (2, 10)
 
 
-def test_unsupported_cases_say_why():
+def test_creased_cages_are_exact_and_unsupported_options_say_why(x64):
     mesh, positions = shape("cube_creases2")  # infinitely sharp creases
     surf = ccjax.LimitSurface(mesh, levels=2)
-    with pytest.raises(NotImplementedError, match="creases"):
-        surf(jnp.asarray(positions, jnp.float32))
-    with pytest.raises(NotImplementedError, match="LimitSurface.sample: .*creases"):
-        surf.sample(jnp.asarray(positions, jnp.float32), jax.random.key(0), 4)
+    x = jnp.asarray(positions)
+    vertex, chart, u, v = PtexCharts(mesh).vertex_charts(2)  # the level-2 vertices pushed to the limit ...
+    np.testing.assert_allclose(np.asarray(surf(x))[vertex], np.asarray(surf.evaluator(x, chart, u, v)), atol=1e-13)
+    samples = surf.sample(x, jax.random.key(0), 64)
+    np.testing.assert_allclose(np.asarray(samples.position),
+                               np.asarray(surf.evaluator(x, samples.chart, samples.u, samples.v)), atol=1e-13)
     plain = ccjax.LimitSurface(shape("cube")[0], levels=1, sharpness=False, evaluator=False)
-    x = jnp.asarray(shape("cube")[1], jnp.float32)
+    x = jnp.asarray(shape("cube")[1])
     with pytest.raises(ccjax.InputError, match="sharpness=False"):
         plain(x, edge_sharpness=np.zeros(12))
     with pytest.raises(NotImplementedError, match="evaluator=False"):

@@ -20,7 +20,6 @@ from .._limit.evaluator import LimitEvaluator
 from .._limit.limit_operator import LimitOperator, limit_operator
 from .._operators.vectors import safe_normalize
 from .._refinement.hierarchy import hierarchy
-from .._refinement.rules import INFINITE_SHARPNESS
 from .._topology.mesh import Mesh, effective_holes
 from .batching import check_points_shape, is_traced, map_batch
 from .geometry import Curvature, curvature, safe_norm
@@ -102,11 +101,8 @@ class LimitSurface(eqx.Module):
 
     Same transformations, dtypes, batching and pytree behaviour as `Subdivide`.
 
-    Sharpness: the mesh's own semi-sharp tags are supported when `levels >= ceil(max sharpness)` (creases
-    have decayed by then); otherwise, and for infinitely sharp tags (the limit masks do not handle creases
-    yet), `surf(x)` and `surf.normals(x)` raise `NotImplementedError` saying why, while the sharpness path
-    still works; the chart-based methods raise it on any creased mesh (`LimitEvaluator` does not handle
-    creases yet).
+    Sharpness: the mesh's own tags (semi-sharp and infinitely sharp creases and corners, at any level) are exact
+    in `surf(x)`, `surf.normals(x)` and the chart-based methods.
     Sharpness given at call time must be `<= levels`: concrete larger values raise `InputError`, traced
     ones are clamped to `levels`.
 
@@ -116,7 +112,7 @@ class LimitSurface(eqx.Module):
     `surface_charts` (the charts that are not holes), `levels`, `n_vertices`.
     """
 
-    limit: LimitOperator | None
+    limit: LimitOperator
     masks: LimitOperator | None
     sharpness: SharpnessRefinement | None
     evaluator: LimitEvaluator | None
@@ -128,7 +124,6 @@ class LimitSurface(eqx.Module):
     surface_charts: Int[Array, " n_surface_charts"]
     levels: int = eqx.field(static=True)
     n_vertices: int = eqx.field(static=True)
-    limit_error: str = eqx.field(static=True)
     unsupported: str = eqx.field(static=True)
 
     def __init__(
@@ -154,20 +149,7 @@ class LimitSurface(eqx.Module):
             raise TypeError(f"LimitSurface takes a ccjax.Mesh, got {type(mesh).__name__}")
         refinement = hierarchy(mesh, levels)
         self.levels, self.n_vertices = refinement.levels, mesh.n_vertices
-        self.limit, self.limit_error = None, ""
-        tags = np.concatenate([mesh.edge_sharpness, mesh.vertex_sharpness])
-        semi = tags[(tags > 0) & (tags < INFINITE_SHARPNESS)]
-        if semi.size and semi.max() > self.levels:
-            self.limit_error = (
-                f"the mesh has semi-sharp tags up to {semi.max()}, whose limit needs levels >= "
-                f"{int(np.ceil(semi.max()))} (this surface has levels={self.levels}); give the sharpness explicitly "
-                "(edge_sharpness=, vertex_sharpness=) or build with more levels"
-            )
-        else:
-            try:
-                self.limit = limit_operator(mesh, levels, dtype=dtype)
-            except NotImplementedError as error:
-                self.limit_error = str(error)
+        self.limit = limit_operator(mesh, levels, dtype=dtype)
         if sharpness:
             untagged = refinement.mesh.with_tags(edge_sharpness=None, vertex_sharpness=None)
             self.masks = limit_operator(untagged, 0, dtype=dtype)
@@ -175,12 +157,7 @@ class LimitSurface(eqx.Module):
         else:
             self.masks = self.sharpness = None
         self.unsupported = "" if evaluator else "this LimitSurface was built with evaluator=False"
-        self.evaluator = None
-        if evaluator:
-            try:
-                self.evaluator = LimitEvaluator(mesh, dtype=dtype)
-            except NotImplementedError as error:
-                self.unsupported = str(error)
+        self.evaluator = LimitEvaluator(mesh, dtype=dtype) if evaluator else None
         self.faces = jnp.asarray(surface_faces(refinement.mesh), dtype=jnp.int32)
         chart_face, _ = mesh.ptex_faces()
         charts = np.flatnonzero(~effective_holes(mesh)[chart_face])
@@ -207,7 +184,7 @@ class LimitSurface(eqx.Module):
         """
         if edge_sharpness is None and vertex_sharpness is None:
             x = check_points_shape(x, self.n_vertices, "LimitSurface")
-            return apply_operator(self._limit("__call__").position, x)
+            return apply_operator(self.limit.position, x)
         refined = self._sharp_points(x, edge_sharpness, vertex_sharpness)
         return apply_operator(self.masks.position, refined)
 
@@ -223,7 +200,7 @@ class LimitSurface(eqx.Module):
         """
         if edge_sharpness is None and vertex_sharpness is None:
             x = check_points_shape(x, self.n_vertices, "LimitSurface.normals")
-            return _normals(self._limit("normals"), x)
+            return _normals(self.limit, x)
         refined = self._sharp_points(x, edge_sharpness, vertex_sharpness)
         return _normals(self.masks, refined)
 
@@ -237,7 +214,7 @@ class LimitSurface(eqx.Module):
                 if top > cap:
                     raise InputError(
                         f"LimitSurface: {name} up to {top} needs levels >= {int(np.ceil(top))} to reach the limit "
-                        f"(this surface has levels={self.levels}; infinitely sharp creases are not supported)"
+                        f"(this surface has levels={self.levels}; the sharpness path refines `levels` levels, then applies smooth masks)"
                     )
         clamp = (lambda s: None if s is None else jnp.minimum(jnp.asarray(s), cap))
         return sharp_refine(self.sharpness, x, clamp(edge_sharpness), clamp(vertex_sharpness), "LimitSurface")
@@ -316,11 +293,6 @@ class LimitSurface(eqx.Module):
         return _sample(self, x, key, int(n), 2 ** int(resolution))
 
     # ---------------------------------------------------------------------------------------- private
-
-    def _limit(self, what: str) -> LimitOperator:
-        if self.limit is None:
-            raise NotImplementedError(f"LimitSurface.{what}: {self.limit_error}")
-        return self.limit
 
     def _evaluator(self, what: str) -> LimitEvaluator:
         if self.evaluator is None:
