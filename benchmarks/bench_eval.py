@@ -1,17 +1,22 @@
-"""Exact limit evaluation (`LimitEvaluator`): points per second for random `(chart, u, v)`.
+"""Exact limit evaluation (`LimitEvaluator`) and closest points (`project`): points per second.
 
-Run: `python benchmarks/bench_eval.py [--points N] [--quick]`. For Spot's cage and a 200x200 (40k-quad)
-torus it times, in float32 under `jit`: positions; positions with first derivatives; the gradient of a
+Run: `python benchmarks/bench_eval.py [--points N] [--quick] [--only torus|spot|icosphere|project]`. For the regular 200x200 (40k-quad)
+torus, Spot's cage and `trimesh.creation.icosphere(5)` (every chart touches an extraordinary vertex: valence 5
+and 6 after the triangles' first refinement) it times, in float32 under `jit` (after compilation), on
+`N` random `(chart, u, v)` in random order: positions; positions with first derivatives; the gradient of a
 loss on positions (and on first derivatives) with respect to the control points. Beside it, in the same
 process, a dense reference: refine `k` levels with `subdivision_operator` and take the level-`k` vertex
-nearest to each `(chart, u, v)` (one gather per point), with its error against the exact surface.
+nearest to each `(chart, u, v)` (one gather per point), with its error against the exact surface. Then
+`project` of 100,000 queries near Spot's limit surface (float32, after compilation).
 
-Anchor (from the issue, not measured here): OpenSubdiv 3.6, single thread, evaluates its patch table
-(positions + first derivatives) at about 4.6 M points/s on the regular 40k-quad torus and 0.85-1.4 M
-points/s on meshes with extraordinary vertices, where it approximates with Gregory patches.
+Anchors (from the issue, not measured here): OpenSubdiv 3.6's patch table evaluation, single thread,
+positions + first derivatives, 1M random points: 5.0 M points/s on the torus, 4.8 M/s on Spot's cage,
+1.5 M/s on the icosphere (Gregory end caps: approximate near extraordinary vertices). Goal: 2x those.
+The machine may be shared: the `uptime` load is printed with the results.
 """
 
 import argparse
+import os
 import time
 
 import jax
@@ -92,19 +97,59 @@ def bench(name, mesh, positions, n_points, dense_level):
     )
 
 
+def bench_project(n_queries):
+    """`project` of `n_queries` points within 2% of the diagonal of Spot's limit surface."""
+    spot, spot_x = ccjax.bundled_cage("spot")
+    ev = ccjax.LimitEvaluator(spot)
+    x = jnp.asarray(spot_x, jnp.float32)
+    rng = np.random.default_rng(1)
+    chart = rng.integers(0, spot.n_ptex_faces, n_queries)
+    on = np.asarray(ev(x, chart, rng.random(n_queries), rng.random(n_queries)))
+    diag = float(np.linalg.norm(spot_x.max(0) - spot_x.min(0)))
+    queries = jnp.asarray(on + 0.02 * diag * rng.normal(size=on.shape) / np.sqrt(3), jnp.float32)
+    rows = []
+    for starts in (1, 2):
+        fn = jax.jit(lambda e, p, q, s=starts: ccjax.project(e, p, q, starts=s))
+        start = time.perf_counter()
+        jax.block_until_ready(fn(ev, x, queries))
+        compile_time = time.perf_counter() - start
+        t = best_time(lambda: fn(ev, x, queries), repeats=3)
+        rows.append([f"project, starts={starts}" + (" (default)" if starts == 2 else ""), t * 1e3,
+                     n_queries / t / 1e6, compile_time])
+    print_table(f"Spot: project {n_queries} queries (within 2% of the diagonal), float32; goal < 1 s",
+                ["", "ms", "M queries/s", "first call s"], rows)
+
+
+def _load():
+    return " ".join(f"{x:.2f}" for x in os.getloadavg())
+
+
 def main():
     parser = argparse.ArgumentParser()
     parser.add_argument("--points", type=int, default=1_000_000)
     parser.add_argument("--quick", action="store_true", help="100k points")
+    parser.add_argument("--only", choices=["torus", "spot", "icosphere", "project"], action="append")
     args = parser.parse_args()
     n = 100_000 if args.quick else args.points
+    only = set(args.only or ["torus", "spot", "icosphere", "project"])
     print(machine_line())
-    print("Anchor (issue): OpenSubdiv 3.6 single thread, positions + first derivatives: ~4.6 M points/s on the "
-          "regular 40k-quad torus, 0.85-1.4 M points/s with extraordinary vertices (Gregory approximation).")
-    spot, spot_x = ccjax.bundled_cage("spot")
-    bench("Spot cage", spot, spot_x, n, dense_level=5)
-    faces, tx = torus(200, 200)
-    bench("torus 200x200", ccjax.Mesh(faces), tx, n, dense_level=2)
+    print(f"load average at start: {_load()}")
+    print("Anchors (issue): OpenSubdiv 3.6 single thread, positions + first derivatives, 1M random points: "
+          "5.0 M points/s (torus), 4.8 M/s (Spot's cage), 1.5 M/s (icosphere(5)).")
+    if "torus" in only:
+        faces, tx = torus(200, 200)
+        bench("torus 200x200", ccjax.Mesh(faces), tx, n, dense_level=2)
+    if "spot" in only:
+        spot, spot_x = ccjax.bundled_cage("spot")
+        bench("Spot cage", spot, spot_x, n, dense_level=5)
+    if "icosphere" in only:
+        import trimesh
+
+        sphere = trimesh.creation.icosphere(5)
+        bench("icosphere(5)", ccjax.Mesh(np.asarray(sphere.faces)), np.asarray(sphere.vertices), n, dense_level=3)
+    if "project" in only:
+        bench_project(100_000)
+    print(f"\nload average at end: {_load()}")
 
 
 if __name__ == "__main__":

@@ -8,7 +8,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from helpers import FIXTURES, diagonal, shape, subset_distance, torus
+from helpers import FIXTURES, diagonal, shape, torus
+from scipy.spatial import cKDTree
 
 import ccjax
 from ccjax import LimitEvaluator
@@ -114,23 +115,46 @@ def test_equal_meshes_share_one_compilation():
 # ------------------------------------------------------------------------------ OpenSubdiv fixtures
 
 
+BIG_FIXTURES = {"bishop", "car", "pawn", "rook"}  # thousands of semi-sharp crease edges: slow to build
+
+
 def _limit_fixtures():
     index = json.loads((FIXTURES / "index.json").read_text())
-    return [f for f in index["fixtures"] if f["limit"]]
+    return [pytest.param(f, marks=pytest.mark.slow) if f["shape"] in BIG_FIXTURES else f
+            for f in index["fixtures"] if f["limit"]]
+
+
+def _darts(mesh) -> np.ndarray:
+    """Vertices with exactly one sharp incident edge and no sharpness of their own (darts)."""
+    sharp = mesh.edges[mesh.edge_sharpness > 0].reshape(-1)
+    count = np.bincount(sharp, minlength=mesh.n_vertices)
+    return (count == 1) & (mesh.vertex_sharpness == 0)
 
 
 @pytest.mark.parametrize("fixture", _limit_fixtures(), ids=lambda f: f["file"])
 def test_limit_positions_against_opensubdiv(fixture, x64):
-    """Blender/OpenSubdiv limit positions of the level-2 vertices (a float32 point set).
+    """Blender/OpenSubdiv limit positions of the level-2 vertices (a float32 point set), smooth and creased
+    shapes (their own semi-sharp and infinitely sharp creases and corners).
 
-    They agree everywhere, near extraordinary vertices too: OpenSubdiv's patches (Gregory end caps near
-    extraordinary vertices) approximate the surface between vertices but interpolate the exact limit
-    points at their corners, which are what `use_limit_surface` writes for the vertices."""
+    They agree to 1e-6 of the diagonal everywhere, near extraordinary vertices too: OpenSubdiv's patches
+    (Gregory end caps near extraordinary vertices) approximate the surface between vertices but interpolate
+    the exact limit points at their corners, which are what `use_limit_surface` writes for the vertices.
+    Except at darts (one sharp edge), where OpenSubdiv isolates the dart and applies the smooth limit mask at
+    its isolation level, which is not the dart's limit (ours are the eigenvector limits, checked against
+    refinement in `test_masks`): there they differ by up to ~1e-5 of the diagonal."""
     data = np.load(FIXTURES / fixture["file"])
     mesh, x = shape(fixture["shape"], boundary=fixture["boundary"])
-    ours = np.asarray(ccjax.limit_operator(mesh, levels=int(fixture["level"])).positions(jnp.asarray(x)))
+    if not fixture["creases_applied"]:
+        mesh = mesh.with_tags(edge_sharpness=None, vertex_sharpness=None)
+    level = int(fixture["level"])
+    ours = np.asarray(ccjax.limit_operator(mesh, levels=level).positions(jnp.asarray(x)))
     theirs = data["points"]
     assert int(data["n_points"]) == len(ours)
-    distance = subset_distance(theirs, ours) / diagonal(x)
-    print(f"{fixture['file']}: max distance {distance:.3g} of the bbox diagonal")
-    assert distance < 1e-6
+    distance, nearest = cKDTree(ours).query(theirs)
+    distance /= diagonal(x)
+    dart = _darts(ccjax.hierarchy(mesh, level).mesh)[nearest]
+    print(f"{fixture['file']}: max distance {distance.max():.3g} of the bbox diagonal, {dart.sum()} darts")
+    # Blender works in float32: at least 4 ulps of the largest coordinate (the rook sits far from the origin).
+    tolerance = max(1e-6, 4 * np.finfo(np.float32).eps * np.abs(x).max() / diagonal(x))
+    assert distance[~dart].max(initial=0.0) < tolerance
+    assert distance[dart].max(initial=0.0) < 2e-5

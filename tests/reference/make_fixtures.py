@@ -196,6 +196,7 @@ def main(argv=None):
                 w.make(name, mesh, level, boundary)
 
     # 2. Every shape with its own crease/corner/boundary tags.
+    creased_shapes = []
     for path in sorted(osd.glob("catmark_*.obj")):
         name = path.stem.removeprefix("catmark_")
         mesh = oracle.parse_obj(path)
@@ -216,6 +217,8 @@ def main(argv=None):
             w.skip(name, "with tags", "; ".join(reasons))
             continue
         suffix = "__creased" if (creased and name in TAG_FREE) else ""
+        if creased:
+            creased_shapes.append((name, mesh, boundary, edge_creases, vertex_creases, suffix))
         for level in LEVELS:
             w.make(name, mesh, level, boundary, edge_creases=edge_creases,
                    vertex_creases=vertex_creases, suffix=suffix)
@@ -225,6 +228,11 @@ def main(argv=None):
         mesh = load(name)
         for boundary in BOUNDARIES if has_boundary(mesh["faces"]) else BOUNDARIES[:1]:
             w.make(name, mesh, LIMIT_LEVEL, boundary, limit=True)
+
+    # 3b. Limit surface at level 2 of every creased shape Blender expresses, with its tags.
+    for name, mesh, boundary, edge_creases, vertex_creases, suffix in creased_shapes:
+        w.make(name, mesh, LIMIT_LEVEL, boundary, edge_creases=edge_creases,
+               vertex_creases=vertex_creases, limit=True, suffix=suffix)
 
     # 4. Keenan Crane's control cages (closed), edge-only.
     for name, (rel, levels) in CRANE.items():
