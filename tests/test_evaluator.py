@@ -15,20 +15,21 @@ from ccjax._ptex import PtexCharts
 
 # (shape, levels): valences 3 (cube), 4 (torus), 3-7 (Spot, Blub, Bob), 8 and 64 (poles, at a boundary),
 # 3 and 5..12 (xord_interior), boundary extraordinary vertices (xord_boundary, tent corners), non-quads.
+_slow = pytest.mark.slow
 DYADIC = [
     ("cube", 4),
-    ("torus", 3),
-    ("pole8", 3),
-    ("xord_interior", 2),
+    pytest.param("torus", 3, marks=_slow),
+    pytest.param("pole8", 3, marks=_slow),
+    pytest.param("xord_interior", 2, marks=_slow),
     ("xord_boundary", 3),
-    ("tent", 3),
-    ("edgecorner", 2),
+    pytest.param("tent", 3, marks=_slow),
+    pytest.param("edgecorner", 2, marks=_slow),
     ("nonquads", 3),
-    ("gregory_test2", 3),
-    ("spot", 2),
-    ("blub", 2),
-    ("bob", 1),
-    ("pole64", 1),
+    pytest.param("gregory_test2", 3, marks=_slow),
+    pytest.param("spot", 2, marks=_slow),
+    pytest.param("blub", 2, marks=_slow),
+    pytest.param("bob", 1, marks=_slow),
+    pytest.param("pole64", 1, marks=_slow),
 ]
 
 
@@ -95,7 +96,7 @@ def _chart_seams(mesh):
     return charts[c], uv_a, charts[t], uv_b
 
 
-@pytest.mark.parametrize("name", ["spot", "nonquads", "pole8", "xord_boundary"])
+@pytest.mark.parametrize("name", [pytest.param(n, marks=_slow) for n in ["spot", "pole8", "xord_boundary"]] + ["nonquads"])
 def test_positions_tangents_and_normals_are_continuous_across_chart_seams(name, x64):
     mesh, x = shape(name)
     x = jnp.asarray(x)
@@ -122,7 +123,7 @@ def test_positions_tangents_and_normals_are_continuous_across_chart_seams(name, 
     np.testing.assert_allclose(na[interior], nb[interior], atol=1e-9)
 
 
-@pytest.mark.parametrize("name", ["spot", "xord_boundary"])
+@pytest.mark.parametrize("name", [pytest.param("spot", marks=_slow), "xord_boundary"])
 def test_finite_differences_agree_with_analytic_derivatives(name, x64):
     mesh, x = shape(name)
     x = jnp.asarray(x)
@@ -144,7 +145,7 @@ def test_finite_differences_agree_with_analytic_derivatives(name, x64):
         np.testing.assert_allclose((plus.dv - minus.dv) / (2 * h), second_v, atol=1e-4 * np.abs(second_v).max())
 
 
-@pytest.mark.parametrize("name", ["cube", "xord_interior", "xord_boundary"])
+@pytest.mark.parametrize("name", [pytest.param(n, marks=_slow) for n in ["cube", "xord_boundary"]] + ["xord_interior"])
 def test_normals_converge_at_extraordinary_vertices(name, x64):
     """Approaching an extraordinary vertex along the diagonal, normals converge to the value at (0, 0),
     which is finite (no NaN) and, in the interior, the limit normal of the vertex. (The rate is
@@ -202,6 +203,7 @@ def test_forward_mode_in_u_v_everywhere(x64):
         np.testing.assert_allclose(got, expected, rtol=1e-9, atol=1e-9 * float(jnp.abs(expected).max()))
 
 
+@_slow
 def test_linear_in_control_points_under_jvp_grad_and_vmap(x64):
     ev, x, f, u, v, rng = _pole8_queries()
     n = len(f)
@@ -217,6 +219,7 @@ def test_linear_in_control_points_under_jvp_grad_and_vmap(x64):
     np.testing.assert_allclose(batch[1], 2 * r.position, atol=1e-12)
 
 
+@_slow
 def test_inside_an_optimistix_least_squares_solve(x64):
     rng = np.random.default_rng(1)
     # Fit control points to limit samples with Levenberg-Marquardt (jvp and transposes inside). The
@@ -236,6 +239,7 @@ def test_inside_an_optimistix_least_squares_solve(x64):
     assert float(jnp.abs(cube_ev(start, cf, cu, cv) - target).max()) > 1e-2
 
 
+@_slow
 def test_float32_agrees_with_float64():
     mesh, x = shape("spot")
     rng = np.random.default_rng(2)
@@ -307,7 +311,7 @@ def test_typed_results_and_one_compilation_for_equal_meshes():
     assert jax.eval_shape(lambda: ev(x, chart, u, v)).shape == (3, 3)
 
 
-@pytest.mark.parametrize("name", ["cubes_infsharp", "val2_interior"])
+@pytest.mark.parametrize("name", [pytest.param("cubes_infsharp", marks=_slow), "val2_interior"])
 def test_device_evaluation_equals_the_host_stencils_on_creased_cages(name, x64):
     """Creases (infinite and semi-sharp), corners, valence-2 vertices, n-gons: the device kernel equals the
     host stencils of the same tables (`stencils.limit_stencils`, checked exact in `test_patch_tables`), in

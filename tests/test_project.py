@@ -113,15 +113,15 @@ def test_derivatives_equal_finite_differences_and_transpose(bumpy_grid, x64):
 
     def outputs(p, q):
         r = ccjax.project(ev, p, q)
-        return r.foot_points, r.distance
+        return r.foot_points, r.distance, r.u
 
     solve = jax.jit(outputs)
-    _, (d_foot, d_distance) = jax.jit(lambda p, q: jax.jvp(outputs, (p, q), (tp, tq)))(points, q)
+    (_, _, u), (d_foot, d_distance, _) = jax.jit(lambda p, q: jax.jvp(outputs, (p, q), (tp, tq)))(points, q)
     eps = 1e-6
-    (fp, dp), (fm, dm) = solve(points + eps * tp, q + eps * tq), solve(points - eps * tp, q - eps * tq)
+    (fp, dp, _), (fm, dm, _) = solve(points + eps * tp, q + eps * tq), solve(points - eps * tp, q - eps * tq)
     np.testing.assert_allclose(d_foot, (fp - fm) / (2 * eps), atol=1e-6)
     np.testing.assert_allclose(d_distance, (dp - dm) / (2 * eps), atol=1e-6)
-    held = np.asarray(ccjax.project(ev, points, q).u) == 1.0  # queries beyond the boundary u = 1 of their chart
+    held = np.asarray(u) == 1.0  # queries beyond the boundary u = 1 of their chart
     assert held[-16:].mean() > 0.5
     # vjp/grad: <grad, t> equals the directional derivative.
     w = jnp.asarray(rng.normal(size=queries.shape[:1]))
@@ -130,6 +130,7 @@ def test_derivatives_equal_finite_differences_and_transpose(bumpy_grid, x64):
     np.testing.assert_allclose(jnp.sum(gp * tp) + jnp.sum(gq * tq), jnp.sum(d_distance * w), rtol=1e-10)
 
 
+@pytest.mark.slow
 def test_vmap_over_query_sets_equals_one_at_a_time(bumpy_grid):
     ev, x, queries = bumpy_grid
     points = jnp.asarray(x, jnp.float32)
