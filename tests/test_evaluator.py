@@ -21,7 +21,7 @@ DYADIC = [
     pytest.param("torus", 3, marks=_slow),
     pytest.param("pole8", 3, marks=_slow),
     pytest.param("xord_interior", 2, marks=_slow),
-    ("xord_boundary", 3),
+    pytest.param("xord_boundary", 3, marks=_slow),
     pytest.param("tent", 3, marks=_slow),
     pytest.param("edgecorner", 2, marks=_slow),
     ("nonquads", 3),
@@ -30,6 +30,13 @@ DYADIC = [
     pytest.param("blub", 2, marks=_slow),
     pytest.param("bob", 1, marks=_slow),
     pytest.param("pole64", 1, marks=_slow),
+    # creases, corners, darts, semi-sharp, Chaikin, holes, valence 2 (the host sweep in test_patch_tables covers
+    # every tagged OpenSubdiv shape; test_device_evaluation_equals_the_host_stencils ties device to host)
+    pytest.param("cubes_semisharp", 3, marks=_slow),
+    pytest.param("chaikin1", 3, marks=_slow),
+    pytest.param("dart_edgeonly", 3, marks=_slow),
+    pytest.param("hole_test2", 2, marks=_slow),
+    pytest.param("val2_interior", 3, marks=_slow),
 ]
 
 
@@ -46,8 +53,10 @@ def test_dyadic_points_equal_limit_stencils(name, levels, x64):
         expected.append(np.asarray(ccjax.limit_operator(mesh, levels=level).positions(x))[vertex])
         params.append((chart, u, v))
     chart, u, v = (np.concatenate(p) for p in zip(*params))
-    got = np.asarray(LimitEvaluator(mesh)(x, chart, u, v))  # one call: one compilation
-    assert np.abs(got - np.concatenate(expected)).max() < 1e-6 * diagonal(x)
+    ev = LimitEvaluator(mesh)
+    keep = ~np.asarray(ev.chart_hole)[chart]  # no surface on hole faces
+    got = np.asarray(ev(x, chart[keep], u[keep], v[keep]))  # one call: one compilation
+    assert np.abs(got - np.concatenate(expected)[keep]).max() < 1e-6 * diagonal(x)
 
 
 def test_regular_faces_reproduce_the_bspline_formula(x64):
@@ -145,7 +154,7 @@ def test_finite_differences_agree_with_analytic_derivatives(name, x64):
         np.testing.assert_allclose((plus.dv - minus.dv) / (2 * h), second_v, atol=1e-4 * np.abs(second_v).max())
 
 
-@pytest.mark.parametrize("name", [pytest.param(n, marks=_slow) for n in ["cube", "xord_boundary"]] + ["xord_interior"])
+@pytest.mark.parametrize("name", [pytest.param(n, marks=_slow) for n in ["xord_interior", "xord_boundary"]] + ["cube"])
 def test_normals_converge_at_extraordinary_vertices(name, x64):
     """Approaching an extraordinary vertex along the diagonal, normals converge to the value at (0, 0),
     which is finite (no NaN) and, in the interior, the limit normal of the vertex. (The rate is

@@ -49,8 +49,8 @@ def test_regular_masks_are_bspline_values_and_derivatives(x64):
     np.testing.assert_allclose(t2, dt, atol=1e-12)
 
 
-@pytest.mark.parametrize("name", [pytest.param(n, marks=pytest.mark.slow) for n in ["cube", "pole8", "tent", "xord_interior"]]
-                         + ["xord_boundary", "spot"])
+@pytest.mark.parametrize("name", [pytest.param(n, marks=pytest.mark.slow) for n in ["cube", "pole8", "tent", "xord_interior", "spot"]]
+                         + ["xord_boundary"])
 def test_normals_match_exact_evaluation(name, x64):
     """Limit normals at every level-2 vertex (extraordinary ones included) equal the evaluator's.
 

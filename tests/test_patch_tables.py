@@ -63,12 +63,19 @@ def _dyadic_errors(name: str, levels) -> list[float]:
 
 
 def test_the_sweep_covers_every_kind_of_tag():
+    assert REPRESENTATIVE <= set(TAGGED)
     assert {"chaikin1", "edgenone", "hole_test2", "dart_edgeonly", "val2_interior", "smoothtris1", "cube_corner4",
             "cubes_infsharp", "gregory_test7"} <= set(TAGGED)
     assert len(TAGGED) >= 40
 
 
-@pytest.mark.parametrize("name", [n for n in TAGGED if n not in BIG])
+# One shape per kind of tag in the default run; the rest of the sweep is slow.
+REPRESENTATIVE = {"cube_corner4", "cubes_infsharp", "cubes_semisharp", "chaikin1", "dart_edgeonly", "hole_test2",
+                  "val2_interior", "smoothtris1", "edgenone", "gregory_test7", "inf_crease1", "tent_creases1"}
+
+
+@pytest.mark.parametrize("name", [n if n in REPRESENTATIVE else pytest.param(n, marks=pytest.mark.slow)
+                                  for n in TAGGED if n not in BIG])
 def test_dyadic_points_equal_the_refined_vertices_pushed_to_the_limit(name):
     """Levels 1-4 in float64, to 1e-6 of the bounding box diagonal (observed: below 1e-14)."""
     assert max(_dyadic_errors(name, (1, 2, 3, 4))) < 1e-6

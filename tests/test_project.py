@@ -15,17 +15,19 @@ from ccjax import InputError, LimitEvaluator
 N = 256  # queries per call: one compilation per evaluator
 
 
-def _queries(ev, x, scale, seed):
-    rng = np.random.default_rng(seed)
-    chart = rng.integers(0, ev.n_charts, N)
-    u, v = rng.random(N), rng.random(N)
-    on_surface = np.asarray(ev(jnp.asarray(x), chart, u, v))
-    return on_surface, on_surface + scale * diagonal(x) * rng.normal(size=(N, 3))
-
-
 @pytest.fixture(scope="module")
 def projector():
     return jax.jit(lambda e, p, q: ccjax.project(e, p, q))
+
+
+def _positions(ev, x, chart, u, v, size=1 << 15):
+    """`ev(x, chart, u, v)` in padded chunks of `size` points: one compilation for every call of a test."""
+    n = len(chart)
+    pad = -n % size
+    chart, u, v = (np.concatenate([np.asarray(a), np.repeat(np.asarray(a)[:1], pad)]) for a in (chart, u, v))
+    out = [np.asarray(ev(jnp.asarray(x), chart[k : k + size], u[k : k + size], v[k : k + size]))
+           for k in range(0, n + pad, size)]
+    return np.concatenate(out)[:n]
 
 
 def _brute_force(ev, x, queries, per_side=32, candidates=4, side=17, rounds=7):
@@ -40,7 +42,7 @@ def _brute_force(ev, x, queries, per_side=32, candidates=4, side=17, rounds=7):
     u, v = np.tile(u, ev.n_charts), np.tile(v, ev.n_charts)
     keep = ~np.asarray(ev.chart_hole)[chart]
     chart, u, v = chart[keep], u[keep], v[keep]
-    dense = np.asarray(ev(jnp.asarray(x), chart, u, v))
+    dense = _positions(ev, x, chart, u, v)
     _, index = cKDTree(dense).query(queries, k=candidates)  # (n, k)
     c, cu, cv = chart[index].ravel(), u[index].ravel(), v[index].ravel()
     q = np.repeat(queries, candidates, axis=0)
@@ -50,11 +52,11 @@ def _brute_force(ev, x, queries, per_side=32, candidates=4, side=17, rounds=7):
     for _ in range(rounds):
         uu = np.clip(cu[:, None] + width * ou, 0, 1).ravel()
         vv = np.clip(cv[:, None] + width * ov, 0, 1).ravel()
-        p = np.asarray(ev(jnp.asarray(x), np.repeat(c, side * side), uu, vv)).reshape(len(c), side * side, 3)
+        p = _positions(ev, x, np.repeat(c, side * side), uu, vv).reshape(len(c), side * side, 3)
         best = np.argmin(np.sum((p - q[:, None]) ** 2, axis=2), axis=1)
         cu, cv = uu.reshape(len(c), -1)[np.arange(len(c)), best], vv.reshape(len(c), -1)[np.arange(len(c)), best]
         width /= 4
-    foot = np.asarray(ev(jnp.asarray(x), c, cu, cv)).reshape(len(queries), candidates, 3)
+    foot = _positions(ev, x, c, cu, cv).reshape(len(queries), candidates, 3)
     distance = np.linalg.norm(foot - queries[:, None], axis=2)
     pick = np.argmin(distance, axis=1)
     return distance[np.arange(len(queries)), pick], foot[np.arange(len(queries)), pick]
@@ -65,7 +67,11 @@ def _check_against_brute_force(name, projector):
     results are on the surface; queries on the surface return themselves."""
     mesh, x = shape(name)
     ev = LimitEvaluator(mesh)
-    surface, queries = _queries(ev, x, 0.01, seed=1)
+    rng = np.random.default_rng(1)
+    chart, u, v = rng.integers(0, ev.n_charts, N), rng.random(N), rng.random(N)
+    keep = ~np.asarray(ev.chart_hole)[chart]
+    surface = _positions(ev, x, chart[keep], u[keep], v[keep])
+    queries = surface + 0.01 * diagonal(x) * rng.normal(size=surface.shape)
     result = projector(ev, jnp.asarray(x), jnp.asarray(queries))
     brute, brute_foot = _brute_force(ev, x, queries)
     distance, foot = np.asarray(result.distance), np.asarray(result.foot_points)
@@ -74,7 +80,7 @@ def _check_against_brute_force(name, projector):
     assert (np.abs(distance - brute) <= tol).all()
     assert (np.linalg.norm(foot - brute_foot, axis=1) <= tol).mean() > 0.99  # unique foot points
     np.testing.assert_allclose(np.linalg.norm(foot - queries, axis=1), distance, atol=1e-12)
-    np.testing.assert_allclose(ev(jnp.asarray(x), result.chart, result.u, result.v), foot, atol=1e-12)
+    np.testing.assert_allclose(_positions(ev, x, result.chart, result.u, result.v), foot, atol=1e-12)
     back = projector(ev, jnp.asarray(x), jnp.asarray(surface))
     assert float(back.distance.max()) < 1e-9 * diagonal(x)
     np.testing.assert_allclose(back.foot_points, surface, atol=1e-9 * diagonal(x))
@@ -116,18 +122,21 @@ def test_derivatives_equal_finite_differences_and_transpose(bumpy_grid, x64):
         return r.foot_points, r.distance, r.u
 
     solve = jax.jit(outputs)
-    (_, _, u), (d_foot, d_distance, _) = jax.jit(lambda p, q: jax.jvp(outputs, (p, q), (tp, tq)))(points, q)
     eps = 1e-6
     (fp, dp, _), (fm, dm, _) = solve(points + eps * tp, q + eps * tq), solve(points - eps * tp, q - eps * tq)
+    # Reverse mode (the implicit tangent, linearised and transposed) against the central differences, for the
+    # foot points and the distances under random weights: <vjp(w), t> = <w, (f(+eps t) - f(-eps t)) / 2 eps>.
+    wf, wd = jnp.asarray(rng.normal(size=queries.shape)), jnp.asarray(rng.normal(size=queries.shape[:1]))
+    loss = lambda p, q: (lambda f, d, u: (jnp.sum(f * wf) + jnp.sum(d * wd), u))(*outputs(p, q))
+    (gp, gq), u = jax.jit(jax.grad(loss, argnums=(0, 1), has_aux=True))(points, q)
+    slope = (jnp.sum((fp - fm) * wf) + jnp.sum((dp - dm) * wd)) / (2 * eps)
+    np.testing.assert_allclose(jnp.sum(gp * tp) + jnp.sum(gq * tq), slope, rtol=1e-6)
+    # Forward mode, per point: each foot point and distance.
+    (_, _, _), (d_foot, d_distance, _) = jax.jvp(solve, (points, q), (tp, tq))
     np.testing.assert_allclose(d_foot, (fp - fm) / (2 * eps), atol=1e-6)
     np.testing.assert_allclose(d_distance, (dp - dm) / (2 * eps), atol=1e-6)
     held = np.asarray(u) == 1.0  # queries beyond the boundary u = 1 of their chart
     assert held[-16:].mean() > 0.5
-    # vjp/grad: <grad, t> equals the directional derivative.
-    w = jnp.asarray(rng.normal(size=queries.shape[:1]))
-    loss = lambda p, q: jnp.sum(outputs(p, q)[1] * w)
-    gp, gq = jax.jit(jax.grad(loss, argnums=(0, 1)))(points, q)
-    np.testing.assert_allclose(jnp.sum(gp * tp) + jnp.sum(gq * tq), jnp.sum(d_distance * w), rtol=1e-10)
 
 
 @pytest.mark.slow
