@@ -114,7 +114,7 @@ def bench_project(n_queries):
         jax.block_until_ready(fn(ev, x, queries))
         compile_time = time.perf_counter() - start
         t = best_time(lambda: fn(ev, x, queries), repeats=3)
-        rows.append([f"project, starts={starts}" + (" (default)" if starts == 2 else ""), t * 1e3,
+        rows.append([f"project, starts={starts}" + (" (default on Spot)" if starts == 1 else ""), t * 1e3,
                      n_queries / t / 1e6, compile_time])
     print_table(f"Spot: project {n_queries} queries (within 2% of the diagonal), float32; goal < 1 s",
                 ["", "ms", "M queries/s", "first call s"], rows)

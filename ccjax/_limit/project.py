@@ -61,7 +61,7 @@ def project(
     init: tuple[Int[ArrayLike, " n"], Float[ArrayLike, " n"], Float[ArrayLike, " n"]] | None = None,
     steps: int = 16,
     seeds_per_side: int = 4,
-    starts: int = 2,
+    starts: int | None = None,
 ) -> Projection:
     """Closest points of `queries` on the limit surface of `points` (see the module docstring for the method).
 
@@ -77,7 +77,8 @@ def project(
     - `seeds_per_side`: seed sites per chart side (static): `seeds_per_side^2` per chart.
     - `starts`: Newton runs per query from its `starts` nearest sites, the closest answer kept (static). The
       distance has local minima where sheets come close and inside the solid near a sharp edge (one on each
-      face): the default 2 finds the global one there; 1 halves the cost.
+      face): the default (`None`) is 2 on cages with infinitely sharp creases, where a single start is caught
+      in such minima, and 1 elsewhere; more starts cost proportionally more.
 
     **Returns:** a `Projection(chart, u, v, foot_points, distance)`. Works under `jit` and `vmap`; `jvp`, `vjp`,
     `grad` of `foot_points` and `distance` (and `u`, `v`) with respect to `points` and `queries` are exact
@@ -101,6 +102,8 @@ def project(
     fixed_points, fixed_queries = jax.lax.stop_gradient(points), jax.lax.stop_gradient(queries)
     rows = ev.control_rows(fixed_points)
     n = queries.shape[0]
+    if starts is None:
+        starts = 2 if ev.walk.creased else 1
     if init is None:
         chart, uv = _seeds(ev, rows, fixed_queries, seeds_per_side, starts)
         targets = jnp.repeat(fixed_queries, starts, axis=0)
