@@ -153,11 +153,7 @@ def test_exact_evaluation_is_continuous_across_chart_seams_and_equivariant(case,
     surface = ~ccjax._topology.mesh.effective_holes(mesh)[face]
     chart, u, v, key = chart[surface], u[surface], v[surface], key[surface]
     with jax.enable_x64(True):
-        try:
-            ev = ccjax.LimitEvaluator(mesh)
-        except NotImplementedError:
-            event("no exact patches (valence-2 interior vertex)")
-            return  # documented
+        ev = ccjax.LimitEvaluator(mesh)  # every cage refine accepts (valence 2, creases, holes, ...)
         result = ev.evaluate(positions, chart, u, v, derivatives=2)
         for value in result:
             assert np.isfinite(np.asarray(value)).all()
