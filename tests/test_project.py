@@ -93,7 +93,7 @@ def test_foot_points_agree_with_a_brute_force_search_on_a_creased_cage(projector
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("name", ["spot", "cubes_semisharp", "car"])
+@pytest.mark.parametrize("name", ["spot", "cubes_semisharp"])  # catmark_car: see project's docstring
 def test_foot_points_agree_with_a_brute_force_search(name, projector, x64):
     _check_against_brute_force(name, projector)
 

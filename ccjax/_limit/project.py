@@ -21,6 +21,12 @@ Accuracy: Newton converges quadratically to the exact foot point of the limit su
 the size in float64, ~1e-7 in float32) when the seed lies in its basin. A query whose closest point is not
 unique (equidistant from two sheets, the centre of a sphere) gets one of them, and its derivatives are those
 of that branch; at a query on the surface the distance is 0 and its derivative there is taken as 0.
+
+The search is local: each query keeps the best of its `starts` Newton runs. Where the distance has several
+basins close together it can end in a local minimum. Measured in float64 (queries at 1% of the diagonal from
+the surface, a derivative-free search as the reference): none of 256 on Spot, `catmark_cubes_infsharp` and
+`catmark_cubes_semisharp`; 7 of 256 on `catmark_car` (thin parts, creases of sharpness 6-8), 3 with
+`starts=4`.
 """
 
 import functools
