@@ -196,6 +196,7 @@ def _pole8_queries():
     return LimitEvaluator(mesh), jnp.asarray(x), f, u, v, rng
 
 
+@_slow
 def test_forward_mode_in_u_v_everywhere(x64):
     ev, x, f, u, v, _ = _pole8_queries()
     v = v.at[8:12].set(1.0)

@@ -111,7 +111,8 @@ def bumpy_grid():
     return LimitEvaluator(mesh), x, queries
 
 
-def test_derivatives_equal_finite_differences_and_transpose(bumpy_grid, x64):
+@pytest.mark.parametrize("forward", [False, pytest.param(True, marks=pytest.mark.slow)])
+def test_derivatives_equal_finite_differences_and_transpose(bumpy_grid, forward, x64):
     ev, x, queries = bumpy_grid
     points, q = jnp.asarray(x), jnp.asarray(queries)
     rng = np.random.default_rng(0)
@@ -131,12 +132,12 @@ def test_derivatives_equal_finite_differences_and_transpose(bumpy_grid, x64):
     (gp, gq), u = jax.jit(jax.grad(loss, argnums=(0, 1), has_aux=True))(points, q)
     slope = (jnp.sum((fp - fm) * wf) + jnp.sum((dp - dm) * wd)) / (2 * eps)
     np.testing.assert_allclose(jnp.sum(gp * tp) + jnp.sum(gq * tq), slope, rtol=1e-6)
-    # Forward mode, per point: each foot point and distance.
-    (_, _, _), (d_foot, d_distance, _) = jax.jvp(solve, (points, q), (tp, tq))
-    np.testing.assert_allclose(d_foot, (fp - fm) / (2 * eps), atol=1e-6)
-    np.testing.assert_allclose(d_distance, (dp - dm) / (2 * eps), atol=1e-6)
     held = np.asarray(u) == 1.0  # queries beyond the boundary u = 1 of their chart
     assert held[-16:].mean() > 0.5
+    if forward:  # per point: each foot point and distance (one more compilation)
+        (_, _, _), (d_foot, d_distance, _) = jax.jvp(solve, (points, q), (tp, tq))
+        np.testing.assert_allclose(d_foot, (fp - fm) / (2 * eps), atol=1e-6)
+        np.testing.assert_allclose(d_distance, (dp - dm) / (2 * eps), atol=1e-6)
 
 
 @pytest.mark.slow
