@@ -40,10 +40,14 @@ def test_results_are_scale_equivariant(x64):
             # A decimal scale rounds the input once (relative eps), and second derivatives amplify that.
             rtol = 4 * eps if np.log2(scale) == round(np.log2(scale)) else 100 * eps
             scaled_values, scaled_normals = everything(positions * scale)
-            for got, expected in zip(scaled_values, values):
+            for k, (got, expected) in enumerate(zip(scaled_values, values)):
                 got, expected = np.asarray(got, np.float64) / scale, np.asarray(expected, np.float64)
                 assert np.isfinite(got).all()
-                np.testing.assert_allclose(got, expected, rtol=0, atol=rtol * np.abs(expected).max())
+                # Second derivatives (the last three) are read off rounded rows of the refined cage (the
+                # evaluator's `T0`, up to 2 levels deep around irregular vertices): cells 4x smaller make them
+                # 16x second differences of rounded rows (observed up to ~230 eps of their largest value).
+                factor = 16 if k >= len(values) - 3 else 1
+                np.testing.assert_allclose(got, expected, rtol=0, atol=factor * rtol * np.abs(expected).max())
             for got, expected in zip(scaled_normals, normals):
                 np.testing.assert_allclose(np.asarray(got), np.asarray(expected), atol=10 * rtol)
                 np.testing.assert_allclose(np.linalg.norm(np.asarray(got), axis=1), 1.0, atol=8 * eps)
