@@ -91,11 +91,9 @@ def test_unknown_bundled_names_are_input_errors():
         ccjax.bundled_scan("bogus")
 
 
-# ------------------------------------------------------------ open problems outside this branch's modules
+# ------------------------------------------------------------ the evaluator's input checks (once open problems)
 
 
-@pytest.mark.xfail(strict=True, reason="ccjax/_limit/evaluator.py: evaluate(derivatives=3 or -1) raises a plain "
-                   "ValueError and derivatives=1.0 a TypeError (tuple index); should be InputError")
 def test_limit_evaluate_rejects_bad_derivative_orders_with_input_error():
     mesh, positions = shape("cube")
     ev = ccjax.LimitEvaluator(mesh)
@@ -104,9 +102,6 @@ def test_limit_evaluate_rejects_bad_derivative_orders_with_input_error():
             ev.evaluate(positions, [0], [0.5], [0.5], derivatives=derivatives)
 
 
-@pytest.mark.xfail(strict=True, reason="ccjax/_limit/evaluator.py: NaN/Inf control points (and float64 points "
-                   "beyond float32's range, which overflow with a RuntimeWarning) give NaN/Inf silently; "
-                   "_check should validate concrete points like StencilOperator does")
 def test_limit_evaluator_rejects_nan_and_overflowing_points():
     mesh, positions = shape("cube")
     ev = ccjax.LimitEvaluator(mesh)
@@ -117,8 +112,6 @@ def test_limit_evaluator_rejects_nan_and_overflowing_points():
             ev(points, [0], [0.5], [0.5])
 
 
-@pytest.mark.xfail(strict=True, reason="ccjax/_limit/evaluator.py: control points that are not real numbers "
-                   "(object or string arrays, None) escape as JAX TypeError/ValueError")
 def test_limit_evaluator_rejects_non_numeric_points():
     mesh, positions = shape("cube")
     ev = ccjax.LimitEvaluator(mesh)

@@ -20,6 +20,7 @@ import numpy as np
 from jaxtyping import Array, ArrayLike, Bool, Float, Int
 
 from .._errors import InputError, list_some
+from .._inputs import real_array
 from .._operators.stencil import StencilOperator, default_dtype
 from .._operators.vectors import safe_normalize
 from .._ptex import PtexCharts
@@ -87,6 +88,25 @@ def _clamp01(x: jax.Array) -> jax.Array:
 
 def _is_traced(*arrays) -> bool:
     return any(isinstance(x, jax.core.Tracer) for x in arrays)
+
+
+def _concrete_points(points, n_vertices: int):
+    """Concrete control points, checked: real numbers, finite, within the range of the dtype JAX gives them."""
+    if isinstance(points, jax.Array) or (isinstance(points, np.ndarray) and points.dtype.kind in "fiub"):
+        host = np.asarray(points)
+    else:
+        host = real_array(points, "points", f"(n_vertices, d) = ({n_vertices}, d)")
+    if host.dtype.kind != "f":
+        return points  # integer or bool points are refused below (not floating point)
+    target = np.dtype(jax.dtypes.canonicalize_dtype(host.dtype))
+    bad = ~np.isfinite(host)
+    if target.itemsize < host.dtype.itemsize:
+        bad |= np.abs(np.where(bad, 0.0, host)) > np.finfo(target).max
+    if bad.any():
+        rows = np.flatnonzero(bad.reshape(len(host), -1).any(axis=1)) if host.ndim else np.zeros(1, int)
+        raise InputError(f"points: {len(rows)} control point(s) NaN, Inf or beyond the range of {target}: rows "
+                         + list_some(rows))
+    return points
 
 
 class LimitEvaluator(eqx.Module):
@@ -230,8 +250,11 @@ class LimitEvaluator(eqx.Module):
         **Returns:** `LimitPosition(position)`, `LimitFirstDerivatives(position, du, dv)` or
         `LimitSecondDerivatives(position, du, dv, duu, duv, dvv)`, each field `(n, d)`.
         """
-        if derivatives not in (0, 1, 2):
-            raise ValueError(f"derivatives must be 0, 1 or 2, got {derivatives!r}")
+        if isinstance(derivatives, (bool, np.bool_)) or not isinstance(derivatives, (int, np.integer)) or (
+            derivatives not in (0, 1, 2)
+        ):
+            raise InputError(f"derivatives must be 0, 1 or 2, got {derivatives!r}")
+        derivatives = int(derivatives)
         if convention not in ("ccjax", "opensubdiv"):
             raise ValueError(f"convention must be 'ccjax' or 'opensubdiv', got {convention!r}")
         points, chart, u, v = self._check(points, chart, u, v)
@@ -283,8 +306,10 @@ class LimitEvaluator(eqx.Module):
     # ----------------------------------------------------------------------------------------- private
 
     def _check(self, points, chart, u, v):
-        points = jnp.asarray(points)
         n_vertices, n_charts = self.n_vertices, self.n_charts
+        if not _is_traced(points):
+            points = _concrete_points(points, n_vertices)
+        points = jnp.asarray(points)
         if points.ndim != 2 or points.shape[0] != n_vertices:
             raise InputError(f"points must have shape (n_vertices, d) = ({n_vertices}, d), got {points.shape}")
         if not jnp.issubdtype(points.dtype, jnp.floating):
