@@ -2,7 +2,7 @@
 
 `benchmarks/fuzz.py --cases 20000 --seed S` runs the long campaign. Escapes found by fuzzing are regression
 tests in the files of their modules (`test_obj.py`, `test_validate.py`, `test_tags.py`, `test_stencil.py`,
-`test_subdivision.py`) and below (scans); open problems outside this branch's modules are strict xfails below.
+`test_subdivision.py`) and below (scans, the limit evaluator's input checks).
 """
 
 import numpy as np
