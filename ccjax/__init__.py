@@ -69,6 +69,8 @@ if TYPE_CHECKING:
     from ._limit.evaluator import LimitSecondDerivatives as LimitSecondDerivatives
     from ._limit.limit_operator import LimitOperator as LimitOperator
     from ._limit.limit_operator import limit_operator as limit_operator
+    from ._limit.project import Projection as Projection
+    from ._limit.project import project as project
     from ._operators.stencil import StencilOperator as StencilOperator
     from ._operators.subdivision import SubdivisionOperator as SubdivisionOperator
     from ._operators.subdivision import subdivision_operator as subdivision_operator
@@ -84,6 +86,8 @@ _DEVICE_NAMES = {
     "LimitSecondDerivatives": ("._limit.evaluator", "LimitSecondDerivatives"),
     "LimitOperator": ("._limit.limit_operator", "LimitOperator"),
     "limit_operator": ("._limit.limit_operator", "limit_operator"),
+    "project": ("._limit.project", "project"),
+    "Projection": ("._limit.project", "Projection"),
     "Subdivide": ("._layers.subdivide", "Subdivide"),
     "LimitSurface": ("._layers.limit_surface", "LimitSurface"),
     "SurfaceSamples": ("._layers.limit_surface", "SurfaceSamples"),

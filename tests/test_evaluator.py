@@ -15,20 +15,28 @@ from ccjax._ptex import PtexCharts
 
 # (shape, levels): valences 3 (cube), 4 (torus), 3-7 (Spot, Blub, Bob), 8 and 64 (poles, at a boundary),
 # 3 and 5..12 (xord_interior), boundary extraordinary vertices (xord_boundary, tent corners), non-quads.
+_slow = pytest.mark.slow
 DYADIC = [
     ("cube", 4),
-    ("torus", 3),
-    ("pole8", 3),
-    ("xord_interior", 2),
-    ("xord_boundary", 3),
-    ("tent", 3),
-    ("edgecorner", 2),
+    pytest.param("torus", 3, marks=_slow),
+    pytest.param("pole8", 3, marks=_slow),
+    pytest.param("xord_interior", 2, marks=_slow),
+    pytest.param("xord_boundary", 3, marks=_slow),
+    pytest.param("tent", 3, marks=_slow),
+    pytest.param("edgecorner", 2, marks=_slow),
     ("nonquads", 3),
-    ("gregory_test2", 3),
-    ("spot", 2),
-    ("blub", 2),
-    ("bob", 1),
-    ("pole64", 1),
+    pytest.param("gregory_test2", 3, marks=_slow),
+    pytest.param("spot", 2, marks=_slow),
+    pytest.param("blub", 2, marks=_slow),
+    pytest.param("bob", 1, marks=_slow),
+    pytest.param("pole64", 1, marks=_slow),
+    # creases, corners, darts, semi-sharp, Chaikin, holes, valence 2 (the host sweep in test_patch_tables covers
+    # every tagged OpenSubdiv shape; test_device_evaluation_equals_the_host_stencils ties device to host)
+    pytest.param("cubes_semisharp", 3, marks=_slow),
+    pytest.param("chaikin1", 3, marks=_slow),
+    pytest.param("dart_edgeonly", 3, marks=_slow),
+    pytest.param("hole_test2", 2, marks=_slow),
+    pytest.param("val2_interior", 3, marks=_slow),
 ]
 
 
@@ -45,8 +53,10 @@ def test_dyadic_points_equal_limit_stencils(name, levels, x64):
         expected.append(np.asarray(ccjax.limit_operator(mesh, levels=level).positions(x))[vertex])
         params.append((chart, u, v))
     chart, u, v = (np.concatenate(p) for p in zip(*params))
-    got = np.asarray(LimitEvaluator(mesh)(x, chart, u, v))  # one call: one compilation
-    assert np.abs(got - np.concatenate(expected)).max() < 1e-6 * diagonal(x)
+    ev = LimitEvaluator(mesh)
+    keep = ~np.asarray(ev.chart_hole)[chart]  # no surface on hole faces
+    got = np.asarray(ev(x, chart[keep], u[keep], v[keep]))  # one call: one compilation
+    assert np.abs(got - np.concatenate(expected)[keep]).max() < 1e-6 * diagonal(x)
 
 
 def test_regular_faces_reproduce_the_bspline_formula(x64):
@@ -95,7 +105,7 @@ def _chart_seams(mesh):
     return charts[c], uv_a, charts[t], uv_b
 
 
-@pytest.mark.parametrize("name", ["spot", "nonquads", "pole8", "xord_boundary"])
+@pytest.mark.parametrize("name", [pytest.param(n, marks=_slow) for n in ["spot", "pole8", "xord_boundary"]] + ["nonquads"])
 def test_positions_tangents_and_normals_are_continuous_across_chart_seams(name, x64):
     mesh, x = shape(name)
     x = jnp.asarray(x)
@@ -122,7 +132,7 @@ def test_positions_tangents_and_normals_are_continuous_across_chart_seams(name, 
     np.testing.assert_allclose(na[interior], nb[interior], atol=1e-9)
 
 
-@pytest.mark.parametrize("name", ["spot", "xord_boundary"])
+@pytest.mark.parametrize("name", [pytest.param("spot", marks=_slow), "xord_boundary"])
 def test_finite_differences_agree_with_analytic_derivatives(name, x64):
     mesh, x = shape(name)
     x = jnp.asarray(x)
@@ -144,7 +154,7 @@ def test_finite_differences_agree_with_analytic_derivatives(name, x64):
         np.testing.assert_allclose((plus.dv - minus.dv) / (2 * h), second_v, atol=1e-4 * np.abs(second_v).max())
 
 
-@pytest.mark.parametrize("name", ["cube", "xord_interior", "xord_boundary"])
+@pytest.mark.parametrize("name", [pytest.param(n, marks=_slow) for n in ["xord_interior", "xord_boundary"]] + ["cube"])
 def test_normals_converge_at_extraordinary_vertices(name, x64):
     """Approaching an extraordinary vertex along the diagonal, normals converge to the value at (0, 0),
     which is finite (no NaN) and, in the interior, the limit normal of the vertex. (The rate is
@@ -186,6 +196,7 @@ def _pole8_queries():
     return LimitEvaluator(mesh), jnp.asarray(x), f, u, v, rng
 
 
+@_slow
 def test_forward_mode_in_u_v_everywhere(x64):
     ev, x, f, u, v, _ = _pole8_queries()
     v = v.at[8:12].set(1.0)
@@ -202,6 +213,7 @@ def test_forward_mode_in_u_v_everywhere(x64):
         np.testing.assert_allclose(got, expected, rtol=1e-9, atol=1e-9 * float(jnp.abs(expected).max()))
 
 
+@_slow
 def test_linear_in_control_points_under_jvp_grad_and_vmap(x64):
     ev, x, f, u, v, rng = _pole8_queries()
     n = len(f)
@@ -217,6 +229,7 @@ def test_linear_in_control_points_under_jvp_grad_and_vmap(x64):
     np.testing.assert_allclose(batch[1], 2 * r.position, atol=1e-12)
 
 
+@_slow
 def test_inside_an_optimistix_least_squares_solve(x64):
     rng = np.random.default_rng(1)
     # Fit control points to limit samples with Levenberg-Marquardt (jvp and transposes inside). The
@@ -236,6 +249,7 @@ def test_inside_an_optimistix_least_squares_solve(x64):
     assert float(jnp.abs(cube_ev(start, cf, cu, cv) - target).max()) > 1e-2
 
 
+@_slow
 def test_float32_agrees_with_float64():
     mesh, x = shape("spot")
     rng = np.random.default_rng(2)
@@ -307,11 +321,47 @@ def test_typed_results_and_one_compilation_for_equal_meshes():
     assert jax.eval_shape(lambda: ev(x, chart, u, v)).shape == (3, 3)
 
 
-def test_unsupported_features_raise_not_implemented():
-    # Two quads glued along their boundary: interior vertices with two faces.
+@pytest.mark.parametrize("name", [pytest.param("cubes_infsharp", marks=_slow), "val2_interior"])
+def test_device_evaluation_equals_the_host_stencils_on_creased_cages(name, x64):
+    """Creases (infinite and semi-sharp), corners, valence-2 vertices, n-gons: the device kernel equals the
+    host stencils of the same tables (`stencils.limit_stencils`, checked exact in `test_patch_tables`), in
+    positions and all derivatives, at random points and near irregular vertices; and OpenSubdiv's derivative
+    convention doubles first (quadruples second) derivatives on the charts of non-quad faces only."""
+    from ccjax._limit.patch_tables import patch_tables
+    from ccjax._limit.stencils import limit_stencils
+
+    mesh, x = shape(name)
+    ev = LimitEvaluator(mesh)
+    rng = np.random.default_rng(4)
+    n = 2000
+    chart = rng.integers(0, mesh.n_ptex_faces, n)
+    u, v = rng.random(n), rng.random(n)
+    u[:40], v[:40] = 0.5 ** np.arange(1, 41), 0.0  # toward chart corners (irregular vertices among them)
+    expected = [s @ x for s in limit_stencils(patch_tables(mesh), chart, u, v, 2)]
+    evaluate = jax.jit(lambda e, p, c, a, b: (e.evaluate(p, c, a, b, 2), e.evaluate(p, c, a, b, 2, convention="opensubdiv")))
+    got, osd = evaluate(ev, jnp.asarray(x), chart, u, v)
+    for k, (g, e) in enumerate(zip(got, expected)):
+        scale = np.abs(e).max()
+        tolerance = 1e-12 if k < 3 else 1e-6  # second derivatives deep at irregular vertices are rounding noise
+        np.testing.assert_allclose(g, e, atol=tolerance * scale)
+    subface = mesh.face_sizes[mesh.ptex_faces()[0][chart]] != 4
+    assert subface.any() == (name == "val2_interior")
+    for k, (a, b) in enumerate(zip(got, osd)):
+        factor = np.where(subface, 2.0 ** (0 if k == 0 else 1 if k < 3 else 2), 1.0)[:, None]
+        np.testing.assert_allclose(b, a * factor, rtol=1e-15)
+    with pytest.raises(ValueError, match="convention"):
+        ev.evaluate(jnp.asarray(x), chart[:1], u[:1], v[:1], convention="blender")
+
+
+def test_cages_without_exact_patches_before_are_evaluated_now():
+    """Two quads glued along their boundary (every vertex interior with valence 2): exact limit points at the
+    corners of the charts (the masks' eigenvector limits)."""
+    from ccjax._limit.masks import limit_masks
+
     pillow = ccjax.Mesh([[0, 1, 2, 3], [3, 2, 1, 0]])
-    with pytest.raises(NotImplementedError, match="charts"):
-        LimitEvaluator(pillow)
-    creased = shape("cube")[0].with_tags(edge_sharpness={(0, 1): 10.0})
-    with pytest.raises(NotImplementedError, match="crease"):
-        LimitEvaluator(creased)
+    x = np.array([[0.0, 0, 0], [1, 0, 0], [1, 1, 0.3], [0, 1, 0]])
+    ev = LimitEvaluator(pillow, dtype=np.float32)
+    got = ev(jnp.asarray(x, jnp.float32), np.arange(2), np.zeros(2), np.zeros(2))  # corner 0 of each face
+    np.testing.assert_allclose(got, (limit_masks(pillow)[0] @ x)[[0, 3]], atol=1e-6)
+    with pytest.raises(ValueError, match="isolation"):
+        LimitEvaluator(pillow, isolation=-1)

@@ -100,6 +100,8 @@ class StencilOperator(eqx.Module):
         if isinstance(x, jax.core.Tracer):
             return _apply(x, self.arrays, self.t_arrays, self.layout, self.t_layout, axis)
         out, finite = _checked_apply(x, self.arrays, self.t_arrays, self.layout, self.t_layout, axis)
+        if isinstance(finite, jax.core.Tracer):  # a concrete array closed over inside a `jit` trace: no value yet
+            return out
         if not bool(finite):
             _raise_not_finite(np.asarray(x), axis, "")
         return out
