@@ -258,6 +258,9 @@ class LimitEvaluator(eqx.Module):
         if convention not in ("ccjax", "opensubdiv"):
             raise ValueError(f"convention must be 'ccjax' or 'opensubdiv', got {convention!r}")
         points, chart, u, v = self._check(points, chart, u, v)
+        if chart.shape[0] == 0:  # no query points (static): nothing to gather, and empty gathers upset XLA
+            empty = jnp.zeros((0,) + points.shape[1:], jnp.result_type(points.dtype, u.dtype))
+            return _RESULTS[derivatives](*[empty] * (1, 3, 6)[derivatives])
         return _RESULTS[derivatives](*_evaluate_jit(self, points, chart, u, v, derivatives, convention))
 
     def normals(self, points: _Points, chart: _Charts, u: _Params, v: _Params) -> Float[Array, "n 3"]:

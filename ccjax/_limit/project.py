@@ -105,11 +105,18 @@ def project(
     if not isinstance(queries, jax.core.Tracer) and not np.isfinite(np.asarray(queries)).all():
         bad = np.flatnonzero(~np.isfinite(np.asarray(queries)).all(axis=1))
         raise InputError(f"queries must be finite; row(s) {bad[:5].tolist()} are not")
+    if starts is None:
+        starts = 2 if ev.walk.creased else 1
+    return _project(ev, points, queries, init, int(steps), int(seeds_per_side), int(starts))
+
+
+@functools.partial(jax.jit, static_argnums=(4, 5, 6))
+def _project(ev: LimitEvaluator, points, queries, init, steps: int, seeds_per_side: int, starts: int) -> "Projection":
+    """`project` after its checks, as one compiled program (eager calls would dispatch, and for the loops'
+    fresh closures recompile, op by op)."""
     fixed_points, fixed_queries = jax.lax.stop_gradient(points), jax.lax.stop_gradient(queries)
     rows = ev.control_rows(fixed_points)
     n = queries.shape[0]
-    if starts is None:
-        starts = 2 if ev.walk.creased else 1
     if init is None:
         chart, uv = _seeds(ev, rows, fixed_queries, seeds_per_side, starts)
         targets = jnp.repeat(fixed_queries, starts, axis=0)
