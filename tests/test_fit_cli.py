@@ -14,13 +14,13 @@ def run(capsys, *argv):
 
 
 def test_fit_with_bundled_cage_and_scan(tmp_path, capsys):
-    """`ccjax fit spot spot-points -o fitted.obj --plot fit.png` needs no file of the user's."""
+    """`ccjax fit spot spot-points -o fitted.obj` needs no file of the user's (`--plot` is exercised by the SCAN
+    form below)."""
     out = tmp_path / "fitted.obj"
     refined = tmp_path / "surface.obj"
-    picture = tmp_path / "fit.png"
     code, stdout, stderr = run(
         capsys, "fit", "spot", "spot-points", "-o", str(out), "--points", "1500", "--max-steps", "2",
-        "--refined", str(refined), "--refined-levels", "2", "--plot", str(picture),
+        "--refined", str(refined), "--refined-levels", "2",
     )
     assert code == 0, stderr
     mesh, positions = ccjax.load_obj(out)
@@ -29,7 +29,6 @@ def test_fit_with_bundled_cage_and_scan(tmp_path, capsys):
     assert np.isfinite(positions).all()
     assert "symmetric RMS" in stdout and "written to" in stdout
     assert refined.stat().st_size > 0
-    assert picture.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert "\r" not in stderr  # no progress bar when stderr is not a terminal
 
 
