@@ -22,11 +22,12 @@ import numpy as np
 import optimistix as optx
 from jaxtyping import Array, Float, Int
 
+from .jacobian import ChartProbes, probed_surface_points
 from .linear import AbstractDampedSolver, as_linear_solver
 from .levenberg_marquardt import LevenbergMarquardt, LinearHints
 from .method import AbstractFitMethod, FitState
 from .problem import FitProblem, finite
-from .residuals import FitConstants, Round, cage_residuals, surface_points
+from .residuals import FitConstants, Round, cage_residuals
 from .schur import SchurCG
 
 __all__ = ["Lifted"]
@@ -70,7 +71,8 @@ class Lifted(AbstractFitMethod):
         """One round: a Levenberg-Marquardt solve, the chart walk, two Newton steps, re-seeding."""
         solver = LevenbergMarquardt(self.linear_solver, jnp.asarray(state.step_size))
         uv_scales = problem.device(_uv_scales(state.du, state.dv, state.weights))
-        positions, uv, steps, step_size = _lifted_solve(solver, self.solver_steps, problem.constants, data, uv_scales)
+        positions, uv, steps, step_size = _lifted_solve(solver, self.solver_steps, problem.constants, problem.probes,
+                                                        data, uv_scales)
         positions, uv = finite(positions), finite(uv)
         chart, uv = problem.walk(state.chart, uv)
         feet = problem.project(positions, chart, uv, steps=_REPROJECT_STEPS)
@@ -89,11 +91,13 @@ def _lifted_solve(
     solver: LevenbergMarquardt,
     max_steps: int,
     constants: FitConstants,
+    probes: ChartProbes,
     data: Round,
     uv_scales: Float[Array, "n 2 2"],
 ) -> tuple[Float[Array, "V 3"], Float[Array, "n 2"], Int[Array, ""], Float[Array, ""]]:
     """`max_steps` Levenberg-Marquardt steps over `(cage, uv)` from `data`; returns the cage, the `uv`, the
     accepted steps and the final trust-region step size."""
+    supports = probes.supports[data.chart]  # (n, K): the vertex of each colour in every point's support
 
     def unscale(z):
         zP, zuv = z
@@ -103,7 +107,7 @@ def _lifted_solve(
 
     def residuals(z, _):
         P, uv = unscale(z)
-        points, du, dv = surface_points(constants.evaluator, P, data.chart, uv, tangents=True)
+        points, du, dv = probed_surface_points(constants.evaluator, probes.probes, supports, P, data.chart, uv)
         # The data rows' derivatives in each point's scaled (u, v), in closed form: SchurCG needs no probes.
         w = data.sqrt_weight[:, None]
         blocks = tuple(w * (du * uv_scales[:, 0, j, None] + dv * uv_scales[:, 1, j, None]) for j in range(2))

@@ -25,6 +25,7 @@ from .._operators.stencil import default_dtype
 from .._ptex import PtexCharts
 from .._refinement.hierarchy import compose, hierarchy
 from .._topology.mesh import Mesh
+from .jacobian import ChartProbes
 from .correspondence import SurfaceSamples, closest_points, project_points
 from .padded_rows import PaddedRows
 from .regularizers import Regularization, thin_plate_factors
@@ -137,6 +138,7 @@ class FitProblem:
         self._thin_plate_diag = np.asarray(self.thin_plate.multiply(self.thin_plate).sum(axis=0)).ravel()
         self._subdivision_sq = sp.csr_array(subdivision.multiply(subdivision))
         self.constants = FitConstants(self.evaluator, thin_plate_op, self.device(self.targets), self.device(self.cage))
+        self.probes = ChartProbes(mesh, self.dtype)
         self._chunk = min(_bucket(max(self.n_points, len(self.samples))), _MAX_CHUNK)
 
     # ---------------------------------------------------------------------------------------- conversions

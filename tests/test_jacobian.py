@@ -1,0 +1,74 @@
+"""The fit's explicit surface Jacobian (`ccjax/_fit/jacobian.py`) against the evaluator's own derivative."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import ccjax
+from ccjax._fit.jacobian import ChartProbes, face_supports, probed_surface_points, sparse_rows_apply, vertex_colours
+from ccjax._fit.residuals import surface_points
+
+from helpers import shape
+from meshgen import pole
+
+
+def _cases():
+    yield "spot", shape("spot")
+    yield "pole7 (triangles, boundary)", pole(7)
+    yield "edgecorner (boundary corners)", shape("edgecorner", boundary="edge_and_corner")
+
+
+@pytest.mark.parametrize("name", ["spot", "pole7 (triangles, boundary)", "edgecorner (boundary corners)"])
+def test_probed_rows_equal_the_evaluator(x64, name):
+    mesh, positions = dict(_cases())[name]
+    probes = ChartProbes(mesh, np.float64)
+    evaluator = ccjax.LimitEvaluator(mesh)
+    rng = np.random.default_rng(0)
+    n = 400
+    chart = rng.integers(0, evaluator.n_charts, n)
+    uv = rng.uniform(-0.2, 1.2, (n, 2))  # also outside the chart: the tangent-plane extension
+    points = jnp.asarray(positions)
+    tangent = jnp.asarray(rng.normal(size=positions.shape))
+    supports = probes.supports[chart]
+    tangent_uv = jnp.asarray(rng.normal(size=uv.shape))
+
+    def probed(p, t):
+        return probed_surface_points(evaluator, probes.probes, supports, p, jnp.asarray(chart), t)[0]
+
+    def reference(p, t):
+        return surface_points(evaluator, p, jnp.asarray(chart), t)
+
+    args, tangents = (points, jnp.asarray(uv)), (tangent, tangent_uv)
+    value, jvp = jax.jvp(probed, args, tangents)
+    ref_value, ref_jvp = jax.jvp(reference, args, tangents)
+    scale = float(jnp.abs(ref_jvp).max())
+    assert float(jnp.abs(value - ref_value).max()) == 0.0
+    assert float(jnp.abs(jvp - ref_jvp).max()) < 1e-13 * scale
+    cotangent = jnp.asarray(rng.normal(size=(n, 3)))
+    vjp = jax.vjp(probed, *args)[1](cotangent)
+    ref_vjp = jax.vjp(reference, *args)[1](cotangent)
+    for a, b in zip(vjp, ref_vjp):
+        assert float(jnp.abs(a - b).max()) < 1e-13 * float(jnp.abs(b).max())
+
+
+def test_colours_separate_every_support():
+    mesh, _ = shape("spot")
+    support = face_supports(mesh)
+    colour = vertex_colours(support)
+    face = np.repeat(np.arange(mesh.n_faces), np.diff(support.indptr))
+    pairs = np.unique(np.stack([face, colour[support.indices]], axis=1), axis=0)
+    assert len(pairs) == support.nnz  # no face sees one colour twice
+    assert colour.max() + 1 <= 2 * np.diff(support.indptr).max()  # few colours: about the largest support
+
+
+def test_sparse_rows_apply_and_transpose():
+    rng = np.random.default_rng(1)
+    weights, index = jnp.asarray(rng.normal(size=(5, 3))), jnp.asarray(rng.integers(0, 4, (5, 3)))
+    x = jnp.asarray(rng.normal(size=(4, 2)), weights.dtype)
+    dense = np.zeros((5, 4))
+    np.add.at(dense, (np.repeat(np.arange(5), 3), np.asarray(index).ravel()), np.asarray(weights).ravel())
+    np.testing.assert_allclose(sparse_rows_apply(weights, index, x), dense @ np.asarray(x), rtol=1e-6)
+    y = jnp.asarray(rng.normal(size=(5, 2)), weights.dtype)
+    transposed = jax.linear_transpose(lambda v: sparse_rows_apply(weights, index, v), x)(y)[0]
+    np.testing.assert_allclose(transposed, dense.T @ np.asarray(y), rtol=1e-5, atol=1e-6)
