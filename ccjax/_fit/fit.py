@@ -13,7 +13,7 @@ import dataclasses
 import time
 from collections.abc import Callable
 
-import jax.numpy as jnp
+import jax
 import numpy as np
 from jaxtyping import Float
 
@@ -157,7 +157,7 @@ class _Loop:
         scales = p.vertex_scales(state.chart, state.uv, state.weights, smooth, pull, self.coverage)
         return Round(
             positions=p.device(state.positions),
-            chart=jnp.asarray(state.chart, jnp.int32),
+            chart=jax.device_put(np.asarray(state.chart, np.int32)),
             uv=p.device(state.uv),
             sqrt_weight=p.device(np.sqrt(state.weights)),
             sqrt_smoothness=p.device(np.sqrt(smooth)),

@@ -9,6 +9,7 @@ wide refinement operators, but hundreds of ops to compile for a composite of sev
 """
 
 import equinox as eqx
+import jax
 import jax.numpy as jnp
 import numpy as np
 import scipy.sparse as sp
@@ -41,7 +42,7 @@ class PaddedRows(eqx.Module):
         weights = np.zeros((csr.shape[0], width), np.float64)
         cols[row, slot] = csr.indices
         weights[row, slot] = csr.data
-        return cls(jnp.asarray(cols), jnp.asarray(weights, dtype), int(csr.shape[1]))
+        return cls(jax.device_put(cols), jax.device_put(weights.astype(dtype)), int(csr.shape[1]))
 
     @property
     def shape(self) -> tuple[int, int]:

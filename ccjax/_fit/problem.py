@@ -12,7 +12,7 @@ the fit goes through its methods (`evaluate`, `closest_points`, `project`, `walk
 from typing import NamedTuple
 
 import equinox as eqx
-import jax.numpy as jnp
+import jax
 import numpy as np
 import scipy.sparse as sp
 from jaxtyping import Array, Float, Int
@@ -145,7 +145,7 @@ class FitProblem:
 
     def device(self, array) -> Float[Array, "..."]:
         """`array` on the device in the fit's dtype."""
-        return jnp.asarray(array, self.dtype)
+        return jax.device_put(np.asarray(array, self.dtype))  # converted on the host: jnp.asarray would compile
 
     def to_data(self, positions: Float[np.ndarray, "V 3"]) -> Float[np.ndarray, "V 3"]:
         """Normalised positions back in the units of the data."""
@@ -178,7 +178,7 @@ class FitProblem:
             size = min(chunk, n - begin)
             c[:size] = chart[begin : begin + size]
             w[:size] = np.clip(uv[begin : begin + size], 0.0, 1.0)
-            out = _evaluate(self.evaluator, device_points, jnp.asarray(c), self.device(w))
+            out = _evaluate(self.evaluator, device_points, jax.device_put(c), self.device(w))
             parts.append([np.asarray(a, dtype=np.float64)[:size] for a in out])
         result = tuple(np.concatenate([part[k] for part in parts]) for k in range(3))
         if not all(np.isfinite(a).all() for a in result):
@@ -232,7 +232,7 @@ class FitProblem:
         normal /= np.maximum(np.linalg.norm(normal, axis=1, keepdims=True), 1e-30)
         scale = robust_scale(distance, 2e-3)
         weights = weight * self.n_points / len(sites) * robust_weights(distance, "cauchy", scale)
-        data = Coverage(jnp.asarray(sites.chart, jnp.int32), self.device(sites.uv), self.device(self.targets[nearest]),
+        data = Coverage(jax.device_put(sites.chart.astype(np.int32)), self.device(sites.uv), self.device(self.targets[nearest]),
                         self.device(normal), self.device(np.sqrt(weights)))
         return CoverageTerms(data, 0.5 * float(np.sum(weights * distance**2)), weights)
 
