@@ -11,6 +11,7 @@ surface and the scan's surface (`ccjax.surface_distance`).
     python benchmarks/bench_fit.py                 # 50,000 points, prints the table
     python benchmarks/bench_fit.py --points 20000 --adam-seconds 60
     python benchmarks/bench_fit.py --scale         # 200,000 points x 5,048-vertex cage: time and peak memory
+    python benchmarks/bench_fit.py --first         # first iteration on Spot in a fresh process: compiles, CPU, wall
 
 Needs optax (`pip install 'ccjax[bench]'`).
 """
@@ -211,6 +212,38 @@ def scale_table(args):
               f"{100 * r['start_rms']:.3f}% -> {100 * r['rms']:.4f}% of diagonal, peak memory {r['peak_mb']:.0f} MB")
 
 
+def first_child(method):
+    """One iteration of `method` on Spot in this fresh process; prints a JSON line (compiles counted)."""
+    import jax
+
+    compiles = []
+    jax.monitoring.register_event_duration_secs_listener(
+        lambda event, duration, **_: compiles.append(duration)
+        if event == "/jax/core/compile/backend_compile_duration" else None)
+    mesh, cage = ccjax.bundled_cage("spot")
+    points, _ = ccjax.bundled_scan("spot")
+    cpu, wall = time.process_time(), time.perf_counter()
+    result = ccjax.fit_cage(mesh, cage, points, METHODS[method], max_steps=1, progress=False)
+    print(json.dumps({"method": method, "wall": time.perf_counter() - wall, "cpu": time.process_time() - cpu,
+                      "compiles": len(compiles), "backend": sum(compiles), "compile_time": result.compile_time,
+                      "points": len(points), "vertices": mesh.n_vertices}))
+
+
+def first_table(args):
+    print("First fit iteration on Spot in a fresh process (fit_cage(..., max_steps=1), bundled scan points), "
+          f"load average {os.getloadavg()[0]:.1f}")
+    for method in METHODS:
+        out = subprocess.run([sys.executable, __file__, "--first-child", method], capture_output=True, text=True,
+                             env=dict(os.environ), check=False)
+        line = [x for x in out.stdout.splitlines() if x.startswith("{")]
+        if out.returncode or not line:
+            print(f"  {method}: failed\n{out.stderr[-2000:]}")
+            continue
+        r = json.loads(line[-1])
+        print(f"  {method}: {r['wall']:.2f} s wall, {r['cpu']:.2f} s CPU (all threads), {r['compiles']} XLA "
+              f"compiles taking {r['backend']:.2f} s ({r['compile_time']:.2f} s tracing, lowering and compiling)")
+
+
 def main():
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--points", type=int, default=50_000)
@@ -222,7 +255,13 @@ def main():
     parser.add_argument("--scale-n", type=int, default=29)
     parser.add_argument("--scale-steps", type=int, default=4)
     parser.add_argument("--scale-child", nargs=4, default=None, help=argparse.SUPPRESS)
+    parser.add_argument("--first", action="store_true", help="only the first iteration on Spot, fresh processes")
+    parser.add_argument("--first-child", default=None, help=argparse.SUPPRESS)
     args = parser.parse_args()
+    if args.first_child:
+        return first_child(args.first_child)
+    if args.first:
+        return first_table(args)
     if args.scale_child:
         method, n_points, n, steps = args.scale_child
         return scale_child(int(n_points), int(n), method, int(steps))
