@@ -6,7 +6,9 @@ Levenberg-Marquardt, in rounds of a few steps. Between rounds, points whose `(u,
 the neighbouring chart, take two Newton steps in `(u, v)` with the cage fixed (variable projection), robust
 weights and the preconditioner are refreshed, and targets with a clearly closer sample of the surface are
 re-seeded there. The damping is carried from round to round (`CarriedTrustRegion`); each damped step is
-solved by `SchurCG` (the 2x2 `(u, v)` block of every point eliminated exactly).
+solved by `SchurCG` (the 2x2 `(u, v)` block of every point eliminated exactly). The surface's derivative in the
+cage is applied as explicit sparse rows read off with colour probes (`jacobian.py`), so the compiled solve
+holds one copy of the evaluator, not its forward and transposed linearisations as well.
 
 The solve runs in variables scaled by a block-Jacobi preconditioner: one scale per cage vertex (`Round.scales`)
 and the exact inverse square root of each point's 2x2 `(u, v)` block `J_uv^T J_uv`, so the damping is
