@@ -22,7 +22,7 @@ from jaxtyping import Array, ArrayLike, Bool, Float, Int
 from .._errors import InputError, list_some
 from .._inputs import real_array
 from .._operators.stencil import StencilOperator, default_dtype
-from .._operators.vectors import safe_normalize
+from .._operators.vectors import safe_normalize, to_device
 from .._ptex import PtexCharts
 from .._topology.mesh import Mesh
 from .patch_kernel import patch_eval
@@ -191,17 +191,17 @@ class LimitEvaluator(eqx.Module):
         tables = patch_tables(mesh, isolation)
         forward = list(tables.t0_forward)
         self.t0_op = StencilOperator.from_factors(forward, [m.T for m in reversed(forward)], dtype=dtype)
-        self.regular_rows = jnp.asarray(tables.regular_rows, dtype=jnp.int32)
-        self.regular_sides = jnp.asarray(tables.regular_sides, dtype=jnp.int32)
-        self.group_rows = tuple(jnp.asarray(g.rows, dtype=jnp.int32) for g in tables.groups)
-        self.group_tables = tuple(jnp.asarray(g.tables.astype(dtype)) for g in tables.groups)
+        self.regular_rows = to_device(tables.regular_rows, np.int32)
+        self.regular_sides = to_device(tables.regular_sides, np.int32)
+        self.group_rows = tuple(to_device(g.rows, np.int32) for g in tables.groups)
+        self.group_tables = tuple(to_device(g.tables, dtype) for g in tables.groups)
         info = [np.zeros(tables.n_regular, np.int64)] + [64 * g.slice_base + g.n_max for g in tables.groups]
-        self.patch_info = jnp.asarray(np.concatenate(info), dtype=jnp.int32)
-        self.node_info = jnp.asarray(tables.node_info, dtype=jnp.int32)
-        self.entries = jnp.asarray(tables.entries, dtype=jnp.int32)
-        self.chart_hole = jnp.asarray(tables.chart_hole)
-        self.chart_face = jnp.asarray(tables.chart_face, dtype=jnp.int32)
-        self.chart_subface = jnp.asarray(mesh.face_sizes[tables.chart_face] != 4)
+        self.patch_info = to_device(np.concatenate(info), np.int32)
+        self.node_info = to_device(tables.node_info, np.int32)
+        self.entries = to_device(tables.entries, np.int32)
+        self.chart_hole = to_device(tables.chart_hole)
+        self.chart_face = to_device(tables.chart_face, np.int32)
+        self.chart_subface = to_device(mesh.face_sizes[tables.chart_face] != 4)
         self.walk = ChartWalk(PtexCharts(mesh).walk_tables(blocked_charts=tables.chart_hole), dtype)
         self.has_holes = bool(tables.chart_hole.any())
         self.nested = bool(tables.nested)

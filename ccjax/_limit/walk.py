@@ -10,8 +10,10 @@ every shared side, so a point on a seam keeps its surface position.
 import equinox as eqx
 import jax
 import jax.numpy as jnp
+import numpy as np
 from jaxtyping import Array, Bool, Float, Int
 
+from .._operators.vectors import to_device
 from .._ptex import WalkTables, rotate, walk_hop
 
 __all__ = ["ChartWalk"]
@@ -38,15 +40,15 @@ class ChartWalk(eqx.Module):
     creased: bool = eqx.field(static=True)
 
     def __init__(self, tables: WalkTables, dtype):
-        self.chart = jnp.asarray(tables.chart, dtype=jnp.int32)
-        self.origin = jnp.asarray(tables.origin, dtype=dtype)
-        self.rot = jnp.asarray(tables.rot, dtype=jnp.int32)
-        self.depth = jnp.asarray(tables.depth, dtype=jnp.int32)
-        self.twin = jnp.asarray(tables.twin, dtype=jnp.int32)
-        self.crease = jnp.asarray(tables.crease)
-        self.cells = jnp.asarray(tables.cells, dtype=jnp.int32)
-        self.first = jnp.asarray(tables.first, dtype=jnp.int32)
-        self.table = jnp.asarray(tables.table, dtype=jnp.int32)
+        self.chart = to_device(tables.chart, np.int32)
+        self.origin = to_device(tables.origin, dtype)
+        self.rot = to_device(tables.rot, np.int32)
+        self.depth = to_device(tables.depth, np.int32)
+        self.twin = to_device(tables.twin, np.int32)
+        self.crease = to_device(tables.crease)
+        self.cells = to_device(tables.cells, np.int32)
+        self.first = to_device(tables.first, np.int32)
+        self.table = to_device(tables.table, np.int32)
         self.creased = bool(tables.crease.any())
 
     def _twin(self, cross_creases):

@@ -2,8 +2,15 @@
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
-__all__ = ["safe_normalize"]
+__all__ = ["safe_normalize", "to_device"]
+
+
+def to_device(array, dtype=None) -> jax.Array:
+    """A host array on the default device, converted to `dtype` in numpy first: `jnp.asarray(a, dtype=...)`
+    converts on the device, which compiles a small program per dtype pair and shape (a fresh process pays each)."""
+    return jax.device_put(np.ascontiguousarray(array, dtype=dtype))
 
 
 def safe_normalize(v: jax.Array, axis: int = -1) -> jax.Array:
