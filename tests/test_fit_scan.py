@@ -16,6 +16,7 @@ def holed_sphere():
     return sphere
 
 
+@pytest.mark.slow  # two fits (~20 s); coarse to fine is not the default
 def test_coarse_to_fine_fit_of_a_scan_with_a_hole():
     scan = holed_sphere()
     lines = []

@@ -63,7 +63,7 @@ def _evaluation_error(mesh, positions, levels, x64):
     return np.abs(got - limit[vertex]).max() / diag
 
 
-@pytest.mark.parametrize("x64", [False, True])
+@pytest.mark.parametrize("x64", [False, pytest.param(True, marks=pytest.mark.slow)])
 def test_exact_evaluation_at_the_opensubdiv_pole64(x64):
     mesh, positions = shape("pole64")
     assert _evaluation_error(mesh, positions, 2, x64) < EVAL_TOLERANCE[x64]
