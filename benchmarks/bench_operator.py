@@ -312,7 +312,7 @@ def main():
     bench_apply("torus 200x200 (40,000 quads)", ccjax.Mesh(faces), positions, [3] if args.quick else [1, 2, 3],
                 repeats, with_blender)
     if not args.quick:
-        mesh, points = ccjax.Mesh.from_trimesh(trimesh.creation.icosphere(5))
+        mesh, points = ccjax.from_trimesh(trimesh.creation.icosphere(5))
         bench_apply("icosphere(5) (20,480 triangles)", mesh, points, [3], repeats, with_blender)
         car = SHARED / "opensubdiv" / "catmark_car.obj"
         if car.exists():

@@ -1,21 +1,45 @@
-"""`ccjax.fit_scan`: the whole job from a raw scan (a file, a trimesh, points) to a fitted control cage.
+"""`ccjax.fit_scan`: the whole job from a raw scan (a file, a bundled name, a trimesh, points) to a fitted control
+cage, coarse to fine, with its accuracy. This layer sits above `io` (it reads scans) and `_fit` (it fits); it
+imports without JAX (the fit is imported when it runs).
 
-It imports without JAX (the fit imports it when it runs). This layer sits above `io` (it reads scans and bundled scans) and `_fit` (it fits); the work is done by
-`ccjax/_fit/fit_scan.py`.
+The stages, each reported by a progress line:
+
+1. **Surface** (`scan_surface`): the scan cleaned (or reconstructed from bare points) and its small holes
+   closed; the patches closing them are kept to tell the surface over holes apart in the metrics.
+2. **Cage** (`cage_on_surface`): a quad cage of `n_faces / 4^refinements` faces whose limit surface lies on
+   the scan (or the cage given).
+3. **Fit** (`fit_cage`), then `refinements` times: one Catmull-Clark step of the fitted cage (4x the faces,
+   the same limit surface) and a refit from there, with the final smoothness weight only (the continuation
+   of the first fit is not needed from a cage already on the scan). Refinement stops early once the RMS
+   target -> surface distance is at most `target_rms` of the diagonal.
+4. **Metrics** (`surface_distance`): scan -> surface, surface -> scan, and the surface over holes apart.
 """
 
+import dataclasses
+import sys
 import time
 from collections.abc import Callable
 
 import numpy as np
 from jaxtyping import Float
 
-from ._fit.fit_scan import fit_scan_data
-from ._fit.regularizers import Regularization
+from ._errors import InputError
+from ._fit.cage_from_scan import MIN_FACES, cage_on_surface, cage_topology, check_cage_options, scan_surface
+from ._fit.metrics import surface_distance
+from ._fit.regularizers import Regularization, resolve_regularization
+from ._inputs import check_integer, check_number, check_points
+from ._refinement.hierarchy import subdivide
 from ._topology.mesh import Mesh
 from .io._scan_cage import scan_points_and_surface
 
-__all__ = ["fit_scan"]
+__all__ = ["DEFAULT_REFINEMENTS", "MIN_POINTS_PER_FACE", "fit_scan"]
+
+MIN_POINTS_PER_FACE = 5
+"""A scan mesh with fewer points than this per cage face is fitted to its points and area samples of its mesh."""
+
+DEFAULT_REFINEMENTS = 0
+"""Coarse-to-fine refinements of `fit_scan` by default: fitting the final-size cage directly was as accurate
+and faster on the four benchmark scans (`benchmarks/RESULTS.md`, section Scans)."""
 
 
 def fit_scan(
@@ -84,14 +108,125 @@ def fit_scan(
         ccjax.save_obj("nefertiti_cage.obj", result.mesh, result.positions)
         ```
     """
+    from ._fit.fit import fit_cage  # the device part, imported when a fit runs (this module imports without JAX)
+
     start = time.perf_counter()
     points, surface = scan_points_and_surface(scan)
-    load = time.perf_counter() - start
-    result = fit_scan_data(
-        points, surface, n_faces, cage=cage, refinements=refinements, target_rms=target_rms,
-        close_holes=close_holes, max_hole=max_hole, max_points=max_points, method=method,
-        regularization=regularization, max_steps=max_steps, tol=tol, metrics=metrics, progress=progress, seed=seed,
+    timings = {"load": time.perf_counter() - start}
+    say = _reporter(progress)
+    points = check_points(points, name="scan")
+    if len(points) < 4:
+        raise InputError(f"a scan needs at least 4 points to fit a surface to, got {len(points)}")
+    if not np.ptp(points, axis=0).any():
+        raise InputError(f"the scan's {len(points)} points coincide: there is no surface to fit")
+    check_cage_options(n_faces, "quads", max_hole)
+    refinements = DEFAULT_REFINEMENTS if refinements is None else check_integer(refinements, "refinements", 0)
+    if target_rms is not None:
+        target_rms = check_number(target_rms, "target_rms", minimum=0.0)
+    if max_points is not None:
+        check_integer(max_points, "max_points", 4)
+    regularization = Regularization() if regularization is None else resolve_regularization(regularization)
+
+    t0 = time.perf_counter()
+    if cage is None:
+        coarse_faces = int(round(n_faces / 4**refinements))
+        if coarse_faces < MIN_FACES:
+            raise InputError(f"n_faces={n_faces} with refinements={refinements} leaves a coarse cage of "
+                             f"{coarse_faces} faces, fewer than {MIN_FACES}: use fewer refinements")
+        filled, hole_fill = scan_surface(points, surface, close_holes=close_holes, max_hole=max_hole)
+        topology = cage_topology(Mesh(np.asarray(filled.faces), len(filled.vertices)))
+        say(f"surface: {len(filled.faces):,} triangles, {topology['components']} component(s), genus "
+            f"{topology['genus']}, {topology['boundary_loops']} boundary loop(s)"
+            + (f", {len(hole_fill.faces):,} triangles closing holes" if hole_fill is not None else "")
+            + f" ({time.perf_counter() - t0:.1f} s)")
+        mesh, positions = cage_on_surface(filled, coarse_faces)
+    else:
+        mesh, positions = cage
+        hole_fill = None
+        if close_holes and surface is not None and len(getattr(surface, "faces", ())):
+            _, hole_fill = scan_surface(points, surface, close_holes=True, max_hole=max_hole)
+    timings["cage"] = time.perf_counter() - t0
+    say(f"cage: {mesh.n_faces:,} faces, {mesh.n_vertices:,} vertices ({timings['cage']:.1f} s)")
+
+    targets = _targets(points, surface, max_points, seed, mesh.n_faces)
+    t0 = time.perf_counter()
+    initial_mesh, initial_positions = mesh, np.asarray(positions, dtype=np.float64)
+    stages, fits = [], []
+    for stage in range(refinements + 1):
+        if stage > 0:
+            mesh, positions = subdivide(mesh, fits[-1].positions, 1)
+        weights = regularization if stage == 0 else dataclasses.replace(regularization, initial_smoothness=None)
+        fit = fit_cage(mesh, positions, targets, method, regularization=weights, max_steps=max_steps, tol=tol,
+                       progress=progress is True)
+        fits.append(fit)
+        stages.extend(fit.stages)
+        compiled = f", {fit.compile_time:.1f} s compiling" if fit.compile_time >= 0.05 else ""
+        say(f"fit {stage + 1}/{refinements + 1}: {mesh.n_vertices:,} vertices, {fit.n_iterations} iterations, RMS "
+            f"{100 * fit.rms / fit.diagonal:.4f}% max {100 * fit.max_distance / fit.diagonal:.3f}% of the diagonal "
+            f"({fit.stages[0].seconds:.1f} s{compiled}): {fit.message}")
+        if not fit.successful or (target_rms is not None and fit.rms <= target_rms * fit.diagonal):
+            break
+    timings["fit"] = time.perf_counter() - t0
+    last = fits[-1]
+    distance = None
+    if metrics:
+        t0 = time.perf_counter()
+        distance = surface_distance(mesh, last.positions, points, surface, hole_fill=hole_fill, seed=seed)
+        timings["metrics"] = time.perf_counter() - t0
+        say(f"metrics: {distance} ({timings['metrics']:.1f} s)")
+    timings["total"] = time.perf_counter() - start
+    return dataclasses.replace(
+        last,
+        n_iterations=sum(fit.n_iterations for fit in fits),
+        mesh=mesh,
+        initial_mesh=initial_mesh,
+        initial_positions=initial_positions,
+        compile_time=sum(fit.compile_time for fit in fits),
+        stages=tuple(stages),
+        surface_distance=distance,
+        timings=timings,
     )
-    result.timings["load"] = load
-    result.timings["total"] = time.perf_counter() - start
-    return result
+
+
+def _targets(points, surface, max_points, seed, n_faces) -> np.ndarray:
+    """The points fitted: the scan's points; `max_points` samples of a larger scan (of its mesh if any); or, for a
+    scan mesh with fewer than `MIN_POINTS_PER_FACE` points per cage face (the surface would wiggle between
+    them), its points and area samples of its mesh, `2 x MIN_POINTS_PER_FACE` per cage face in all."""
+    has_mesh = surface is not None and len(getattr(surface, "faces", ())) > 0
+    if has_mesh and len(points) < MIN_POINTS_PER_FACE * n_faces:
+        import trimesh
+
+        wanted = 2 * MIN_POINTS_PER_FACE * n_faces
+        if max_points is not None:
+            wanted = min(wanted, max_points)
+        samples, _ = trimesh.sample.sample_surface(surface, int(max(wanted - len(points), 0)), seed=seed)
+        return np.concatenate([points, np.asarray(samples, dtype=np.float64).reshape(-1, 3)])
+    if max_points is None or len(points) <= max_points:
+        return points
+    if has_mesh:
+        import trimesh
+
+        samples, _ = trimesh.sample.sample_surface(surface, int(max_points), seed=seed)
+        return np.asarray(samples, dtype=np.float64)
+    rng = np.random.default_rng(seed)
+    return points[np.sort(rng.choice(len(points), int(max_points), replace=False))]
+
+
+def _reporter(progress) -> Callable[[str], None]:
+    """`say(line)`: `progress` itself when it is a callable, else a line on stderr when it is a terminal."""
+    if callable(progress):
+        return progress
+    enabled = bool(progress) and _isatty(sys.stderr)
+
+    def say(line: str) -> None:
+        if enabled:
+            print(f"ccjax: {line}", file=sys.stderr, flush=True)
+
+    return say
+
+
+def _isatty(stream) -> bool:
+    try:
+        return bool(stream.isatty())
+    except (AttributeError, ValueError, OSError):
+        return False
