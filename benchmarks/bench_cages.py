@@ -121,10 +121,10 @@ def run_scan(name, path, sizes, rows, has_quadriflow):
             qf = timed("quadriflow", n, lambda: cages.clean_cage(*quadriflow_cage(filled, n), filled))
             if qf is not None:
                 timed("quadriflow+limit", n, lambda: (qf[0], cages.fit_limit_to_surface(qf[0], qf[1], filled)))
-        timed("qem", n, lambda: cages.build_cage(points, filled, 2 * n, method="qem", fit_limit=False))
-        timed("qem+limit", n, lambda: cages.build_cage(points, filled, 2 * n, method="qem"))
-        timed("qem-quads+limit", n, lambda: cages.build_cage(points, filled, n, method="qem-quads"))
-        timed("points: im+limit", n, lambda: cages.build_cage(points, None, n))
+        timed("qem", n, lambda: ccjax.cage_from_scan((points, filled), 2 * n, method="qem", fit_limit=False))
+        timed("qem+limit", n, lambda: ccjax.cage_from_scan((points, filled), 2 * n, method="qem"))
+        timed("qem-quads+limit", n, lambda: ccjax.cage_from_scan((points, filled), n, method="qem-quads"))
+        timed("points: im+limit", n, lambda: ccjax.cage_from_scan(points, n))
 
 
 def decimation_times(name, path, sizes, rows):

@@ -47,7 +47,6 @@ from .._topology.mesh import Mesh
 __all__ = [
     "CAGE_METHODS",
     "boundary_loops",
-    "build_cage",
     "cage_on_surface",
     "check_cage_options",
     "clean_surface",
@@ -70,34 +69,11 @@ MIN_FACES = 8
 _INSTALL = "pip install 'ccjax[points]'"
 
 
-def build_cage(
-    points,
-    surface=None,
-    n_faces: int = 1000,
-    *,
-    close_holes: bool = True,
-    max_hole: float = 0.25,
-    method: str = "quads",
-    fit_limit: bool = True,
-) -> tuple[Mesh, Float[np.ndarray, "n_vertices 3"]]:
-    """A starting cage for `points` (and the scan's triangle mesh `surface`, if any); see the module docs.
-
-    **Arguments:** `points (n, 3)`, `surface` (a `trimesh.Trimesh` or `None` for a point cloud), the face
-    budget `n_faces`, `close_holes`, `max_hole` (largest hole closed, as a fraction of its component's area),
-    `method` (one of `CAGE_METHODS`), `fit_limit` (place the cage so that its limit surface is on the scan).
-
-    **Returns:** `(mesh, positions (n_vertices, 3))`.
-    """
-    check_cage_options(n_faces, method, max_hole)
-    surface, _ = scan_surface(points, surface, close_holes=close_holes, max_hole=max_hole)
-    return cage_on_surface(surface, n_faces, method=method, fit_limit=fit_limit)
-
-
 def scan_surface(points, surface=None, *, close_holes: bool = True, max_hole: float = 0.25):
     """The surface a cage is built on: steps 1 and 2 of the module docs.
 
     **Arguments:** `points (n, 3)`, `surface` (a `trimesh.Trimesh`, or `None` to reconstruct one from the
-    points), `close_holes`, `max_hole` (as `build_cage`).
+    points), `close_holes`, `max_hole` (as `ccjax.cage_from_scan`).
 
     **Returns:** `(surface, hole_fill)`: the cleaned surface with its holes closed, and a `trimesh.Trimesh` of
     the patches that close them (`None` when none were closed).

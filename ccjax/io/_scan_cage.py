@@ -9,7 +9,7 @@ import os
 import numpy as np
 from jaxtyping import Float
 
-from .._fit.cage_from_scan import build_cage
+from .._fit.cage_from_scan import cage_on_surface, check_cage_options, scan_surface
 from .._topology.mesh import Mesh
 from ._scan import BUNDLED_SCANS, bundled_scan, load_scan
 
@@ -63,9 +63,9 @@ def cage_from_scan(
     faces) are closed with a `UserWarning`, and so are holes too small for it when `close_holes=False`.
     """
     points, surface = scan_points_and_surface(scan)
-    return build_cage(
-        points, surface, n_faces, close_holes=close_holes, max_hole=max_hole, method=method, fit_limit=fit_limit
-    )
+    check_cage_options(n_faces, method, max_hole)
+    surface, _ = scan_surface(points, surface, close_holes=close_holes, max_hole=max_hole)
+    return cage_on_surface(surface, n_faces, method=method, fit_limit=fit_limit)
 
 
 def scan_points_and_surface(scan) -> tuple[Float[np.ndarray, "n 3"], "trimesh.Trimesh | None"]:
