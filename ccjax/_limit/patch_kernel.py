@@ -159,6 +159,16 @@ def _chunks(mask, body, init):
     return jax.lax.fori_loop(0, n_chunks, step, init)
 
 
+def _irregular_selection(patch_info, rows, tables, start, patch, rot, a, b, c, channels, selection):
+    """For the irregular points `selection` of the group whose patches start at `start`: `(e (B,), rot (B,),
+    slice (B,), weights (B, C, 16))`: each point's patch in the group, its rotation, its sub-patch table slice
+    and the B-spline weights of every channel there (shared by the kernel and its transpose)."""
+    e = jnp.clip(patch[selection] - start, 0, rows.shape[0] - 1)
+    rr = rot[selection]
+    slice_, aa, bb, hh = _irregular_point(patch_info, tables, patch[selection], rr, a[selection], b[selection])
+    return e, rr, slice_, _channel_weights(aa, bb, hh, c[selection], channels)
+
+
 def _irregular_point(patch_info, tables, patch, rot, a, b):
     """Sub-patch of irregular points: `(slice (B,), a_local, b_local, h)` (`patch_math.sub_patch`)."""
     info = patch_info[patch]
@@ -208,12 +218,9 @@ def _impl(*args, channels, n_groups, phantoms):
     for (start, stop), (rows, tables) in zip(_group_ranges(regular_rows, groups), groups):
 
         def body(selection, valid, result, rows=rows, tables=tables, start=start):
-            e = jnp.clip(patch[selection] - start, 0, rows.shape[0] - 1)
-            rr = rot[selection]
-            slice_, aa, bb, hh = _irregular_point(patch_info, tables, patch[selection], rr, a[selection],
-                                                  b[selection])
+            e, rr, slice_, weights = _irregular_selection(patch_info, rows, tables, start, patch, rot, a, b, c,
+                                                          channels, selection)
             grid, limit = _irregular_rows(t0, rows, tables, e, slice_, rr)
-            weights = _channel_weights(aa, bb, hh, c[selection], channels)  # (B, C, 16)
             values = jnp.einsum("bck,bkd->bcd", weights, grid)
             position = jnp.asarray([order == (0, 0) for order in channels], values.dtype)
             values = values + position[None, :, None] * limit[:, None, :]
@@ -281,12 +288,9 @@ def _transpose(ct, *args, channels, n_groups, phantoms):
     for (start, stop), (rows, tables) in zip(_group_ranges(regular_rows, groups), groups):
 
         def body(selection, valid, t0_ct, rows=rows, tables=tables, start=start):
-            e = jnp.clip(patch[selection] - start, 0, rows.shape[0] - 1)
-            rr = rot[selection]
-            slice_, aa, bb, hh = _irregular_point(patch_info, tables, patch[selection], rr, a[selection],
-                                                  b[selection])
+            e, rr, slice_, weights = _irregular_selection(patch_info, rows, tables, start, patch, rot, a, b, c,
+                                                          channels, selection)
             g = jnp.where(valid[:, None, None], ct[selection], 0.0)  # (B, C, d)
-            weights = _channel_weights(aa, bb, hh, c[selection], channels)  # (B, C, 16)
             grid_ct = jnp.einsum("bck,bcd->bkd", weights, g)  # in the cell's orientation
             frame_ct = jnp.take_along_axis(grid_ct, inverse[rr][:, :, None], axis=1)
             position = jnp.asarray([order == (0, 0) for order in channels], g.dtype)
