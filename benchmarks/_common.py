@@ -14,6 +14,13 @@ import numpy as np
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 SHARED = ROOT.parent / "shared" / "data"
+SCANS = {
+    "bunny": "stanford_bunny/bun_zipper.ply",
+    "armadillo": "stanford_armadillo/armadillo.obj",
+    "nefertiti": "nefertiti/nefertiti-lowres.obj",
+    "demosthenes": "demosthenes/demosthenes-low-res.obj",
+}
+"""The four benchmark scans, relative to `SHARED / "scans"` (Stanford scans: research use, not redistributed)."""
 ORACLE_PYTHON = ROOT / ".venv-oracle" / "bin" / "python"
 
 

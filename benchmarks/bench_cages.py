@@ -39,18 +39,12 @@ import numpy as np
 import scipy
 import trimesh
 
-from _common import print_table
+from _common import SCANS, print_table
 
 import ccjax
 from ccjax._fit import cage_from_scan as cages
 
 SHARED = pathlib.Path(__file__).resolve().parents[1].parent / "shared" / "data" / "scans"
-SCANS = {
-    "bunny": "stanford_bunny/bun_zipper.ply",
-    "armadillo": "stanford_armadillo/armadillo.obj",
-    "nefertiti": "nefertiti/nefertiti-lowres.obj",
-    "demosthenes": "demosthenes/demosthenes-low-res.obj",
-}
 RANGE_IMAGE = "stanford_bunny/range_scans/bun000.ply"
 
 

@@ -70,19 +70,28 @@ def naive_apply(matrix, n_out):
 
 # ------------------------------------------------------------------------------------------------- 1. apply
 
+_APPLY = jax.jit(lambda o, x: o(x))
+_VJP = jax.jit(lambda o, x, c: jax.vjp(o, x)[1](c)[0])
+
+
+def build_and_apply(mesh, positions, levels: int, repeats: int):
+    """`(op, build s, forward (wall, cpu), VJP (wall, cpu))` of `levels` levels of `mesh`, float32."""
+    start = time.perf_counter()
+    op = ccjax.subdivision_operator(mesh, levels=levels)
+    build = time.perf_counter() - start
+    x = jnp.asarray(positions, jnp.float32)
+    cotangent = jnp.ones((op.shape[0], 3), jnp.float32)
+    fwd = timed(lambda: _APPLY(op, x), repeats=repeats)
+    bwd = timed(lambda: _VJP(op, x, cotangent), repeats=repeats)
+    return op, build, fwd, bwd
+
+
 
 def bench_apply(name, mesh, positions, levels_list, repeats, with_blender):
     rows = []
-    apply = jax.jit(lambda o, x: o(x))
-    vjp = jax.jit(lambda o, x, c: jax.vjp(o, x)[1](c)[0])
     for levels in levels_list:
-        start = time.perf_counter()
-        op = ccjax.subdivision_operator(mesh, levels=levels)
-        build = time.perf_counter() - start
+        op, build, fwd, bwd = build_and_apply(mesh, positions, levels, repeats)
         x = jnp.asarray(positions, jnp.float32)
-        cotangent = jnp.ones((op.shape[0], 3), jnp.float32)
-        fwd = timed(lambda: apply(op, x), repeats=repeats)
-        bwd = timed(lambda: vjp(op, x, cotangent), repeats=repeats)
         composite = op.to_scipy()
         matrix, host = composite.astype(np.float32), np.asarray(positions, np.float32)
         scipy_fwd = timed(lambda: matrix @ host, repeats=repeats)
@@ -92,7 +101,7 @@ def bench_apply(name, mesh, positions, levels_list, repeats, with_blender):
         with jax.enable_x64(True):
             op64 = ccjax.subdivision_operator(mesh, levels=levels, dtype=np.float64)
             x64 = jnp.asarray(positions, jnp.float64)
-            fwd64 = timed(lambda: apply(op64, x64), repeats=repeats)
+            fwd64 = timed(lambda: _APPLY(op64, x64), repeats=repeats)
             del op64
         host64 = np.asarray(positions, np.float64)
         scipy64 = timed(lambda: composite @ host64, repeats=repeats)
@@ -273,18 +282,10 @@ def bench_memory(n: int, levels: int):
 
 def bench_scaling(sizes, levels, repeats):
     rows, first = [], None
-    apply = jax.jit(lambda o, x: o(x))
-    vjp = jax.jit(lambda o, x, c: jax.vjp(o, x)[1](c)[0])
     for n in sizes:
         faces, positions = torus(n, n)
         mesh = ccjax.Mesh(faces)
-        start = time.perf_counter()
-        op = ccjax.subdivision_operator(mesh, levels=levels)
-        build = time.perf_counter() - start
-        x = jnp.asarray(positions, jnp.float32)
-        cotangent = jnp.ones((op.shape[0], 3), jnp.float32)
-        fwd = timed(lambda: apply(op, x), repeats=repeats)
-        bwd = timed(lambda: vjp(op, x, cotangent), repeats=repeats)
+        op, build, fwd, bwd = build_and_apply(mesh, positions, levels, repeats)
         per_face = [build / mesh.n_faces * 1e9, fwd[0] / mesh.n_faces * 1e9, bwd[0] / mesh.n_faces * 1e9]
         first = first or per_face
         rows.append([mesh.n_faces, op.shape[0], build, fwd[0] * 1e3, fwd[1] * 1e3, bwd[0] * 1e3, *per_face,

@@ -30,19 +30,13 @@ import warnings
 import numpy as np
 import trimesh
 
-from _common import machine_line, print_table
+from _common import SCANS, machine_line, print_table
 
 import ccjax
 from ccjax._fit.cage_from_scan import scan_surface
 from ccjax._fit.metrics import mesh_distance
 
 SHARED = pathlib.Path(__file__).resolve().parents[1].parent / "shared" / "data" / "scans"
-SCANS = {
-    "bunny": "stanford_bunny/bun_zipper.ply",
-    "armadillo": "stanford_armadillo/armadillo.obj",
-    "nefertiti": "nefertiti/nefertiti-lowres.obj",
-    "demosthenes": "demosthenes/demosthenes-low-res.obj",
-}
 
 
 def qem(surface, n_vertices: int):
