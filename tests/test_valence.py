@@ -77,12 +77,10 @@ def test_exact_evaluation_at_poles_of_valence_360_and_500(name, x64):
     assert _evaluation_error(mesh, positions, 2, x64) < EVAL_TOLERANCE[x64]
 
 
-@pytest.mark.xfail(strict=True, reason="ccjax/_limit/stam.py: ev_table runs dense eigen-decompositions "
-                   "(np.linalg.eigvals, and np.linalg.eig of A and A.T) of the W x W local subdivision matrix "
-                   "(W = 2N + 8) and n_max ~ 55 dense W x W products: O(N^3) per valence, about a minute at "
-                   "N = 360; only 52 rows of A^n and the leading eigenpairs are needed")
 def test_extraordinary_tables_need_no_dense_eigen_decomposition_at_high_valence(monkeypatch):
-    from ccjax._limit import stam
+    """Poles need only the few leading eigenpairs of their local subdivision matrix (W = 2N + 8 wide): a dense
+    O(W^3) decomposition (minutes at N = 500) is refused above `DENSE_EIGEN_WIDTH`, and the tables still
+    evaluate the pole exactly."""
 
     def refuse(name, original):
         def wrapped(a, *args, **kwargs):
@@ -94,5 +92,5 @@ def test_extraordinary_tables_need_no_dense_eigen_decomposition_at_high_valence(
 
     monkeypatch.setattr(np.linalg, "eig", refuse("eig", np.linalg.eig))
     monkeypatch.setattr(np.linalg, "eigvals", refuse("eigvals", np.linalg.eigvals))
-    table = stam.ev_table.__wrapped__(False, 150, 0, "edge_only")  # uncached
-    assert table.width == 2 * 150 + 8
+    mesh, positions = pole(120)
+    assert _evaluation_error(mesh, positions, 2, True) < EVAL_TOLERANCE[True]

@@ -195,7 +195,7 @@ def _build(mesh: Mesh, frame: int, fan_size: int, signature: np.ndarray) -> Irre
         picks.append(phantom_matrix(tuple(sides[0])) @ rows)
 
     limit_row = _limit_row(a)
-    eig = np.sort(np.abs(np.linalg.eigvals(a)))[::-1]
+    eig = np.sort(np.abs(_leading_eigenvalues(a)))[::-1]
     below = eig[eig < 1.0 - 1e-9]
     subdominant = float(below[0]) if below.size else 0.5
     subdominant = min(max(subdominant, 1e-3), 1.0 - 1e-9)
@@ -203,17 +203,18 @@ def _build(mesh: Mesh, frame: int, fan_size: int, signature: np.ndarray) -> Irre
 
     table = np.empty((3 * n_max + 1, 17, len(config)))
     table[:, 16] = limit_row
-    # E_n = A^(n-1) - 1 l (the part of the configuration that is not the limit point), kept scaled by
-    # 2^n and with its eigenvalue-1 component removed at every step, so rows stay accurate at any depth.
-    scaled = np.eye(len(config)) - limit_row[None]
-    ones = np.ones((len(config), 1))
+    # E_n = A^(n-1) - 1 l (the part of the configuration that is not the limit point) is needed only through
+    # the 48 rows G_k E_n, and E_(n+1) = E_n A (A 1 = 1, l A = l), so the rows are carried alone (48 x W
+    # times W x W per level, not W x W times W x W), scaled by 2^n and with their eigenvalue-1 component
+    # (R 1) l removed at every step, so that they stay accurate at any depth.
+    rows = np.concatenate(picks)  # (48, W)
+    rows = rows - np.sum(rows, axis=1, keepdims=True) * limit_row[None]
     for n in range(1, n_max + 1):
-        scaled = 2.0 * scaled
-        for k in range(3):
-            table[3 * (n - 1) + k, :16] = picks[k] @ scaled
+        rows = 2.0 * rows
+        table[3 * (n - 1) : 3 * n, :16] = rows.reshape(3, 16, -1)
         if n < n_max:
-            scaled = a @ scaled
-            scaled -= ones * (limit_row @ scaled)[None]
+            rows = rows @ a
+            rows -= np.sum(rows, axis=1, keepdims=True) * limit_row[None]
     # 2^n_max (limit points of the deepest sub-patches' corners at (2^-n, 0), (2^-n, 2^-n), (0, 2^-n) - l).
     deep = np.zeros((4, len(config)))
     for k in range(3):
@@ -223,6 +224,31 @@ def _build(mesh: Mesh, frame: int, fan_size: int, signature: np.ndarray) -> Irre
     deep = _onto_tangent_plane(a, deep, crease)
     table[3 * n_max, :16] = _bilinear_control_points() @ deep
     return IrregularTable(selection, equal, table, n_max, subdominant)
+
+
+DENSE_EIGEN_WIDTH = 200
+"""Up to this neighbourhood width (valence ~96) the eigenvalues come from a dense decomposition; wider ones
+(poles) only need the few of largest modulus, from ARPACK: the dense O(W^3) decomposition took minutes at
+valence 500."""
+
+_LEADING = 6
+"""How many eigenvalues of largest modulus the wide case computes (1, the subdominant pair, the next)."""
+
+
+def _leading_eigenvalues(a: np.ndarray) -> np.ndarray:
+    """Eigenvalues of `a`: all of them (narrow `a`), or the `_LEADING` of largest modulus."""
+    if len(a) <= DENSE_EIGEN_WIDTH:
+        return np.linalg.eigvals(a)
+    return _leading_eigenpairs(a)[0]
+
+
+def _leading_eigenpairs(a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """`(values, right vectors)` of `a`: all of them (narrow `a`), or the `_LEADING` of largest modulus."""
+    if len(a) <= DENSE_EIGEN_WIDTH:
+        return np.linalg.eig(a)
+    import scipy.sparse.linalg as spla
+
+    return spla.eigs(sp.csr_array(a), k=_LEADING, which="LM", tol=1e-13, maxiter=20 * len(a))
 
 
 def _limit_row(a: np.ndarray) -> np.ndarray:
@@ -249,7 +275,7 @@ def _onto_tangent_plane(a: np.ndarray, corners: np.ndarray, crease: bool) -> np.
     after the pair: e.g. valence 2, or a sector of five or more faces at a crease, where two cross eigenvalues
     exceed the crease's 1/2), the secants are kept.
     """
-    values, right = np.linalg.eig(a)
+    values, right = _leading_eigenpairs(a)
     order = np.argsort(-np.abs(values))
     pair, third = order[1:3], order[3] if len(order) > 3 else None
     if len(pair) < 2 or (third is not None and np.abs(values[third]) > np.abs(values[pair[1]]) - 1e-6):
@@ -257,7 +283,7 @@ def _onto_tangent_plane(a: np.ndarray, corners: np.ndarray, crease: bool) -> np.
     if crease and not np.isclose(values[pair], 0.5).any():
         return corners
     r = right[:, pair]
-    values_t, left_t = np.linalg.eig(a.T)
+    values_t, left_t = _leading_eigenpairs(a.T)
     picks = []
     for lam in values[pair]:
         candidates = [i for i in np.argsort(np.abs(values_t - lam)) if i not in picks]
