@@ -3,8 +3,8 @@
 A *case* is a function `case(rng, tmp)` that builds random input with a numpy `Generator`, calls ccjax, and
 checks what comes back (`expect`: finite, the right shape, rows summing to 1, round trips, a reference
 computation). `run_cases` runs cases and sorts each outcome into *ok* (a valid result), *error* (a documented
-ccjax error: `TopologyError`, `InputError`, `ObjParseError`, `FitError`, or `NotImplementedError` naming a
-missing feature) or *escape* (any other exception, a failed check, a numpy warning such as an overflow or a
+ccjax error: `TopologyError`, `InputError`, `ObjParseError`; no `NotImplementedError` is left for input
+`refine` accepts) or *escape* (any other exception, a failed check, a numpy warning such as an overflow or a
 discarded imaginary part, or a case running past its time limit). Case `i` of seed `s` draws from
 `default_rng([s, i])`, so any escape replays alone (`benchmarks/fuzz.py --seed s --case i`).
 
@@ -42,7 +42,7 @@ BASE_SHAPES = (
     "catmark_edgenone", "catmark_xord_boundary", "catmark_val2_interior", "spot_control_mesh",
 )
 
-ERRORS = (TopologyError, InputError, ObjParseError, NotImplementedError)
+ERRORS = (TopologyError, InputError, ObjParseError)  # (no NotImplementedError is left for valid cages)
 """What a case may raise: ccjax's documented errors (`FitError` is added once the fitting layer is imported)."""
 
 
