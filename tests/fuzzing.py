@@ -1007,15 +1007,7 @@ def case_limit(rng, tmp):
                                                   chart.astype(np.int8), 0.5])
     points = _device_input(rng, mesh.n_vertices) if rng.random() < 0.3 else positions
     derivatives = pick(rng, [0, 1, 1, 2, 3, -1, True, 1.0])
-    known = limit_known_open(points, derivatives, mesh.n_vertices)
-    try:
-        result = ev.evaluate(points, *args, derivatives=derivatives)
-    except Exception as error:  # a ccjax error too: with NaN/overflowing points it comes after a numpy warning
-        if known:
-            raise KnownOpen(known) from error
-        raise
-    if known:
-        raise KnownOpen(known)
+    result = ev.evaluate(points, *args, derivatives=derivatives)
     for name, value in zip(result._fields, result):
         check_finite(value, f"limit {name}")
     if corner and np.asarray(points).ndim == 2 and n and not rng.random() < 0.5:
@@ -1073,27 +1065,6 @@ def case_fit(rng, tmp):
     expect(np.isfinite(result.history.rms).all(), "non-finite history")
 
 
-def limit_known_open(points, derivatives, n_vertices: int) -> str | None:
-    """The open `LimitEvaluator` problem (in `ccjax/_limit/evaluator.py`, outside this branch) that these
-    arguments hit, if any: see the strict xfail tests of `tests/test_fuzz.py`."""
-    if not isinstance(derivatives, int) or derivatives not in (0, 1, 2):
-        return "LimitEvaluator.evaluate(derivatives=...) not in {0, 1, 2} or not an int: ValueError/TypeError"
-    try:
-        array = np.asarray(points)
-    except (TypeError, ValueError):
-        return "LimitEvaluator: control points that are not a numeric array: a JAX TypeError/ValueError"
-    if array.dtype.kind not in "fiub":
-        return "LimitEvaluator: control points that are not real numbers: a JAX TypeError/ValueError"
-    with np.errstate(over="ignore", invalid="ignore"):
-        if not np.isfinite(array.astype(np.float32)).all():
-            return "LimitEvaluator: NaN/Inf control points (or overflowing float32) give NaN/Inf silently"
-    return None
-
-
-DEVICE_CASES: dict = {"operator": case_operator, "limit": case_limit, "fit": case_fit}
-"""The device cases (JAX operators, evaluators, fits): slower, a small share of every run."""
-
-
 def accepted_errors() -> tuple:
     """`ERRORS`, plus `FitError` when the fitting layer imports."""
     try:
@@ -1111,3 +1082,7 @@ def campaign(device: bool = True, device_share: float = 0.02) -> tuple[dict, dic
         share = device_share * sum(weights.values()) / (1.0 - device_share) / len(DEVICE_CASES)
         weights.update({name: share for name in DEVICE_CASES})
     return cases, weights
+
+
+DEVICE_CASES: dict = {"operator": case_operator, "limit": case_limit, "fit": case_fit}
+"""The device cases (JAX operators, evaluators, fits): slower, a small share of every run."""

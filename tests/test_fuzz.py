@@ -142,3 +142,13 @@ def test_limit_evaluator_with_holes_takes_no_points_of_any_dtype():
     ev = ccjax.LimitEvaluator(mesh.with_tags(holes=[1]))
     empty = np.zeros(0)
     assert np.asarray(ev(positions, empty, empty, empty)).shape == (0, 3)
+
+
+@pytest.mark.parametrize("case", [1686, 10818])
+def test_distances_to_a_collapsed_limit_surface_raise_no_numpy_warnings(case):
+    """Escapes of the final 20,000-case run (seed 13): `surface_distance` to a sphere cage collapsed onto its
+    targets' centroid (`inflate=0`) warned from gpytoolbox's barycentric coordinates of degenerate triangles."""
+    cases, weights = fuzzing.campaign(device=True, device_share=0.02)
+    report = fuzzing.run_cases(cases, 1, 13, weights=weights, errors=fuzzing.accepted_errors(), only=case)
+    assert report.outcomes[0].name == "cages"
+    assert not report.escapes, report.summary()

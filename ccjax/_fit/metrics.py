@@ -118,8 +118,12 @@ def point_mesh_distance(
     except ImportError:
         gpytoolbox = None
     if gpytoolbox is not None and len(faces):
-        squared, _, _ = gpytoolbox.squared_distance(points, vertices, faces.astype(np.int32), use_cpp=True)
-        return np.sqrt(np.maximum(np.asarray(squared, dtype=np.float64).reshape(-1), 0.0))
+        # (its barycentric coordinates, unused here, divide by zero on degenerate triangles)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            squared, _, _ = gpytoolbox.squared_distance(points, vertices, faces.astype(np.int32), use_cpp=True)
+        squared = np.asarray(squared, dtype=np.float64).reshape(-1)
+        if np.isfinite(squared).all():
+            return np.sqrt(np.maximum(squared, 0.0))
     import trimesh
 
     ring = np.asarray(surface.vertex_faces)  # (V, max degree), -1 padded
