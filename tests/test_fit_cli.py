@@ -13,6 +13,7 @@ def run(capsys, *argv):
     return code, captured.out, captured.err
 
 
+@pytest.mark.slow  # a whole fit (~12 s); the SCAN form below fits in the default run
 def test_fit_with_bundled_cage_and_scan(tmp_path, capsys):
     """`ccjax fit spot spot-points -o fitted.obj` needs no file of the user's (`--plot` is exercised by the SCAN
     form below)."""

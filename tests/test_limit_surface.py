@@ -107,6 +107,7 @@ def test_curvature_of_a_paraboloid(x64):
     np.testing.assert_allclose(np.asarray(c.normal[:, 2]), 1 / np.sqrt(w), rtol=1e-10)
 
 
+@pytest.mark.slow  # ~15 s of compiles (sampling, its gradients, quadrature)
 def test_sample_is_area_uniform_and_reparameterised(cube, x64):
     mesh, x, surf = cube
     n = 4000

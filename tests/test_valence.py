@@ -63,7 +63,8 @@ def _evaluation_error(mesh, positions, levels, x64):
     return np.abs(got - limit[vertex]).max() / diag
 
 
-@pytest.mark.parametrize("x64", [False, pytest.param(True, marks=pytest.mark.slow)])
+@pytest.mark.slow  # the default run evaluates a valence-120 pole exactly (test below)
+@pytest.mark.parametrize("x64", [False, True])
 def test_exact_evaluation_at_the_opensubdiv_pole64(x64):
     mesh, positions = shape("pole64")
     assert _evaluation_error(mesh, positions, 2, x64) < EVAL_TOLERANCE[x64]
