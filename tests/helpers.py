@@ -3,12 +3,24 @@
 import pathlib
 
 import numpy as np
+import pytest
 from scipy.spatial import cKDTree
 
 import ccjax
 
 DATA = pathlib.Path(__file__).parent / "data"
 FIXTURES = pathlib.Path(__file__).parent / "reference" / "fixtures"
+
+CUBE = [[0, 1, 3, 2], [2, 3, 5, 4], [4, 5, 7, 6], [6, 7, 1, 0], [1, 7, 5, 3], [6, 0, 2, 4]]
+"""The faces of a cube, counter-clockwise from outside."""
+
+
+def raises_topology(code, faces, *args, match=None, **kwargs):
+    """The `TopologyError` that `Mesh(faces, *args, **kwargs)` raises, checked to carry `code`."""
+    with pytest.raises(ccjax.TopologyError, match=match) as info:
+        ccjax.Mesh(faces, *args, **kwargs)
+    assert info.value.code is code
+    return info.value
 
 
 def shape(name: str, **kwargs):

@@ -5,16 +5,9 @@ import pytest
 
 import ccjax
 from ccjax import Mesh, TopologyError, TopologyErrorCode
-from helpers import shape
+from helpers import CUBE, raises_topology, shape
 
-CUBE = [[0, 1, 3, 2], [2, 3, 5, 4], [4, 5, 7, 6], [6, 7, 1, 0], [1, 7, 5, 3], [6, 0, 2, 4]]
-
-
-def _raises(code, faces, *args, match=None, **kwargs):
-    with pytest.raises(TopologyError, match=match) as info:
-        Mesh(faces, *args, **kwargs)
-    assert info.value.code is code
-    return info.value
+_raises = raises_topology
 
 
 def test_crease_on_missing_edge_is_named():

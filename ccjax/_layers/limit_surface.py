@@ -182,11 +182,8 @@ class LimitSurface(eqx.Module):
 
         **Returns:** `(*batch, n_k, d)`, of `x`'s dtype.
         """
-        if edge_sharpness is None and vertex_sharpness is None:
-            x = check_points_shape(x, self.n_vertices, "LimitSurface")
-            return apply_operator(self.limit.position, x)
-        refined = self._sharp_points(x, edge_sharpness, vertex_sharpness)
-        return apply_operator(self.masks.position, refined)
+        position = lambda limit, points: apply_operator(limit.position, points)  # noqa: E731
+        return self._at_vertices("LimitSurface", position, x, edge_sharpness, vertex_sharpness)
 
     def normals(
         self,
@@ -198,11 +195,15 @@ class LimitSurface(eqx.Module):
 
         **Arguments:** as `__call__`, with `d = 3`. **Returns:** `(*batch, n_k, 3)`.
         """
+        return self._at_vertices("LimitSurface.normals", _normals, x, edge_sharpness, vertex_sharpness)
+
+    def _at_vertices(self, what: str, apply, x, edge_sharpness, vertex_sharpness):
+        """`apply(limit_operator, points)` at the level-`k` vertices: with the mesh's own tags (`self.limit` on
+        the control points), or with the sharpness given (`self.masks` on the sharpness path's level-`k`
+        points)."""
         if edge_sharpness is None and vertex_sharpness is None:
-            x = check_points_shape(x, self.n_vertices, "LimitSurface.normals")
-            return _normals(self.limit, x)
-        refined = self._sharp_points(x, edge_sharpness, vertex_sharpness)
-        return _normals(self.masks, refined)
+            return apply(self.limit, check_points_shape(x, self.n_vertices, what))
+        return apply(self.masks, self._sharp_points(x, edge_sharpness, vertex_sharpness))
 
     def _sharp_points(self, x, edge_sharpness, vertex_sharpness):
         if self.sharpness is None:
