@@ -104,7 +104,9 @@ def _gather_rows(sources, arrays, part: Gather, dtype):
             cols = cols + jnp.asarray(offsets, cols.dtype)[:, None]
         stacked = used[0][0] if len(used) == 1 else jnp.concatenate([source for source, _ in used])
         block = stacked.at[cols].get(mode="promise_in_bounds")  # (K, rows, D)
-        return _sum_leading(weights * block)
+        # Summed slab by slab as one elementwise expression: XLA:CPU's reduction over the leading axis of the
+        # block ran 4-7x slower (catmark_car level 3: 6.8 ms against 1.0 ms; Spot 0.96 against 0.26 ms).
+        return _sum_terms([weights[k] * block[k] for k in range(part.width)])
     terms, k, g = [], 0, 0
     ranges = part.ranges or (-1,) * part.width
     for source, count in zip(sources, part.counts):
@@ -123,19 +125,6 @@ def _gather_rows(sources, arrays, part: Gather, dtype):
 PAIRWISE_WIDTH = 16
 """Rows wider than this are summed pairwise: a sequential float32 sum of the ~2N terms of a valence-N pole row
 loses ~N ulps (7.6e-6 of the cage at N = 500), a pairwise one ~log2(2N)."""
-
-
-def _sum_leading(block):
-    """`block.sum(axis=0)` of a `(K, rows, D)` block: XLA's reduction for narrow rows, halving (pairwise) for rows
-    wider than `PAIRWISE_WIDTH`: slab `i` plus slab `i + ceil(K / 2)`, log2 K times, written as one elementwise
-    expression of the slabs (one fused loop, not a padded copy per round)."""
-    if block.shape[0] <= PAIRWISE_WIDTH:
-        return jnp.sum(block, axis=0)
-    slabs = [block[k] for k in range(block.shape[0])]
-    while len(slabs) > 1:
-        half = (len(slabs) + 1) // 2
-        slabs = [slabs[i] + slabs[i + half] if i + half < len(slabs) else slabs[i] for i in range(half)]
-    return slabs[0]
 
 
 def _sum_terms(terms: list):
