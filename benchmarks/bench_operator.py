@@ -18,7 +18,8 @@ scipy is single-threaded). Load average and machine are printed first. Sections:
    `LimitEvaluator` build and first evaluation, one fit iteration; wall and process CPU seconds and the number of
    XLA compiles of each step.
 4. **Memory**: peak resident memory of level 4 on a 100,000-face cage (build, apply, VJP) in a fresh process.
-5. **Scaling**: build, apply and VJP at level 3 for 10k, 40k and 160k faces.
+5. **Scaling**: build (first at its size, and warm: the best of two more), apply and VJP at level 3 for 10k, 40k
+   and 160k faces.
 """
 
 import argparse
@@ -281,20 +282,31 @@ def bench_memory(n: int, levels: int):
 
 
 def bench_scaling(sizes, levels, repeats):
+    """Build (first at its size in this process, and the best of two more), apply and VJP per face.
+
+    The first build of a larger size than any before pays first-touch page faults of its fresh arrays (the
+    allocator has no freed pages of that size to reuse yet); later builds of the same size do not."""
     rows, first = [], None
     for n in sizes:
         faces, positions = torus(n, n)
         mesh = ccjax.Mesh(faces)
-        op, build, fwd, bwd = build_and_apply(mesh, positions, levels, repeats)
+        op, build_first, fwd, bwd = build_and_apply(mesh, positions, levels, repeats)
+        del op
+        again = []
+        for _ in range(2):
+            start = time.perf_counter()
+            op = ccjax.subdivision_operator(ccjax.Mesh(faces), levels=levels)
+            again.append(time.perf_counter() - start)
+            del op
+        build = min(again)
         per_face = [build / mesh.n_faces * 1e9, fwd[0] / mesh.n_faces * 1e9, bwd[0] / mesh.n_faces * 1e9]
         first = first or per_face
-        rows.append([mesh.n_faces, op.shape[0], build, fwd[0] * 1e3, fwd[1] * 1e3, bwd[0] * 1e3, *per_face,
-                     " / ".join(f"{a / b:.2f}" for a, b in zip(per_face, first))])
-        del op
+        rows.append([mesh.n_faces, 4 ** levels * mesh.n_faces, build_first, build, fwd[0] * 1e3, fwd[1] * 1e3,
+                     bwd[0] * 1e3, *per_face, " / ".join(f"{a / b:.2f}" for a, b in zip(per_face, first))])
     print_table(
         f"scaling: tori at level {levels} ({load()}); per-face times relative to the first row (1.00 = linear)",
-        ["faces", "rows", "build s", "fwd ms", "fwd cpu ms", "vjp ms", "build ns/face", "fwd ns/face",
-         "vjp ns/face", "relative build / fwd / vjp"],
+        ["faces", "level faces", "first build s", "build s", "fwd ms", "fwd cpu ms", "vjp ms", "build ns/face",
+         "fwd ns/face", "vjp ns/face", "relative build / fwd / vjp"],
         rows,
     )
 
