@@ -230,6 +230,29 @@ def classify_corners(mesh: Mesh) -> CornerClasses:
     non_quad = mesh.face_sizes[mesh.corner_face] != 4
     ring_quads = np.bincount(mesh.face_verts[non_quad], minlength=nv) == 0
 
+    split = n_sharp >= 2
+    n_faces = mesh.vertex_n_faces
+    corners = np.arange(mesh.n_corners)
+    if not split.any():  # no vertex is split into sectors: every fan is the whole ring from the corner
+        whole = np.ones(mesh.n_corners, dtype=bool)
+        fan_start, fan_size, fan_rank = corners, n_faces[mesh.face_verts], np.zeros(mesh.n_corners, np.int64)
+    else:
+        fan_start, fan_size, fan_rank, whole = _fans(mesh, sharp, split)
+
+    r = rule[mesh.face_verts]
+    v = mesh.face_verts
+    regular = stationary[v] & ring_quads[v] & (
+        ((r == Rule.SMOOTH) & (n_faces[v] == 4) & ~mesh.is_boundary_vertex[v])
+        | ((r == Rule.CREASE) & split[v] & (fan_size == 2))
+        | ((r == Rule.CORNER) & split[v] & (fan_size == 1))
+    )
+    return CornerClasses(rule, stationary, ring_quads, sharp, regular, fan_start, fan_size, fan_rank, ~whole)
+
+
+def _fans(mesh: Mesh, sharp, split):
+    """`(fan_start, fan_size, fan_rank, whole)` per corner (see `CornerClasses`) where some vertices (`split`,
+    two or more sharp edges) are split into sectors."""
+    nv = mesh.n_vertices
     # Sectors along each vertex's ring (vertex_corners order; consecutive corners share an edge, the
     # outgoing edge of one being the incoming edge of the next). A sector starts where the incoming edge
     # of a corner is sharp; only vertices with two or more sharp edges are split.
@@ -238,7 +261,6 @@ def classify_corners(mesh: Mesh) -> CornerClasses:
     n_faces = np.diff(offsets)
     vertex = np.repeat(np.arange(nv), n_faces)
     rank = np.arange(mesh.n_corners) - offsets[vertex]
-    split = n_sharp >= 2
     starts = sharp[mesh.corner_edge[mesh.corner_prev[order]]] & split[vertex]
     # Rotate each split ring so that it begins with a sector start (every split ring has one).
     first = scatter_min(nv, vertex[starts], rank[starts], np.iinfo(np.int64).max)
@@ -263,19 +285,10 @@ def classify_corners(mesh: Mesh) -> CornerClasses:
     fan_size[rotated_corner] = sector_size
     fan_rank[rotated_corner] = entries - head
     whole = ~split[mesh.face_verts]
-    corners = np.arange(mesh.n_corners)
-    fan_start = np.where(whole, corners, fan_start)
+    fan_start = np.where(whole, entries, fan_start)
     fan_size = np.where(whole, mesh.vertex_n_faces[mesh.face_verts], fan_size)
     fan_rank = np.where(whole, 0, fan_rank)
-
-    r = rule[mesh.face_verts]
-    v = mesh.face_verts
-    regular = stationary[v] & ring_quads[v] & (
-        ((r == Rule.SMOOTH) & (n_faces[v] == 4) & ~mesh.is_boundary_vertex[v])
-        | ((r == Rule.CREASE) & split[v] & (fan_size == 2))
-        | ((r == Rule.CORNER) & split[v] & (fan_size == 1))
-    )
-    return CornerClasses(rule, stationary, ring_quads, sharp, regular, fan_start, fan_size, fan_rank, ~whole)
+    return fan_start, fan_size, fan_rank, whole
 
 
 def corner_rank(mesh: Mesh, corners: Int[np.ndarray, "*batch"]) -> Int[np.ndarray, "*batch"]:
