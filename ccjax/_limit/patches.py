@@ -235,7 +235,8 @@ def classify_corners(mesh: Mesh) -> CornerClasses:
     corners = np.arange(mesh.n_corners)
     if not split.any():  # no vertex is split into sectors: every fan is the whole ring from the corner
         whole = np.ones(mesh.n_corners, dtype=bool)
-        fan_start, fan_size, fan_rank = corners, n_faces[mesh.face_verts], np.zeros(mesh.n_corners, np.int64)
+        fan_start, fan_size = corners, n_faces[mesh.face_verts].astype(np.int64)
+        fan_rank = np.zeros(mesh.n_corners, dtype=np.int64)
     else:
         fan_start, fan_size, fan_rank, whole = _fans(mesh, sharp, split)
 
@@ -251,44 +252,37 @@ def classify_corners(mesh: Mesh) -> CornerClasses:
 
 def _fans(mesh: Mesh, sharp, split):
     """`(fan_start, fan_size, fan_rank, whole)` per corner (see `CornerClasses`) where some vertices (`split`,
-    two or more sharp edges) are split into sectors."""
-    nv = mesh.n_vertices
-    # Sectors along each vertex's ring (vertex_corners order; consecutive corners share an edge, the
-    # outgoing edge of one being the incoming edge of the next). A sector starts where the incoming edge
-    # of a corner is sharp; only vertices with two or more sharp edges are split.
-    order = mesh.vertex_corners
+    two or more sharp edges) are split into sectors; only the rings of those vertices are walked."""
     offsets = mesh.vertex_corner_offsets
-    n_faces = np.diff(offsets)
-    vertex = np.repeat(np.arange(nv), n_faces)
-    rank = np.arange(mesh.n_corners) - offsets[vertex]
-    starts = sharp[mesh.corner_edge[mesh.corner_prev[order]]] & split[vertex]
-    # Rotate each split ring so that it begins with a sector start (every split ring has one).
-    first = scatter_min(nv, vertex[starts], rank[starts], np.iinfo(np.int64).max)
-    first = np.where(split, first, 0)
-    n_v = np.maximum(n_faces[vertex], 1)
-    shifted = (rank - first[vertex]) % n_v
-    position = offsets[vertex] + shifted  # entry of the rotated ring
-    rotated_corner = np.empty(mesh.n_corners, dtype=np.int64)
+    split_vertex = np.flatnonzero(split)
+    counts = np.diff(offsets)[split_vertex]
+    local = np.repeat(np.arange(len(split_vertex)), counts)  # entry -> split vertex (local id)
+    local_start = (np.cumsum(counts) - counts)[local]
+    entries = np.arange(len(local))
+    rank = entries - local_start
+    # Sectors along each split vertex's ring (vertex_corners order; consecutive corners share an edge, the
+    # outgoing edge of one being the incoming edge of the next). A sector starts where the incoming edge of a
+    # corner is sharp.
+    order = mesh.vertex_corners[offsets[split_vertex][local] + rank]
+    starts = sharp[mesh.corner_edge[mesh.corner_prev[order]]]
+    # Rotate each ring so that it begins with a sector start (every split ring has one).
+    first = scatter_min(len(split_vertex), local[starts], rank[starts], np.iinfo(np.int64).max)
+    position = local_start + (rank - first[local]) % counts[local]  # entry of the rotated ring
+    rotated_corner = np.empty(len(local), dtype=np.int64)
     rotated_corner[position] = order
-    rotated_start = np.zeros(mesh.n_corners, dtype=bool)
+    rotated_start = np.zeros(len(local), dtype=bool)
     rotated_start[position] = starts
-    entries = np.arange(mesh.n_corners)
-    flag = rotated_start | (entries == offsets[vertex])  # rotation keeps each ring in its entries
+    flag = rotated_start | (entries == local_start)  # rotation keeps each ring in its entries
     head = np.maximum.accumulate(np.where(flag, entries, 0))
     sector = np.cumsum(flag) - 1
-    sector_size = np.bincount(sector)[sector]
-    # Back to corners.
-    fan_start = np.empty(mesh.n_corners, dtype=np.int64)
-    fan_size = np.empty(mesh.n_corners, dtype=np.int64)
-    fan_rank = np.empty(mesh.n_corners, dtype=np.int64)
+    # Back to corners; corners of unsplit vertices keep their whole ring.
+    fan_start = np.arange(mesh.n_corners)
+    fan_size = mesh.vertex_n_faces[mesh.face_verts].astype(np.int64)
+    fan_rank = np.zeros(mesh.n_corners, dtype=np.int64)
     fan_start[rotated_corner] = rotated_corner[head]
-    fan_size[rotated_corner] = sector_size
+    fan_size[rotated_corner] = np.bincount(sector)[sector]
     fan_rank[rotated_corner] = entries - head
-    whole = ~split[mesh.face_verts]
-    fan_start = np.where(whole, entries, fan_start)
-    fan_size = np.where(whole, mesh.vertex_n_faces[mesh.face_verts], fan_size)
-    fan_rank = np.where(whole, 0, fan_rank)
-    return fan_start, fan_size, fan_rank, whole
+    return fan_start, fan_size, fan_rank, ~split[mesh.face_verts]
 
 
 def corner_rank(mesh: Mesh, corners: Int[np.ndarray, "*batch"]) -> Int[np.ndarray, "*batch"]:
