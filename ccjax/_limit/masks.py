@@ -63,6 +63,7 @@ from .._refinement.rules import Rule
 from .._topology.mesh import Mesh
 from .patches import classify_corners, sharp_edges
 from .regions import faces_touching, refine_region, scatter_max, scatter_min
+from .stam import invariant_pair
 
 __all__ = ["limit_masks", "subdominant_eigenvalue", "vertex_limit_masks"]
 
@@ -326,23 +327,13 @@ def _eigen_masks(dart: bool, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray
         return position, t1, t2
     # Tangents: the left eigenvectors of the pair below 1, dual to the right ones (the characteristic map),
     # so that near the vertex x ~ l + t1 phi_1 + t2 phi_2; oriented counter-clockwise.
-    values_r, right = np.linalg.eig(a)
-    r_order = np.argsort(-np.abs(values_r))
-    left_pair = _real_pair(left[:, order[1]], left[:, order[2]], values[order[1]])
-    right_pair = _real_pair(right[:, r_order[1]], right[:, r_order[2]], values_r[r_order[1]])
+    left_pair, right_pair = invariant_pair(a, values[order[1]], values[order[2]])
     t = np.linalg.solve(left_pair @ right_pair.T, left_pair)
     phi = right_pair[:, 1 : n + 1]  # the characteristic map at the edge neighbours
     area = np.sum(phi[0] * np.roll(phi[1], -1) - np.roll(phi[0], -1) * phi[1])
     t1, t2 = t[0], t[1] if area > 0 else -t[1]
     scale = np.abs(np.concatenate([t1, t2])).max()
     return position, t1 / scale, t2 / scale
-
-
-def _real_pair(x: np.ndarray, y: np.ndarray, value) -> np.ndarray:
-    """`(2, W)`: two real vectors spanning the eigenspace of a pair (real and imaginary parts if complex)."""
-    if abs(np.imag(value)) > 1e-12:
-        return np.stack([np.real(x), np.imag(x)])
-    return np.stack([np.real(x), np.real(y)])
 
 
 def _disk(n: int, dart: bool, radius: int = 3) -> Mesh:

@@ -54,7 +54,7 @@ from .patches import (
 )
 from .regions import face_corners, faces_touching, submesh
 
-__all__ = ["IrregularTable", "irregular_table"]
+__all__ = ["IrregularTable", "invariant_pair", "irregular_table"]
 
 _TOLERANCE = 1e-10
 _MIN_LEVELS, _MAX_LEVELS = 8, 64
@@ -282,6 +282,9 @@ def _onto_tangent_plane(a: np.ndarray, corners: np.ndarray, crease: bool) -> np.
         return corners  # no clear gap: leave the corners as they are
     if crease and not np.isclose(values[pair], 0.5).any():
         return corners
+    if len(a) <= DENSE_EIGEN_WIDTH:  # invariant subspaces: well defined for a defective pair too
+        left, r = invariant_pair(a, values[pair[0]], values[pair[1]])
+        return corners @ r.T @ np.linalg.solve(left @ r.T, left)
     r = right[:, pair]
     values_t, left_t = _leading_eigenpairs(a.T)
     picks = []
@@ -291,3 +294,19 @@ def _onto_tangent_plane(a: np.ndarray, corners: np.ndarray, crease: bool) -> np.
     left = left_t[:, picks].T
     # x -> x R (L R)^-1 L keeps the component of the row vector x along the left eigenvectors.
     return np.real(corners @ r @ np.linalg.solve(left @ r, left))
+
+
+def invariant_pair(a: np.ndarray, first, second) -> tuple[Float[np.ndarray, "2 W"], Float[np.ndarray, "2 W"]]:
+    """`(left (2, W), right (2, W))`: real bases of the left and right invariant subspaces of `a (W, W)` for its
+    eigenvalues `first`, `second` (a complex pair, or two real values, possibly equal).
+
+    Both are null spaces of `M = (a - first I)(a - second I)` (real: `a^2 - 2 Re(first) a + |first|^2 I` for
+    a pair), read off its SVD. Unlike eigenvectors they stay well defined when the eigenvalue is double and
+    defective (a Jordan block: at a valence-4 dart `eig` returns two nearly parallel eigenvectors)."""
+    if abs(np.imag(first)) > 1e-12:
+        trace, product = 2.0 * np.real(first), abs(first) ** 2
+    else:
+        trace, product = np.real(first) + np.real(second), np.real(first) * np.real(second)
+    m = a @ a - trace * a + product * np.eye(len(a))
+    u, _, vt = np.linalg.svd(m)
+    return u[:, -2:].T, vt[-2:]
