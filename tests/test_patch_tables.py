@@ -179,3 +179,21 @@ def test_isolation_leaves_few_points_to_irregular_patches():
         tables = patch_tables(mesh, isolation)
         share.append(np.mean(locate(tables, chart, u, v)[0] >= tables.n_regular))
     assert share[1] < share[0] / 8
+
+
+def test_isolation_stops_at_the_face_cap_and_stays_exact(monkeypatch):
+    """Past `ISOLATION_FACES` isolation stops (dense irregular corners): fewer patches, the same exact surface."""
+    import ccjax._limit.patch_tables as tables_module
+
+    mesh, x = shape("spot")
+    full = patch_tables(mesh)
+    monkeypatch.setattr(tables_module, "ISOLATION_FACES", 4 * 800)  # stop at the first level above 800 faces
+    capped = patch_tables(mesh)
+    assert capped.levels < full.levels and capped.n_patches < full.n_patches
+    charts = PtexCharts(mesh)
+    for level in (1, 3):
+        vertex, chart, u, v = charts.vertex_charts(level)
+        h = ccjax.hierarchy(mesh, level)
+        expected = (limit_masks(h.mesh)[0] @ (h.composite() @ x))[vertex]
+        got = limit_stencils(capped, chart, u, v)[0] @ x
+        assert np.abs(got - expected).max() < 1e-9 * diagonal(x)

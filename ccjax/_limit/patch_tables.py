@@ -9,7 +9,7 @@
    irregular corners, or touches a semi-sharp tag (a sharpness `s` in `(0, 10)` decays and is gone after
    `ceil(s)` levels, Chaikin creasing included; vertex sharpness likewise). Irregular patches are refined
    `isolation` more levels, leaving regular patches around an ever smaller irregular one (the regular ones
-   are cheaper to evaluate). Only the faces that need it are refined: each level keeps the faces still to
+   are cheaper to evaluate), up to a level of `ISOLATION_FACES / 4` faces. Only the faces that need it are refined: each level keeps the faces still to
    be refined with two rings of faces around them (`regions`), so deep semi-sharp creases cost patches along
    the crease only.
 2. One chain of sparse matrices maps the base control points to the table `T0`: the vertices of every level
@@ -47,9 +47,13 @@ from .patches import (
 from .regions import refine_region, scatter_max
 from .stam import irregular_table
 
-__all__ = ["ISOLATION", "IrregularGroup", "PatchTables", "patch_tables"]
+__all__ = ["ISOLATION", "ISOLATION_FACES", "IrregularGroup", "PatchTables", "patch_tables"]
 
 ISOLATION = 2  # default extra levels of refinement around irregular patches
+ISOLATION_FACES = 1 << 20
+"""Isolation stops at a level whose refinement could pass this many faces (4x the level's faces): where
+irregular corners are dense (every chart of a triangle mesh has one) each isolation level refines nearly the
+whole surface, 4x the faces, for no faster evaluation (icosphere(5): level 4 would hold 2M faces)."""
 _ROOT_LEVELS = 3  # a quadtree node spans up to 3 levels (64 cells): most charts are one lookup
 _MAX_LEVEL = 24  # safety net: semi-sharp tags vanish after 10 levels, irregular corners separate after 2
 
@@ -158,6 +162,8 @@ def patch_tables(mesh: Mesh, isolation: int = ISOLATION) -> PatchTables:
     budget = np.full(mesh.n_faces, int(isolation))
     accepted, stencils, level = [], [], 0
     while True:
+        if 4 * level_mesh.n_faces > ISOLATION_FACES:
+            budget = np.zeros_like(budget)
         classes = classify_corners(level_mesh)
         taken, postponed, records = _classify(level_mesh, classes, frames, pending, budget, level)
         accepted += records
