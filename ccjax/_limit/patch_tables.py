@@ -224,7 +224,7 @@ def _classify(mesh: Mesh, classes: CornerClasses, frames: Frames, faces, budget,
     for size in np.unique(fan_size):
         members = np.flatnonzero(fan_size == size)
         fr = frame[members]
-        fan = fan_corners(mesh, classes.fan_start[fr], int(size))
+        fan = fan_corners(mesh, classes, classes.fan_start[fr], int(size))
         slots = irregular_slots(walker, fr, fan)
         signature = slot_signatures(mesh, classes, fr, slots, classes.fan_rank[fr])
         first, group = _unique_rows(signature)

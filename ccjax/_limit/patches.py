@@ -204,6 +204,7 @@ class CornerClasses:
       fan (its sector; at a vertex with fewer than two sharp edges the whole ring, starting at the corner
       itself), the fan's number of faces, and the corner's position in it.
     - `open_fan`: `Bool[np.ndarray, "n_corners"]`, the fan is a sector bounded by sharp edges.
+    - `ring_rank`: `Int[np.ndarray, "n_corners"]`, the corner's position in its vertex's `vertex_corners` ring.
     """
 
     rule: UInt8[np.ndarray, " n_vertices"]
@@ -215,6 +216,7 @@ class CornerClasses:
     fan_size: Int[np.ndarray, " n_corners"]
     fan_rank: Int[np.ndarray, " n_corners"]
     open_fan: Bool[np.ndarray, " n_corners"]
+    ring_rank: Int[np.ndarray, " n_corners"]
 
 
 def classify_corners(mesh: Mesh) -> CornerClasses:
@@ -247,7 +249,8 @@ def classify_corners(mesh: Mesh) -> CornerClasses:
         | ((r == Rule.CREASE) & split[v] & (fan_size == 2))
         | ((r == Rule.CORNER) & split[v] & (fan_size == 1))
     )
-    return CornerClasses(rule, stationary, ring_quads, sharp, regular, fan_start, fan_size, fan_rank, ~whole)
+    return CornerClasses(rule, stationary, ring_quads, sharp, regular, fan_start, fan_size, fan_rank, ~whole,
+                         corner_rank(mesh, corners))
 
 
 def _fans(mesh: Mesh, sharp, split):
@@ -297,12 +300,14 @@ def corner_rank(mesh: Mesh, corners: Int[np.ndarray, "*batch"]) -> Int[np.ndarra
     return pos[corners] - mesh.vertex_corner_offsets[mesh.face_verts[corners]]
 
 
-def fan_corners(mesh: Mesh, start: Int[np.ndarray, " p"], size: int) -> Int[np.ndarray, "p size"]:
+def fan_corners(
+    mesh: Mesh, classes: CornerClasses, start: Int[np.ndarray, " p"], size: int
+) -> Int[np.ndarray, "p size"]:
     """The `size` corners of fans starting at corners `start (p,)`, in ring order (wrapping around the vertex)."""
     v = mesh.face_verts[start]
     off = mesh.vertex_corner_offsets[v]
     n = mesh.vertex_n_faces[v]
-    rank = corner_rank(mesh, start)
+    rank = classes.ring_rank[start]
     return mesh.vertex_corners[off[:, None] + (rank[:, None] + np.arange(size)[None]) % n[:, None]]
 
 
@@ -452,9 +457,11 @@ def slot_signatures(
     a, b = faces, np.roll(faces, -1, axis=2)
     present = (a >= 0) & (b >= 0)
     at_corner = (a[..., None] == corners[:, None, None, :]).any(-1) | (b[..., None] == corners[:, None, None, :]).any(-1)
-    pairs = np.stack([np.maximum(a, 0), np.maximum(b, 0)], axis=-1).reshape(-1, 2)
-    edge = mesh.edge_index(pairs).reshape(p, n_faces_in_slots, 4)
-    sharp = present & at_corner & (edge >= 0) & classes.sharp[np.maximum(edge, 0)]
+    asked = present & at_corner  # only slot edges at the quad's corners are looked up
+    sharp = np.zeros(asked.shape, dtype=bool)
+    if classes.sharp.any():
+        edge = mesh.edge_index(np.stack([a[asked], b[asked]], axis=-1))
+        sharp[asked] = (edge >= 0) & classes.sharp[np.maximum(edge, 0)]
     rules = classes.rule[corners].astype(np.int64)
     return np.concatenate(
         [fan_rank[:, None], classes.open_fan[frames][:, None].astype(np.int64), first_occurrences(slots), rules,

@@ -130,7 +130,7 @@ def _neighbourhood(mesh: Mesh, frame: int, fan_size: int):
     classes = classify_corners(mesh)
     walker = Walker(mesh, classes.sharp)
     frames = np.array([frame])
-    fan = fan_corners(mesh, classes.fan_start[frames], fan_size)
+    fan = fan_corners(mesh, classes, classes.fan_start[frames], fan_size)
     slots = irregular_slots(walker, frames, fan)
     signature = slot_signatures(mesh, classes, frames, slots, classes.fan_rank[frames])
     return classes, walker, slots, signature
