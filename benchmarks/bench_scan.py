@@ -65,6 +65,8 @@ def main():
     parser.add_argument("--sizes", nargs="+", type=int, default=[500, 1000, 2000])
     parser.add_argument("--refinements", type=int, default=0, help="also fit coarse to fine with this many steps")
     parser.add_argument("--plot", default=None, help="directory for a picture per fit")
+    parser.add_argument("--polish", type=int, default=None, help="fit_scan's polish (default: its default)")
+    parser.add_argument("--refits", type=int, default=None, help="fit_scan's refits (default: its default)")
     args = parser.parse_args()
     print(machine_line())
     print(f"load average before: {os.getloadavg()}")
@@ -81,7 +83,8 @@ def main():
                 start = time.perf_counter()
                 with warnings.catch_warnings():
                     warnings.simplefilter("ignore")
-                    result = ccjax.fit_scan((points, surface), size, refinements=refinements, progress=False)
+                    result = ccjax.fit_scan((points, surface), size, refinements=refinements, progress=False,
+                                                 polish=args.polish, refits=args.refits)
                 seconds = result.timings["cage"] + result.timings["fit"]
                 kind = "fit_scan" if refinements == 0 else f"fit_scan r={refinements}"
                 n_vertices = result.mesh.n_vertices if n_vertices is None else n_vertices

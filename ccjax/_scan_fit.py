@@ -24,7 +24,14 @@ import numpy as np
 from jaxtyping import Float
 
 from ._errors import InputError
-from ._fit.cage_from_scan import MIN_FACES, cage_on_surface, cage_topology, check_cage_options, scan_surface
+from ._fit.cage_from_scan import (
+    MIN_FACES,
+    cage_on_surface,
+    cage_topology,
+    check_cage_options,
+    fit_limit_to_surface,
+    scan_surface,
+)
 from ._fit.metrics import surface_distance
 from ._fit.regularizers import Regularization, resolve_regularization
 from ._inputs import check_integer, check_number, check_points
@@ -32,7 +39,7 @@ from ._refinement.hierarchy import subdivide
 from ._topology.mesh import Mesh
 from .io._scan_cage import scan_points_and_surface
 
-__all__ = ["DEFAULT_REFINEMENTS", "MIN_POINTS_PER_FACE", "fit_scan"]
+__all__ = ["DEFAULT_POLISH", "DEFAULT_REFINEMENTS", "DEFAULT_REFITS", "REFIT_STEPS", "MIN_POINTS_PER_FACE", "fit_scan"]
 
 MIN_POINTS_PER_FACE = 5
 """A scan mesh with fewer points than this per cage face is fitted to its points and area samples of its mesh."""
@@ -40,6 +47,18 @@ MIN_POINTS_PER_FACE = 5
 DEFAULT_REFINEMENTS = 0
 """Coarse-to-fine refinements of `fit_scan` by default: fitting the final-size cage directly was as accurate
 and faster on the four benchmark scans (`benchmarks/RESULTS.md`, section Scans)."""
+
+DEFAULT_POLISH = 2
+"""Symmetric limit-placement steps after the fit (`polish`): the fit pulls the surface to the scan's points only
+(scan -> surface), so where no point lies (tips of thin parts, folds) the surface can drift; two Gauss-Newton
+steps of `fit_limit_to_surface` (both directions) halved the max error on the four benchmark scans and lowered
+the symmetric RMS on all four (`benchmarks/RESULTS.md`, section Scans)."""
+
+DEFAULT_REFITS = 1
+"""Refits after the first polish (`refits`): the fit again from the polished cage, with the final smoothness weight
+and at most `REFIT_STEPS` iterations, then a polish again."""
+
+REFIT_STEPS = 10
 
 
 def fit_scan(
@@ -56,6 +75,8 @@ def fit_scan(
     regularization: Regularization | float | dict | None = None,
     max_steps: int = 40,
     tol: float = 1e-4,
+    polish: int | None = None,
+    refits: int | None = None,
     metrics: bool = True,
     progress: bool | Callable[[str], None] = True,
     seed: int = 0,
@@ -85,6 +106,13 @@ def fit_scan(
     - `method`, `regularization`, `max_steps`, `tol`: as `ccjax.fit_cage` (`method`: `"lifted"`,
       `"closest_point"` or a `ccjax.Lifted(...)` / `ccjax.ClosestPoint(...)`), for every stage (stages after the
       first use the final smoothness weight throughout).
+    - `polish`: Gauss-Newton steps of the symmetric limit placement (`ccjax.cage_from_scan`'s step 4: closest
+      scan points of the limit surface's vertices and the surface's points nearest to area samples of the scan,
+      host sparse least squares) after the fit; default 2, `0` for none. The fit pulls the surface toward the
+      scan's points only, so where the scan has no points (tips of thin parts, folds) the surface can drift
+      away from it; the polish pulls it back (max error halved on the benchmark scans). It needs the scan's
+      surface: without one (a point cloud with `cage` given) it is skipped. After it, `result.positions` is the
+      polished cage, while `result.distances`, `.correspondences` and `.history` are the fit's.
     - `metrics`: measure the result (`result.surface_distance`: scan -> surface, surface -> scan, and the
       surface over the scan's holes apart); a few seconds.
     - `progress`: a line per stage (surface, cage, each fit, metrics) and the fit's progress bar on stderr
@@ -125,6 +153,8 @@ def fit_scan(
         target_rms = check_number(target_rms, "target_rms", minimum=0.0)
     if max_points is not None:
         check_integer(max_points, "max_points", 4)
+    polish = DEFAULT_POLISH if polish is None else check_integer(polish, "polish", 0)
+    refits = DEFAULT_REFITS if refits is None else check_integer(refits, "refits", 0)
     regularization = Regularization() if regularization is None else resolve_regularization(regularization)
 
     t0 = time.perf_counter()
@@ -142,9 +172,9 @@ def fit_scan(
         mesh, positions = cage_on_surface(filled, coarse_faces)
     else:
         mesh, positions = cage
-        hole_fill = None
-        if close_holes and surface is not None and len(getattr(surface, "faces", ())):
-            _, hole_fill = scan_surface(points, surface, close_holes=True, max_hole=max_hole)
+        hole_fill = filled = None
+        if surface is not None and len(getattr(surface, "faces", ())):
+            filled, hole_fill = scan_surface(points, surface, close_holes=close_holes, max_hole=max_hole)
     timings["cage"] = time.perf_counter() - t0
     say(f"cage: {mesh.n_faces:,} faces, {mesh.n_vertices:,} vertices ({timings['cage']:.1f} s)")
 
@@ -166,8 +196,27 @@ def fit_scan(
             f"({fit.stages[0].seconds:.1f} s{compiled}): {fit.message}")
         if not fit.successful or (target_rms is not None and fit.rms <= target_rms * fit.diagonal):
             break
-    timings["fit"] = time.perf_counter() - t0
     last = fits[-1]
+    if polish and filled is not None and last.successful:
+        final = dataclasses.replace(regularization, initial_smoothness=None)
+        for round_ in range(refits + 1):
+            t1 = time.perf_counter()
+            last = dataclasses.replace(last, positions=fit_limit_to_surface(mesh, last.positions, filled,
+                                                                            iterations=polish, seed=seed + round_))
+            say(f"polish: {polish} symmetric placement step(s) ({time.perf_counter() - t1:.1f} s)")
+            if round_ == refits:
+                break
+            fit = fit_cage(mesh, last.positions, targets, method, regularization=final,
+                           max_steps=min(max_steps, REFIT_STEPS), tol=tol, progress=progress is True)
+            fits.append(fit)
+            stages.extend(fit.stages)
+            say(f"refit {round_ + 1}/{refits}: {fit.n_iterations} iterations, RMS {100 * fit.rms / fit.diagonal:.4f}% "
+                f"max {100 * fit.max_distance / fit.diagonal:.3f}% of the diagonal ({fit.stages[0].seconds:.1f} s): "
+                f"{fit.message}")
+            last = fit
+            if not fit.successful:
+                break
+    timings["fit"] = time.perf_counter() - t0
     distance = None
     if metrics:
         t0 = time.perf_counter()

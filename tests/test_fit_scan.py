@@ -32,7 +32,7 @@ def test_coarse_to_fine_fit_of_a_scan_with_a_hole():
     # The cap over the hole is reported apart: about its share of the area, farther from the scan.
     assert 0.02 < distance.over_holes_area < 0.15
     assert distance.over_holes_max > distance.to_target_max
-    assert [line.split(":")[0] for line in lines] == ["surface", "cage", "fit 1/2", "fit 2/2", "metrics"]
+    assert [line.split(":")[0] for line in lines] == ["surface", "cage", "fit 1/2", "fit 2/2", "polish", "metrics"]
     assert set(result.timings) == {"load", "cage", "fit", "metrics", "total"}
     assert result.compile_time <= result.timings["fit"] and result.n_iterations == sum(s.n_iterations for s in
                                                                                        result.stages)
@@ -99,3 +99,46 @@ def test_a_sparse_scan_mesh_is_fitted_to_samples_of_its_triangles_too():
     scan = trimesh.creation.icosphere(subdivisions=1)  # 42 vertices: fewer than 5 per face of a 24-face cage
     result = ccjax.fit_scan(scan, 24, max_steps=1, metrics=False, progress=False)
     assert len(result.distances) == 10 * result.mesh.n_faces
+
+
+def test_a_scan_of_several_components_gets_a_cage_per_component():
+    """Two spheres apart are fitted as one cage of two components; a speck under 2% of the area is dropped with
+    a warning."""
+    a = trimesh.creation.icosphere(subdivisions=3)
+    b = trimesh.creation.icosphere(subdivisions=3).apply_translation([3.0, 0.0, 0.0])
+    speck = trimesh.creation.icosphere(subdivisions=1, radius=0.1).apply_translation([0.0, 3.0, 0.0])
+    scan = trimesh.util.concatenate([a, b, speck])
+    with pytest.warns(UserWarning, match="connected components"):
+        result = ccjax.fit_scan(scan, 120, max_steps=3, progress=False)
+    assert cage_topology(result.mesh) == {"components": 2, "boundary_loops": 0, "genus": 0}
+    centres = result.positions[:, 0] > 1.5
+    assert 0.3 < centres.mean() < 0.7  # about half the cage on each sphere
+    distance = result.surface_distance.relative()
+    assert distance["to_surface_max"] < 0.02  # the speck is not part of the surface measured against
+    assert distance["to_target_rms"] < 0.005 and distance["to_surface_rms"] < 0.005
+
+
+def test_a_non_manifold_scan_mesh_is_repaired_and_fitted():
+    """A fin on an edge of a sphere (three faces on one edge) and a second sphere touching it at one vertex: the
+    faces on the non-manifold edge and around the vertex are dropped, the gaps closed like holes, and the fit
+    follows the two spheres."""
+    sphere = trimesh.creation.icosphere(subdivisions=3)
+    v, f = np.asarray(sphere.vertices), np.asarray(sphere.faces)
+    top = int(np.argmax(v[:, 2]))
+    # The second sphere shares the first's top vertex (a bowtie vertex).
+    other = v * [1.0, 1.0, -1.0] + [0.0, 0.0, 2.0 * v[top, 2]]
+    bottom = int(np.argmin(other[:, 2]))
+    renumber = np.arange(len(v)) + len(v)
+    renumber[bottom] = top
+    faces = np.concatenate([f, renumber[f[:, ::-1]]])
+    vertices = np.concatenate([v, other])
+    # A fin: a third face on the first edge of face 0.
+    fin_apex = len(vertices)
+    vertices = np.concatenate([vertices, [v[f[0]].mean(axis=0) * 1.5]])
+    faces = np.concatenate([faces, [[f[0, 0], f[0, 1], fin_apex]]])
+    with pytest.raises(ccjax.TopologyError):
+        ccjax.Mesh(faces, len(vertices))  # the scan itself is not a valid mesh
+    result = ccjax.fit_scan(trimesh.Trimesh(vertices, faces, process=False), 120, max_steps=3, progress=False)
+    assert cage_topology(result.mesh) == {"components": 2, "boundary_loops": 0, "genus": 0}
+    distance = result.surface_distance.relative()
+    assert distance["to_surface_rms"] < 0.005 and distance["to_target_rms"] < 0.005
