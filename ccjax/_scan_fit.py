@@ -178,7 +178,7 @@ def fit_scan(
     timings["cage"] = time.perf_counter() - t0
     say(f"cage: {mesh.n_faces:,} faces, {mesh.n_vertices:,} vertices ({timings['cage']:.1f} s)")
 
-    targets = _targets(points, surface, max_points, seed, mesh.n_faces)
+    targets = _targets(*_kept(points, surface, filled, hole_fill), max_points, seed, mesh.n_faces)
     t0 = time.perf_counter()
     initial_mesh, initial_positions = mesh, np.asarray(positions, dtype=np.float64)
     stages, fits = [], []
@@ -259,6 +259,25 @@ def _targets(points, surface, max_points, seed, n_faces) -> np.ndarray:
         return np.asarray(samples, dtype=np.float64)
     rng = np.random.default_rng(seed)
     return points[np.sort(rng.choice(len(points), int(max_points), replace=False))]
+
+
+def _kept(points, surface, filled, hole_fill):
+    """`(points, surface)` to fit: for a scan mesh, the cleaned surface (without the patches over holes) and the
+    points on it, so that the parts `scan_surface` dropped (small components, faces on non-manifold edges) are
+    not fitted; otherwise the scan's own."""
+    if filled is None or surface is None or not len(getattr(surface, "faces", ())):
+        return points, surface
+    import trimesh
+    from scipy.spatial import cKDTree
+
+    n_kept = len(filled.faces) - (0 if hole_fill is None else len(hole_fill.faces))
+    cleaned = trimesh.Trimesh(filled.vertices, np.asarray(filled.faces)[:n_kept], process=False)
+    cleaned.remove_unreferenced_vertices()
+    distance, _ = cKDTree(np.asarray(cleaned.vertices)).query(points, workers=-1)
+    on = distance <= 1e-9 * float(np.linalg.norm(np.ptp(points, axis=0)))
+    if on.all():
+        return points, surface
+    return (points[on] if on.sum() >= 4 else points), cleaned
 
 
 def _reporter(progress) -> Callable[[str], None]:

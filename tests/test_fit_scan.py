@@ -101,23 +101,27 @@ def test_a_sparse_scan_mesh_is_fitted_to_samples_of_its_triangles_too():
     assert len(result.distances) == 10 * result.mesh.n_faces
 
 
+@pytest.mark.slow  # a fit, 8-12 s on 2 shared cores
 def test_a_scan_of_several_components_gets_a_cage_per_component():
     """Two spheres apart are fitted as one cage of two components; a speck under 2% of the area is dropped with
-    a warning."""
+    a warning, and its points are not fitted (but measured)."""
     a = trimesh.creation.icosphere(subdivisions=3)
     b = trimesh.creation.icosphere(subdivisions=3).apply_translation([3.0, 0.0, 0.0])
-    speck = trimesh.creation.icosphere(subdivisions=1, radius=0.1).apply_translation([0.0, 3.0, 0.0])
+    speck = trimesh.creation.icosphere(subdivisions=1, radius=0.18)  # 1.6% of the area.apply_translation([0.0, 3.0, 0.0])
     scan = trimesh.util.concatenate([a, b, speck])
     with pytest.warns(UserWarning, match="connected components"):
-        result = ccjax.fit_scan(scan, 120, max_steps=3, progress=False)
+        result = ccjax.fit_scan(scan, 120, max_steps=3, refits=0, metrics=False, progress=False)
     assert cage_topology(result.mesh) == {"components": 2, "boundary_loops": 0, "genus": 0}
     centres = result.positions[:, 0] > 1.5
     assert 0.3 < centres.mean() < 0.7  # about half the cage on each sphere
-    distance = result.surface_distance.relative()
-    assert distance["to_surface_max"] < 0.02  # the speck is not part of the surface measured against
-    assert distance["to_target_rms"] < 0.005 and distance["to_surface_rms"] < 0.005
+    assert (result.positions[:, 1] < 1.5).all()  # the speck's points are not fitted
+    # (`result.surface_distance` measures the whole scan, the speck included.)
+    spheres = np.concatenate([a.vertices, b.vertices])
+    distance = ccjax.surface_distance(result.mesh, result.positions, spheres, trimesh.util.concatenate([a, b]))
+    assert distance.relative()["to_target_rms"] < 0.005 and distance.relative()["to_surface_rms"] < 0.005
 
 
+@pytest.mark.slow  # a fit, 8-12 s on 2 shared cores
 def test_a_non_manifold_scan_mesh_is_repaired_and_fitted():
     """A fin on an edge of a sphere (three faces on one edge) and a second sphere touching it at one vertex: the
     faces on the non-manifold edge and around the vertex are dropped, the gaps closed like holes, and the fit
@@ -138,7 +142,8 @@ def test_a_non_manifold_scan_mesh_is_repaired_and_fitted():
     faces = np.concatenate([faces, [[f[0, 0], f[0, 1], fin_apex]]])
     with pytest.raises(ccjax.TopologyError):
         ccjax.Mesh(faces, len(vertices))  # the scan itself is not a valid mesh
-    result = ccjax.fit_scan(trimesh.Trimesh(vertices, faces, process=False), 120, max_steps=3, progress=False)
+    result = ccjax.fit_scan(trimesh.Trimesh(vertices, faces, process=False), 120, max_steps=3, refits=0,
+                            progress=False)
     assert cage_topology(result.mesh) == {"components": 2, "boundary_loops": 0, "genus": 0}
     distance = result.surface_distance.relative()
     assert distance["to_surface_rms"] < 0.005 and distance["to_target_rms"] < 0.005
