@@ -11,8 +11,12 @@ The stages, each reported by a progress line:
 3. **Fit** (`fit_cage`), then `refinements` times: one Catmull-Clark step of the fitted cage (4x the faces,
    the same limit surface) and a refit from there, with the final smoothness weight only (the continuation
    of the first fit is not needed from a cage already on the scan). Refinement stops early once the RMS
-   target -> surface distance is at most `target_rms` of the diagonal.
-4. **Metrics** (`surface_distance`): scan -> surface, surface -> scan, and the surface over holes apart.
+   target -> surface distance is at most `target_rms` of the diagonal. The targets are the points of the
+   cleaned scan (parts the cleaning dropped are not fitted; the metrics still measure them).
+4. **Polish** (`fit_limit_to_surface`, `polish` steps): the symmetric limit placement of step 2 from the fitted
+   cage, pulling back the surface where the fit, which pulls it toward the scan's points only, let it drift
+   where there are none; then `refits` times a short refit from there (final smoothness weight) and a polish.
+5. **Metrics** (`surface_distance`): scan -> surface, surface -> scan, and the surface over holes apart.
 """
 
 import dataclasses
@@ -112,7 +116,10 @@ def fit_scan(
       scan's points only, so where the scan has no points (tips of thin parts, folds) the surface can drift
       away from it; the polish pulls it back (max error halved on the benchmark scans). It needs the scan's
       surface: without one (a point cloud with `cage` given) it is skipped. After it, `result.positions` is the
-      polished cage, while `result.distances`, `.correspondences` and `.history` are the fit's.
+      polished cage, while `result.distances` and `.correspondences` are the last fit's (before its polish).
+    - `refits`: after the polish, fit again from the polished cage (final smoothness weight, at most 10 iterations)
+      and polish again, this many times; default 1 (`result.history` holds the fit's records, then the refit's,
+      whose first is the polished cage).
     - `metrics`: measure the result (`result.surface_distance`: scan -> surface, surface -> scan, and the
       surface over the scan's holes apart); a few seconds.
     - `progress`: a line per stage (surface, cage, each fit, metrics) and the fit's progress bar on stderr
@@ -209,11 +216,16 @@ def fit_scan(
             fit = fit_cage(mesh, last.positions, targets, method, regularization=final,
                            max_steps=min(max_steps, REFIT_STEPS), tol=tol, progress=progress is True)
             fits.append(fit)
-            stages.extend(fit.stages)
+            # The refit is part of the last cage's stage (`stages` has one entry per cage).
+            done, more = stages[-1], fit.stages[0]
+            stages[-1] = dataclasses.replace(
+                done, rms=more.rms, max=more.max, n_iterations=done.n_iterations + more.n_iterations,
+                seconds=done.seconds + more.seconds, compile_time=done.compile_time + more.compile_time,
+                result=more.result)
             say(f"refit {round_ + 1}/{refits}: {fit.n_iterations} iterations, RMS {100 * fit.rms / fit.diagonal:.4f}% "
                 f"max {100 * fit.max_distance / fit.diagonal:.3f}% of the diagonal ({fit.stages[0].seconds:.1f} s): "
                 f"{fit.message}")
-            last = fit
+            last = dataclasses.replace(fit, history=_joined(last.history, fit.history))
             if not fit.successful:
                 break
     timings["fit"] = time.perf_counter() - t0
@@ -259,6 +271,16 @@ def _targets(points, surface, max_points, seed, n_faces) -> np.ndarray:
         return np.asarray(samples, dtype=np.float64)
     rng = np.random.default_rng(seed)
     return points[np.sort(rng.choice(len(points), int(max_points), replace=False))]
+
+
+def _joined(first, second):
+    """One `FitHistory` of a fit and its refit: the refit's records (its first is the polished cage) follow the
+    fit's, its times offset by the fit's."""
+    offset = float(first.time[-1]) if len(first.time) else 0.0
+    joined = {f.name: np.concatenate([np.asarray(getattr(first, f.name)), np.asarray(getattr(second, f.name))])
+              for f in dataclasses.fields(first)}
+    joined["time"] = np.concatenate([np.asarray(first.time), offset + np.asarray(second.time)])
+    return type(first)(**joined)
 
 
 def _kept(points, surface, filled, hole_fill):

@@ -32,7 +32,8 @@ def test_coarse_to_fine_fit_of_a_scan_with_a_hole():
     # The cap over the hole is reported apart: about its share of the area, farther from the scan.
     assert 0.02 < distance.over_holes_area < 0.15
     assert distance.over_holes_max > distance.to_target_max
-    assert [line.split(":")[0] for line in lines] == ["surface", "cage", "fit 1/2", "fit 2/2", "polish", "metrics"]
+    assert [line.split(":")[0] for line in lines] == ["surface", "cage", "fit 1/2", "fit 2/2", "polish", "refit 1/1",
+                                                     "polish", "metrics"]
     assert set(result.timings) == {"load", "cage", "fit", "metrics", "total"}
     assert result.compile_time <= result.timings["fit"] and result.n_iterations == sum(s.n_iterations for s in
                                                                                        result.stages)
@@ -80,6 +81,8 @@ def torus():
         (trimesh.creation.icosphere(subdivisions=2), {"refinements": -1}, "refinements"),
         (trimesh.creation.icosphere(subdivisions=2), {"max_hole": 1.5}, "max_hole"),
         (trimesh.creation.icosphere(subdivisions=2), {"max_points": 2}, "max_points"),
+        (trimesh.creation.icosphere(subdivisions=2), {"polish": -1}, "polish"),
+        (trimesh.creation.icosphere(subdivisions=2), {"refits": 1.5}, "refits"),
     ],
 )
 def test_bad_input_gets_an_input_error_before_any_fit(scan, options, message):
