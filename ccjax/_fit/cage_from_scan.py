@@ -25,6 +25,10 @@ The pipeline (measured against the alternatives in `docs/cages.md`, `benchmarks/
    scan: `limit_masks(level-2 mesh) @ refinement @ P` is fitted by sparse least squares to the closest
    points of the scan (surface -> scan) and to area samples of the scan (scan -> surface), with a small
    damping toward the previous step.
+5. **Choice.** For `"quads"` with the limit placement, steps 3 and 4 run for each Instant Meshes setting of
+   `REMESH_VARIANTS` (its defaults, the field aligned to creases, the intrinsic field smoothing), and the cage whose
+   placed limit surface is closest to the scan (`placement_error`) among those with at most 5% more faces than
+   asked and the scan's topology (else with a warning) is returned. Which setting wins varies from scan to scan.
 """
 
 import os
@@ -46,6 +50,8 @@ from .._topology.mesh import Mesh
 
 __all__ = [
     "CAGE_METHODS",
+    "MAX_EXTRA_FACES",
+    "REMESH_VARIANTS",
     "boundary_loops",
     "cage_on_surface",
     "check_cage_options",
@@ -55,6 +61,7 @@ __all__ = [
     "dissolve_valence_two",
     "fill_holes",
     "fit_limit_to_surface",
+    "placement_error",
     "quad_remesh",
     "reconstruct_surface",
     "scan_surface",
@@ -94,15 +101,42 @@ def scan_surface(points, surface=None, *, close_holes: bool = True, max_hole: fl
     return surface, hole_fill
 
 
+REMESH_VARIANTS = ({}, {"creaseAngle": 60.0}, {"extrinsic": False})
+"""Instant Meshes settings tried for a `"quads"` cage with `fit_limit` (step 5 of the module docs): its defaults,
+the field aligned to creases of more than 60 degrees, and the intrinsic smoothing of the field. Which one gives the
+closest placed limit surface varies from scan to scan (`benchmarks/RESULTS.md`, section Scans)."""
+
+MAX_EXTRA_FACES = 0.05
+"""A remeshing variant may give at most this share more faces than `n_faces` to be a candidate."""
+
+
 def cage_on_surface(surface, n_faces: int = 1000, *, method: str = "quads", fit_limit: bool = True):
-    """Steps 3 and 4 of the module docs on a surface from `scan_surface`: `(mesh, positions (n_vertices, 3))`."""
+    """Steps 3 to 5 of the module docs on a surface from `scan_surface`: `(mesh, positions (n_vertices, 3))`."""
     expected = cage_topology(Mesh(np.asarray(surface.faces), len(surface.vertices)))
-    if method == "quads":
-        mesh, positions = quad_remesh(surface, n_faces, expected)
-    else:
+    if method != "quads":
         mesh, positions = _qem_cage(surface, n_faces, expected, quads=method == "qem-quads")
-    if fit_limit:
+        return mesh, (fit_limit_to_surface(mesh, positions, surface) if fit_limit else positions)
+    if not fit_limit:
+        return quad_remesh(surface, n_faces, expected)
+    candidates, error = [], None
+    for index, options in enumerate(REMESH_VARIANTS):
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            try:
+                mesh, positions = quad_remesh(surface, n_faces, expected, **options)
+            except InputError as failure:
+                error = error or failure
+                continue
+        if index > 0 and mesh.n_faces > (1 + MAX_EXTRA_FACES) * n_faces:
+            continue
         positions = fit_limit_to_surface(mesh, positions, surface)
+        # Candidates that keep the scan's topology (no warning) first, then the closest placed surface.
+        candidates.append((len(caught) > 0, placement_error(mesh, positions, surface), index, mesh, positions, caught))
+    if not candidates:
+        raise error
+    _, _, _, mesh, positions, caught = min(candidates, key=lambda c: c[:3])
+    for warning in caught:
+        warnings.warn(warning.message, warning.category, stacklevel=3)
     return mesh, positions
 
 
@@ -322,10 +356,11 @@ def cage_topology(mesh: Mesh) -> dict:
     return {"components": components, "boundary_loops": loops, "genus": (2 * components - chi - loops) // 2}
 
 
-def quad_remesh(surface, n_faces: int, expected: dict | None = None) -> tuple[Mesh, np.ndarray]:
+def quad_remesh(surface, n_faces: int, expected: dict | None = None, **options) -> tuple[Mesh, np.ndarray]:
     """A pure-quad cage of about `n_faces` faces over `surface` (Instant Meshes): step 3 of the module docs.
 
-    `expected`: the `cage_topology` the cage must have (default: that of `surface`).
+    `expected`: the `cage_topology` the cage must have (default: that of `surface`); `options`: more keyword
+    arguments of `pynanoinstantmeshes.remesh` (`creaseAngle`, `extrinsic`, ...).
     """
     try:
         import pynanoinstantmeshes
@@ -345,7 +380,8 @@ def quad_remesh(surface, n_faces: int, expected: dict | None = None) -> tuple[Me
         target = max(int(round(scale * n_faces / 4)), 2)
         with _quiet():
             out_vertices, out_faces = pynanoinstantmeshes.remesh(
-                vertices, faces, target, deterministic=True, align_to_boundaries=expected["boundary_loops"] > 0
+                vertices, faces, target, deterministic=True, align_to_boundaries=expected["boundary_loops"] > 0,
+                **options,
             )
         result = _clean_cage(np.asarray(out_vertices, np.float64), np.asarray(out_faces, np.int64))
         if isinstance(result, str):
@@ -644,6 +680,22 @@ def fit_limit_to_surface(
         rhs = (limit.T @ closest) / len(x) + (rows.T @ samples) / len(samples) + damping * positions / n
         positions = spla.spsolve(sp.csc_matrix(lhs), rhs)
     return positions
+
+
+def placement_error(mesh: Mesh, positions, surface, *, levels: int = 2, n_samples: int = 20000, seed: int = 0) -> float:
+    """A quick symmetric RMS distance between the limit surface of `(mesh, positions)` and `surface`: the
+    level-`levels` limit vertices to their nearest scan vertex, and area samples of the scan to the tangent plane of
+    their nearest limit vertex (KD-trees only; for ranking cages, not a measurement)."""
+    import trimesh
+
+    levels_mesh = hierarchy(mesh, levels)
+    x = limit_masks(levels_mesh.mesh)[0] @ (levels_mesh.composite() @ np.asarray(positions, dtype=np.float64))
+    outward, _ = cKDTree(np.asarray(surface.vertices)).query(x, workers=-1)
+    samples, _ = trimesh.sample.sample_surface(surface, int(n_samples), seed=seed)
+    normals = np.asarray(trimesh.Trimesh(x, levels_mesh.mesh.triangles(), process=False).vertex_normals)
+    _, nearest = cKDTree(x).query(samples, workers=-1)
+    inward = np.einsum("ij,ij->i", np.asarray(samples) - x[nearest], normals[nearest])
+    return float(np.sqrt((np.sum(outward**2) + np.sum(inward**2)) / (len(outward) + len(inward))))
 
 
 class _quiet:
