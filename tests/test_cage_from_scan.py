@@ -185,3 +185,22 @@ def test_a_point_cloud_without_the_points_extra_names_it(monkeypatch):
     points = ccjax.sample_surface(trimesh.creation.icosphere(subdivisions=2), 500)
     with pytest.raises(ImportError, match=r"ccjax\[points\]"):
         ccjax.cage_from_scan(points, 100)
+
+
+def test_the_cage_is_the_closest_placed_of_the_remeshing_variants():
+    """`cage_on_surface` places a cage for each Instant Meshes setting and keeps the closest to the scan."""
+    from ccjax._fit import cage_from_scan as cages
+
+    surface = cages.scan_surface(np.asarray(torus().vertices), torus())[0]
+    expected = cage_topology(ccjax.Mesh(np.asarray(surface.faces), len(surface.vertices)))
+    errors = []
+    for options in cages.REMESH_VARIANTS:
+        mesh, positions = cages.quad_remesh(surface, 200, expected, **options)
+        if mesh.n_faces <= (1 + cages.MAX_EXTRA_FACES) * 200:
+            errors.append(cages.placement_error(mesh, cages.fit_limit_to_surface(mesh, positions, surface), surface))
+    mesh, positions = cages.cage_on_surface(surface, 200)
+    assert cage_topology(mesh) == expected and mesh.n_faces <= (1 + cages.MAX_EXTRA_FACES) * 200
+    assert cages.placement_error(mesh, positions, surface) == pytest.approx(min(errors))
+    # Without the placement there is nothing to compare: Instant Meshes' defaults.
+    bare, _ = cages.cage_on_surface(surface, 200, fit_limit=False)
+    assert np.array_equal(bare.face_verts, cages.quad_remesh(surface, 200, expected)[0].face_verts)
