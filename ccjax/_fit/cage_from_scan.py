@@ -49,6 +49,7 @@ from .._refinement.hierarchy import hierarchy
 from .._topology.mesh import Mesh
 
 __all__ = [
+    "ADAPTIVE_SHARE",
     "CAGE_METHODS",
     "MAX_EXTRA_FACES",
     "REMESH_VARIANTS",
@@ -60,9 +61,12 @@ __all__ = [
     "clean_cage",
     "dissolve_valence_two",
     "fill_holes",
+    "face_errors",
     "fit_limit_to_surface",
     "placement_error",
     "quad_remesh",
+    "split_faces",
+    "split_worst_faces",
     "reconstruct_surface",
     "scan_surface",
 ]
@@ -106,6 +110,11 @@ REMESH_VARIANTS = ({}, {"creaseAngle": 60.0}, {"extrinsic": False})
 the field aligned to creases of more than 60 degrees, and the intrinsic smoothing of the field. Which one gives the
 closest placed limit surface varies from scan to scan (`benchmarks/RESULTS.md`, section Scans)."""
 
+ADAPTIVE_SHARE = 0.2
+"""The adaptive candidate (step 5 of the module docs) starts from a cage of `1 - ADAPTIVE_SHARE` of the faces and
+spends the rest of the vertex budget on splitting the faces where its placed limit surface is farthest from the
+scan."""
+
 MAX_EXTRA_FACES = 0.05
 """A remeshing variant may give at most this share more faces than `n_faces` to be a candidate."""
 
@@ -134,6 +143,23 @@ def cage_on_surface(surface, n_faces: int = 1000, *, method: str = "quads", fit_
         candidates.append((len(caught) > 0, placement_error(mesh, positions, surface), index, mesh, positions, caught))
     if not candidates:
         raise error
+    # One more candidate sized by the error: a coarser cage whose worst-placed faces are split.
+    default = next((c for c in candidates if c[2] == 0), None)
+    if default is not None and ADAPTIVE_SHARE > 0:
+        budget = default[3].n_vertices
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            try:
+                coarse, placed = quad_remesh(surface, int(round((1 - ADAPTIVE_SHARE) * n_faces)), expected)
+            except InputError:
+                coarse = None
+        if coarse is not None and cage_topology(coarse) == expected:
+            placed = fit_limit_to_surface(coarse, placed, surface)
+            mesh, positions = split_worst_faces(coarse, placed, surface, budget)
+            if mesh.n_vertices > coarse.n_vertices:
+                positions = fit_limit_to_surface(mesh, positions, surface)
+                candidates.append((len(caught) > 0, placement_error(mesh, positions, surface), len(REMESH_VARIANTS),
+                                   mesh, positions, caught))
     _, _, _, mesh, positions, caught = min(candidates, key=lambda c: c[:3])
     for warning in caught:
         warnings.warn(warning.message, warning.category, stacklevel=3)
@@ -680,6 +706,98 @@ def fit_limit_to_surface(
         rhs = (limit.T @ closest) / len(x) + (rows.T @ samples) / len(samples) + damping * positions / n
         positions = spla.spsolve(sp.csc_matrix(lhs), rhs)
     return positions
+
+
+def split_worst_faces(mesh: Mesh, positions, surface, max_vertices: int) -> tuple[Mesh, np.ndarray]:
+    """`(mesh, positions)` with the faces where the limit surface is farthest from `surface` (`face_errors`)
+    split, worst first, as many as keep at most `max_vertices` vertices (`split_faces`; positions not placed)."""
+    positions = np.asarray(positions, dtype=np.float64)
+    order = np.argsort(face_errors(mesh, positions, surface))[::-1]
+
+    def split(k):
+        chosen = np.zeros(mesh.n_faces, dtype=bool)
+        chosen[order[:k]] = True
+        return split_faces(mesh, positions, chosen)
+
+    # The number of vertices grows with k (the closure of a larger choice holds the smaller's): bisect.
+    low, high = 0, mesh.n_faces
+    while low < high:
+        k = (low + high + 1) // 2
+        if split(k)[0].n_vertices <= max_vertices:
+            low = k
+        else:
+            high = k - 1
+    return split(low) if low else (mesh, positions)
+
+
+def split_faces(mesh: Mesh, positions, chosen) -> tuple[Mesh, np.ndarray]:
+    """Splits the faces `chosen` (`(n_faces,)` bool) like one Catmull-Clark step (a vertex at the centroid and at
+    each edge's midpoint, a quad per corner), after closing the choice under "a face with two or more split edges
+    is split"; a face with one split edge gains its midpoint as a corner (a quad becomes a pentagon).
+
+    **Returns:** the new `Mesh` (old vertices keep their indices, then the edge midpoints, then the centroids) and
+    its positions (midpoints and centroids of the old ones).
+    """
+    positions = np.asarray(positions, dtype=np.float64)
+    chosen = np.asarray(chosen, dtype=bool).copy()
+    face = mesh.corner_face
+    while True:
+        edge_split = np.zeros(mesh.n_edges, dtype=bool)
+        edge_split[mesh.corner_edge[chosen[face]]] = True
+        count = np.bincount(face, weights=edge_split[mesh.corner_edge], minlength=mesh.n_faces)
+        more = ~chosen & (count >= 2)
+        if not more.any():
+            break
+        chosen |= more
+    n = mesh.n_vertices
+    midpoint = np.full(mesh.n_edges, -1, dtype=np.int64)
+    midpoint[edge_split] = n + np.arange(int(edge_split.sum()))
+    centre = np.full(mesh.n_faces, -1, dtype=np.int64)
+    centre[chosen] = n + int(edge_split.sum()) + np.arange(int(chosen.sum()))
+    centroid = np.stack([np.bincount(face, weights=positions[mesh.face_verts, i], minlength=mesh.n_faces)
+                         for i in range(positions.shape[1])], 1) / mesh.face_sizes[:, None]
+    edges = mesh.edges[edge_split]
+    new_positions = np.concatenate([positions, 0.5 * (positions[edges[:, 0]] + positions[edges[:, 1]]),
+                                    centroid[chosen]])
+    previous = np.empty_like(mesh.corner_next)
+    previous[mesh.corner_next] = np.arange(len(previous))
+    corners = np.flatnonzero(chosen[face])
+    quads = np.stack([mesh.face_verts[corners], midpoint[mesh.corner_edge[corners]], centre[face[corners]],
+                      midpoint[mesh.corner_edge[previous[corners]]]], 1)
+    kept = np.flatnonzero(~chosen[face])
+    sequence = np.stack([mesh.face_verts[kept], midpoint[mesh.corner_edge[kept]]], 1).ravel()
+    owner = np.repeat(face[kept], 2)
+    sequence, owner = sequence[sequence >= 0], owner[sequence >= 0]
+    sizes = np.concatenate([np.bincount(owner, minlength=mesh.n_faces)[~chosen], np.full(len(quads), 4)])
+    return Mesh.from_flat(np.concatenate([sequence, quads.ravel()]), sizes, len(new_positions)), new_positions
+
+
+def face_errors(mesh: Mesh, positions, surface, *, levels: int = 2, n_samples: int = 20000, seed: int = 0
+                ) -> Float[np.ndarray, " n_faces"]:
+    """`(n_faces,)` squared distances between the limit surface and `surface`, summed per cage face: of its
+    level-`levels` faces' centres to the nearest scan vertex, and of the area samples of the scan nearest to them
+    to their nearest limit vertex's tangent plane (weighted so that both directions count alike)."""
+    import trimesh
+
+    levels_mesh = hierarchy(mesh, levels)
+    x = limit_masks(levels_mesh.mesh)[0] @ (levels_mesh.composite() @ np.asarray(positions, dtype=np.float64))
+    fine = levels_mesh.mesh
+    # Child faces start at their parent's corners: walk each finest face up to its cage face.
+    owner = np.arange(fine.n_faces)
+    for parent in reversed(levels_mesh.meshes[:-1]):
+        owner = parent.corner_face[owner]
+    centres = np.stack([np.bincount(fine.corner_face, weights=x[fine.face_verts, i], minlength=fine.n_faces)
+                        for i in range(3)], 1) / fine.face_sizes[:, None]
+    outward, _ = cKDTree(np.asarray(surface.vertices)).query(centres, workers=-1)
+    errors = np.bincount(owner, weights=outward**2, minlength=mesh.n_faces)
+    samples, _ = trimesh.sample.sample_surface(surface, int(n_samples), seed=seed)
+    samples = np.asarray(samples)
+    normals = np.asarray(trimesh.Trimesh(x, fine.triangles(), process=False).vertex_normals)
+    _, nearest = cKDTree(x).query(samples, workers=-1)
+    inward = np.einsum("ij,ij->i", samples - x[nearest], normals[nearest])
+    _, at = cKDTree(centres).query(samples, workers=-1)
+    errors += np.bincount(owner[at], weights=inward**2 * len(centres) / len(samples), minlength=mesh.n_faces)
+    return errors
 
 
 def placement_error(mesh: Mesh, positions, surface, *, levels: int = 2, n_samples: int = 20000, seed: int = 0) -> float:
