@@ -47,7 +47,8 @@ def limit_error(mesh, positions, scan, points=None):
 def assert_quad_cage(mesh, positions):
     assert isinstance(mesh, ccjax.Mesh)
     assert positions.shape == (mesh.n_vertices, 3) and np.isfinite(positions).all()
-    assert np.mean(mesh.face_sizes == 4) == 1.0
+    # All quads, but for the pentagons around split faces when the adaptive candidate is kept.
+    assert np.isin(mesh.face_sizes, [4, 5]).all() and np.mean(mesh.face_sizes == 4) >= 0.8
     ccjax.Mesh(mesh.faces_list(), mesh.n_vertices)  # revalidates: manifold, oriented, no repeated corners
 
 
@@ -204,3 +205,31 @@ def test_the_cage_is_the_closest_placed_of_the_remeshing_variants():
     # Without the placement there is nothing to compare: Instant Meshes' defaults.
     bare, _ = cages.cage_on_surface(surface, 200, fit_limit=False)
     assert np.array_equal(bare.face_verts, cages.quad_remesh(surface, 200, expected)[0].face_verts)
+
+
+def test_splitting_faces_keeps_the_topology_and_closes_the_choice():
+    """`split_faces`: each chosen face becomes a quad per corner; a face with two split edges is split too; a face
+    with one becomes a pentagon; the topology is kept; `split_worst_faces` stays within its vertex budget."""
+    from ccjax._fit import cage_from_scan as cages
+
+    mesh, positions = ccjax.sphere_cage(5)  # all quads
+    chosen = np.zeros(mesh.n_faces, dtype=bool)
+    chosen[0] = True
+    split, moved = cages.split_faces(mesh, positions, chosen)
+    assert cage_topology(split) == cage_topology(mesh)
+    assert np.array_equal(moved[: mesh.n_vertices], positions) and moved.shape == (split.n_vertices, 3)
+    # One quad: 4 quads, its 4 neighbours pentagons; 4 midpoints and a centre.
+    assert (split.n_faces, split.n_vertices) == (mesh.n_faces + 3, mesh.n_vertices + 5)
+    assert np.bincount(split.face_sizes).tolist()[4:] == [mesh.n_faces + 3 - 4, 4]
+    # Every third face: the faces with two or more split edges between them are split as well.
+    chosen = np.arange(mesh.n_faces) % 3 == 0
+    closed, _ = cages.split_faces(mesh, positions, chosen)
+    midpoint = np.arange(closed.n_vertices) >= mesh.n_vertices
+    per_face = np.bincount(closed.corner_face, weights=midpoint[closed.face_verts] & (closed.face_sizes[
+        closed.corner_face] > 4), minlength=closed.n_faces)
+    assert per_face.max() <= 1 and (closed.n_faces - mesh.n_faces) // 3 > chosen.sum()  # more were split
+    assert cage_topology(closed) == cage_topology(mesh)
+    surface = ccjax.limit_surface_mesh(mesh, positions, 3)
+    budget = mesh.n_vertices + 20
+    worst, _ = cages.split_worst_faces(mesh, positions, surface, budget)
+    assert mesh.n_vertices < worst.n_vertices <= budget
