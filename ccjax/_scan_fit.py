@@ -6,8 +6,9 @@ The stages, each reported by a progress line:
 
 1. **Surface** (`scan_surface`): the scan cleaned (or reconstructed from bare points) and its small holes
    closed; the patches closing them are kept to tell the surface over holes apart in the metrics.
-2. **Cage** (`cage_on_surface`): a quad cage of `n_faces / 4^refinements` faces whose limit surface lies on
-   the scan (or the cage given).
+2. **Cage** (`cage_choices`): a quad cage of `n_faces / 4^refinements` faces whose limit surface lies on
+   the scan (or the cage given); when the closest placed cage is the adaptive one, the best Instant Meshes cage
+   is fitted as well and the closer of the two after stage 4 kept.
 3. **Fit** (`fit_cage`), then `refinements` times: one Catmull-Clark step of the fitted cage (4x the faces,
    the same limit surface) and a refit from there, with the final smoothness weight only (the continuation
    of the first fit is not needed from a cage already on the scan). Refinement stops early once the RMS
@@ -30,10 +31,11 @@ from jaxtyping import Float
 from ._errors import InputError
 from ._fit.cage_from_scan import (
     MIN_FACES,
-    cage_on_surface,
+    cage_choices,
     cage_topology,
     check_cage_options,
     fit_limit_to_surface,
+    placement_error,
     scan_surface,
 )
 from ._fit.metrics import surface_distance
@@ -143,8 +145,6 @@ def fit_scan(
         ccjax.save_obj("nefertiti_cage.obj", result.mesh, result.positions)
         ```
     """
-    from ._fit.fit import fit_cage  # the device part, imported when a fit runs (this module imports without JAX)
-
     start = time.perf_counter()
     points, surface = scan_points_and_surface(scan)
     timings = {"load": time.perf_counter() - start}
@@ -176,58 +176,30 @@ def fit_scan(
             f"{topology['genus']}, {topology['boundary_loops']} boundary loop(s)"
             + (f", {len(hole_fill.faces):,} triangles closing holes" if hole_fill is not None else "")
             + f" ({time.perf_counter() - t0:.1f} s)")
-        mesh, positions = cage_on_surface(filled, coarse_faces)
+        choices = cage_choices(filled, coarse_faces)
     else:
-        mesh, positions = cage
+        choices = [cage]
         hole_fill = filled = None
         if surface is not None and len(getattr(surface, "faces", ())):
             filled, hole_fill = scan_surface(points, surface, close_holes=close_holes, max_hole=max_hole)
     timings["cage"] = time.perf_counter() - t0
-    say(f"cage: {mesh.n_faces:,} faces, {mesh.n_vertices:,} vertices ({timings['cage']:.1f} s)")
+    mesh, positions = choices[0]
+    say(f"cage: {mesh.n_faces:,} faces, {mesh.n_vertices:,} vertices ({timings['cage']:.1f} s)"
+        + (f"; also fitting the best Instant Meshes cage ({choices[1][0].n_faces:,} faces)" if len(choices) > 1 else ""))
 
     targets = _targets(*_kept(points, surface, filled, hole_fill), max_points, seed, mesh.n_faces)
     t0 = time.perf_counter()
-    initial_mesh, initial_positions = mesh, np.asarray(positions, dtype=np.float64)
-    stages, fits = [], []
-    for stage in range(refinements + 1):
-        if stage > 0:
-            mesh, positions = subdivide(mesh, fits[-1].positions, 1)
-        weights = regularization if stage == 0 else dataclasses.replace(regularization, initial_smoothness=None)
-        fit = fit_cage(mesh, positions, targets, method, regularization=weights, max_steps=max_steps, tol=tol,
-                       progress=progress is True)
-        fits.append(fit)
-        stages.extend(fit.stages)
-        compiled = f", {fit.compile_time:.1f} s compiling" if fit.compile_time >= 0.05 else ""
-        say(f"fit {stage + 1}/{refinements + 1}: {mesh.n_vertices:,} vertices, {fit.n_iterations} iterations, RMS "
-            f"{100 * fit.rms / fit.diagonal:.4f}% max {100 * fit.max_distance / fit.diagonal:.3f}% of the diagonal "
-            f"({fit.stages[0].seconds:.1f} s{compiled}): {fit.message}")
-        if not fit.successful or (target_rms is not None and fit.rms <= target_rms * fit.diagonal):
-            break
-    last = fits[-1]
-    if polish and filled is not None and last.successful:
-        final = dataclasses.replace(regularization, initial_smoothness=None)
-        for round_ in range(refits + 1):
-            t1 = time.perf_counter()
-            last = dataclasses.replace(last, positions=fit_limit_to_surface(mesh, last.positions, filled,
-                                                                            iterations=polish, seed=seed + round_))
-            say(f"polish: {polish} symmetric placement step(s) ({time.perf_counter() - t1:.1f} s)")
-            if round_ == refits:
-                break
-            fit = fit_cage(mesh, last.positions, targets, method, regularization=final,
-                           max_steps=min(max_steps, REFIT_STEPS), tol=tol, progress=progress is True)
-            fits.append(fit)
-            # The refit is part of the last cage's stage (`stages` has one entry per cage).
-            done, more = stages[-1], fit.stages[0]
-            stages[-1] = dataclasses.replace(
-                done, rms=more.rms, max=more.max, n_iterations=done.n_iterations + more.n_iterations,
-                seconds=done.seconds + more.seconds, compile_time=done.compile_time + more.compile_time,
-                result=more.result)
-            say(f"refit {round_ + 1}/{refits}: {fit.n_iterations} iterations, RMS {100 * fit.rms / fit.diagonal:.4f}% "
-                f"max {100 * fit.max_distance / fit.diagonal:.3f}% of the diagonal ({fit.stages[0].seconds:.1f} s): "
-                f"{fit.message}")
-            last = dataclasses.replace(fit, history=_joined(last.history, fit.history))
-            if not fit.successful:
-                break
+    options = dict(method=method, regularization=regularization, max_steps=max_steps, tol=tol, polish=polish,
+                   refits=refits, target_rms=target_rms, refinements=refinements, progress=progress, say=say)
+    outcomes = [_fit_cage_and_polish(mesh, positions, targets, filled, seed, **options) for mesh, positions in choices]
+    if len(outcomes) > 1:  # keep the one whose (polished) limit surface is closest to the scan
+        errors = [placement_error(o[0], o[3].positions, filled) for o in outcomes]
+        say(f"kept the {'first' if errors[0] <= errors[1] else 'second'} cage (placement error "
+            f"{errors[0]:.4g} against {errors[1]:.4g})")
+        index = int(np.argmin(errors))
+        choices, outcomes = [choices[index]], [outcomes[index]]
+    initial_mesh, initial_positions = choices[0][0], np.asarray(choices[0][1], dtype=np.float64)
+    mesh, fits, stages, last = outcomes[0]
     timings["fit"] = time.perf_counter() - t0
     distance = None
     if metrics:
@@ -271,6 +243,55 @@ def _targets(points, surface, max_points, seed, n_faces) -> np.ndarray:
         return np.asarray(samples, dtype=np.float64)
     rng = np.random.default_rng(seed)
     return points[np.sort(rng.choice(len(points), int(max_points), replace=False))]
+
+
+def _fit_cage_and_polish(mesh, positions, targets, filled, seed, *, method, regularization, max_steps, tol, polish,
+                         refits, target_rms, refinements, progress, say):
+    """Stages 3 and 4 of the module docs on one cage: `(mesh, fits, stages, last)`, `last` the `FitResult` with
+    the polished positions."""
+    from ._fit.fit import fit_cage  # the device part, imported when a fit runs (this module imports without JAX)
+
+    stages, fits = [], []
+    for stage in range(refinements + 1):
+        if stage > 0:
+            mesh, positions = subdivide(mesh, fits[-1].positions, 1)
+        weights = regularization if stage == 0 else dataclasses.replace(regularization, initial_smoothness=None)
+        fit = fit_cage(mesh, positions, targets, method, regularization=weights, max_steps=max_steps, tol=tol,
+                       progress=progress is True)
+        fits.append(fit)
+        stages.extend(fit.stages)
+        compiled = f", {fit.compile_time:.1f} s compiling" if fit.compile_time >= 0.05 else ""
+        say(f"fit {stage + 1}/{refinements + 1}: {mesh.n_vertices:,} vertices, {fit.n_iterations} iterations, RMS "
+            f"{100 * fit.rms / fit.diagonal:.4f}% max {100 * fit.max_distance / fit.diagonal:.3f}% of the diagonal "
+            f"({fit.stages[0].seconds:.1f} s{compiled}): {fit.message}")
+        if not fit.successful or (target_rms is not None and fit.rms <= target_rms * fit.diagonal):
+            break
+    last = fits[-1]
+    if polish and filled is not None and last.successful:
+        final = dataclasses.replace(regularization, initial_smoothness=None)
+        for round_ in range(refits + 1):
+            t1 = time.perf_counter()
+            last = dataclasses.replace(last, positions=fit_limit_to_surface(mesh, last.positions, filled,
+                                                                            iterations=polish, seed=seed + round_))
+            say(f"polish: {polish} symmetric placement step(s) ({time.perf_counter() - t1:.1f} s)")
+            if round_ == refits:
+                break
+            fit = fit_cage(mesh, last.positions, targets, method, regularization=final,
+                           max_steps=min(max_steps, REFIT_STEPS), tol=tol, progress=progress is True)
+            fits.append(fit)
+            # The refit is part of the last cage's stage (`stages` has one entry per cage).
+            done, more = stages[-1], fit.stages[0]
+            stages[-1] = dataclasses.replace(
+                done, rms=more.rms, max=more.max, n_iterations=done.n_iterations + more.n_iterations,
+                seconds=done.seconds + more.seconds, compile_time=done.compile_time + more.compile_time,
+                result=more.result)
+            say(f"refit {round_ + 1}/{refits}: {fit.n_iterations} iterations, RMS {100 * fit.rms / fit.diagonal:.4f}% "
+                f"max {100 * fit.max_distance / fit.diagonal:.3f}% of the diagonal ({fit.stages[0].seconds:.1f} s): "
+                f"{fit.message}")
+            last = dataclasses.replace(fit, history=_joined(last.history, fit.history))
+            if not fit.successful:
+                break
+    return mesh, fits, stages, last
 
 
 def _joined(first, second):

@@ -54,6 +54,7 @@ __all__ = [
     "MAX_EXTRA_FACES",
     "REMESH_VARIANTS",
     "boundary_loops",
+    "cage_choices",
     "cage_on_surface",
     "check_cage_options",
     "clean_surface",
@@ -127,6 +128,15 @@ def cage_on_surface(surface, n_faces: int = 1000, *, method: str = "quads", fit_
         return mesh, (fit_limit_to_surface(mesh, positions, surface) if fit_limit else positions)
     if not fit_limit:
         return quad_remesh(surface, n_faces, expected)
+    return cage_choices(surface, n_faces, expected)[0]
+
+
+def cage_choices(surface, n_faces: int = 1000, expected: dict | None = None) -> list[tuple[Mesh, np.ndarray]]:
+    """Step 5 of the module docs: the placed cage kept, first; then, when that is the adaptive cage, the best
+    Instant Meshes cage as well (its closest placed surface does not always fit best: `ccjax.fit_scan` fits both
+    and keeps the closer). Warnings of the cage kept are re-emitted."""
+    if expected is None:
+        expected = cage_topology(Mesh(np.asarray(surface.faces), len(surface.vertices)))
     candidates, error = [], None
     for index, options in enumerate(REMESH_VARIANTS):
         with warnings.catch_warnings(record=True) as caught:
@@ -160,10 +170,13 @@ def cage_on_surface(surface, n_faces: int = 1000, *, method: str = "quads", fit_
                 positions = fit_limit_to_surface(mesh, positions, surface)
                 candidates.append((len(caught) > 0, placement_error(mesh, positions, surface), len(REMESH_VARIANTS),
                                    mesh, positions, caught))
-    _, _, _, mesh, positions, caught = min(candidates, key=lambda c: c[:3])
-    for warning in caught:
-        warnings.warn(warning.message, warning.category, stacklevel=3)
-    return mesh, positions
+    ranked = sorted(candidates, key=lambda c: c[:3])
+    for warning in ranked[0][5]:
+        warnings.warn(warning.message, warning.category, stacklevel=4)
+    choices = [ranked[0][3:5]]
+    if ranked[0][2] == len(REMESH_VARIANTS):
+        choices += [c[3:5] for c in ranked if c[2] != len(REMESH_VARIANTS)][:1]
+    return choices
 
 
 def check_cage_options(n_faces, method: str = "quads", max_hole: float = 0.25) -> None:
