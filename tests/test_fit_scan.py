@@ -110,7 +110,7 @@ def test_a_scan_of_several_components_gets_a_cage_per_component():
     a warning, and its points are not fitted (but measured)."""
     a = trimesh.creation.icosphere(subdivisions=3)
     b = trimesh.creation.icosphere(subdivisions=3).apply_translation([3.0, 0.0, 0.0])
-    speck = trimesh.creation.icosphere(subdivisions=1, radius=0.18)  # 1.6% of the area.apply_translation([0.0, 3.0, 0.0])
+    speck = trimesh.creation.icosphere(subdivisions=1, radius=0.18).apply_translation([0.0, 3.0, 0.0])  # 1.6%
     scan = trimesh.util.concatenate([a, b, speck])
     with pytest.warns(UserWarning, match="connected components"):
         result = ccjax.fit_scan(scan, 120, max_steps=3, refits=0, metrics=False, progress=False)
