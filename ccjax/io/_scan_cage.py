@@ -29,7 +29,10 @@ def cage_from_scan(
 
     The scan's surface (a point cloud is reconstructed first: screened Poisson, cut back to the points) is
     cleaned, its holes closed, remeshed into about `n_faces` quads by Instant Meshes, and the cage is moved so
-    that its Catmull-Clark *limit* surface, not the cage, lies on the scan. `docs/cages.md` has the
+    that its Catmull-Clark *limit* surface, not the cage, lies on the scan. With `method="quads"` and
+    `fit_limit=True`, four candidates are built and placed (Instant Meshes with three settings, and an adaptive
+    cage: 80% of the faces, then its worst-placed faces split to the same vertex budget, which leaves a few
+    pentagons) and the one whose limit surface is closest to the scan is returned. `docs/cages.md` has the
     measurements behind these choices.
 
     **Arguments:**
@@ -51,7 +54,8 @@ def cage_from_scan(
       cage's vertices on the scan, whose limit surface then lies inside it.
 
     **Returns:** `(mesh, positions (n_vertices, 3))`: a manifold, consistently oriented cage (outward for
-    closed scans) with the scan's components, genus and boundary loops, validated by `Mesh`.
+    closed scans) with the scan's components, genus and boundary loops, validated by `Mesh`; all quads, but
+    for the pentagons around split faces when the adaptive candidate is the closest.
 
     **Behaviour on bad input:** `InputError` for no points, NaN or Inf coordinates, too few points (64) or
     collinear points for a point cloud, a mesh with no usable faces, `n_faces` too small (below 8, or below
