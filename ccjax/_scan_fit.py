@@ -6,13 +6,18 @@ The stages, each reported by a progress line:
 
 1. **Surface** (`scan_surface`): the scan cleaned (or reconstructed from bare points) and its small holes
    closed; the patches closing them are kept to tell the surface over holes apart in the metrics.
-2. **Cage** (`cage_on_surface`): a quad cage of `n_faces / 4^refinements` faces whose limit surface lies on
-   the scan (or the cage given).
+2. **Cage** (`cage_choices`): a quad cage of `n_faces / 4^refinements` faces whose limit surface lies on
+   the scan (or the cage given); when the closest placed cage is the adaptive one, the best Instant Meshes cage
+   is fitted as well and the closer of the two after stage 4 kept.
 3. **Fit** (`fit_cage`), then `refinements` times: one Catmull-Clark step of the fitted cage (4x the faces,
    the same limit surface) and a refit from there, with the final smoothness weight only (the continuation
    of the first fit is not needed from a cage already on the scan). Refinement stops early once the RMS
-   target -> surface distance is at most `target_rms` of the diagonal.
-4. **Metrics** (`surface_distance`): scan -> surface, surface -> scan, and the surface over holes apart.
+   target -> surface distance is at most `target_rms` of the diagonal. The targets are the points of the
+   cleaned scan (parts the cleaning dropped are not fitted; the metrics still measure them).
+4. **Polish** (`fit_limit_to_surface`, `polish` steps): the symmetric limit placement of step 2 from the fitted
+   cage, pulling back the surface where the fit, which pulls it toward the scan's points only, let it drift
+   where there are none; then `refits` times a short refit from there (final smoothness weight) and a polish.
+5. **Metrics** (`surface_distance`): scan -> surface, surface -> scan, and the surface over holes apart.
 """
 
 import dataclasses
@@ -24,7 +29,15 @@ import numpy as np
 from jaxtyping import Float
 
 from ._errors import InputError
-from ._fit.cage_from_scan import MIN_FACES, cage_on_surface, cage_topology, check_cage_options, scan_surface
+from ._fit.cage_from_scan import (
+    MIN_FACES,
+    cage_choices,
+    cage_topology,
+    check_cage_options,
+    fit_limit_to_surface,
+    placement_error,
+    scan_surface,
+)
 from ._fit.metrics import surface_distance
 from ._fit.regularizers import Regularization, resolve_regularization
 from ._inputs import check_integer, check_number, check_points
@@ -32,7 +45,7 @@ from ._refinement.hierarchy import subdivide
 from ._topology.mesh import Mesh
 from .io._scan_cage import scan_points_and_surface
 
-__all__ = ["DEFAULT_REFINEMENTS", "MIN_POINTS_PER_FACE", "fit_scan"]
+__all__ = ["DEFAULT_POLISH", "DEFAULT_REFINEMENTS", "DEFAULT_REFITS", "REFIT_STEPS", "MIN_POINTS_PER_FACE", "fit_scan"]
 
 MIN_POINTS_PER_FACE = 5
 """A scan mesh with fewer points than this per cage face is fitted to its points and area samples of its mesh."""
@@ -40,6 +53,18 @@ MIN_POINTS_PER_FACE = 5
 DEFAULT_REFINEMENTS = 0
 """Coarse-to-fine refinements of `fit_scan` by default: fitting the final-size cage directly was as accurate
 and faster on the four benchmark scans (`benchmarks/RESULTS.md`, section Scans)."""
+
+DEFAULT_POLISH = 2
+"""Symmetric limit-placement steps after the fit (`polish`): the fit pulls the surface to the scan's points only
+(scan -> surface), so where no point lies (tips of thin parts, folds) the surface can drift; two Gauss-Newton
+steps of `fit_limit_to_surface` (both directions) halved the max error on the four benchmark scans and lowered
+the symmetric RMS on all four (`benchmarks/RESULTS.md`, section Scans)."""
+
+DEFAULT_REFITS = 1
+"""Refits after the first polish (`refits`): the fit again from the polished cage, with the final smoothness weight
+and at most `REFIT_STEPS` iterations, then a polish again."""
+
+REFIT_STEPS = 10
 
 
 def fit_scan(
@@ -56,6 +81,8 @@ def fit_scan(
     regularization: Regularization | float | dict | None = None,
     max_steps: int = 40,
     tol: float = 1e-4,
+    polish: int | None = None,
+    refits: int | None = None,
     metrics: bool = True,
     progress: bool | Callable[[str], None] = True,
     seed: int = 0,
@@ -85,6 +112,16 @@ def fit_scan(
     - `method`, `regularization`, `max_steps`, `tol`: as `ccjax.fit_cage` (`method`: `"lifted"`,
       `"closest_point"` or a `ccjax.Lifted(...)` / `ccjax.ClosestPoint(...)`), for every stage (stages after the
       first use the final smoothness weight throughout).
+    - `polish`: Gauss-Newton steps of the symmetric limit placement (`ccjax.cage_from_scan`'s step 4: closest
+      scan points of the limit surface's vertices and the surface's points nearest to area samples of the scan,
+      host sparse least squares) after the fit; default 2, `0` for none. The fit pulls the surface toward the
+      scan's points only, so where the scan has no points (tips of thin parts, folds) the surface can drift
+      away from it; the polish pulls it back (max error halved on the benchmark scans). It needs the scan's
+      surface: without one (a point cloud with `cage` given) it is skipped. After it, `result.positions` is the
+      polished cage, while `result.distances` and `.correspondences` are the last fit's (before its polish).
+    - `refits`: after the polish, fit again from the polished cage (final smoothness weight, at most 10 iterations)
+      and polish again, this many times; default 1 (`result.history` holds the fit's records, then the refit's,
+      whose first is the polished cage).
     - `metrics`: measure the result (`result.surface_distance`: scan -> surface, surface -> scan, and the
       surface over the scan's holes apart); a few seconds.
     - `progress`: a line per stage (surface, cage, each fit, metrics) and the fit's progress bar on stderr
@@ -108,8 +145,6 @@ def fit_scan(
         ccjax.save_obj("nefertiti_cage.obj", result.mesh, result.positions)
         ```
     """
-    from ._fit.fit import fit_cage  # the device part, imported when a fit runs (this module imports without JAX)
-
     start = time.perf_counter()
     points, surface = scan_points_and_surface(scan)
     timings = {"load": time.perf_counter() - start}
@@ -125,6 +160,8 @@ def fit_scan(
         target_rms = check_number(target_rms, "target_rms", minimum=0.0)
     if max_points is not None:
         check_integer(max_points, "max_points", 4)
+    polish = DEFAULT_POLISH if polish is None else check_integer(polish, "polish", 0)
+    refits = DEFAULT_REFITS if refits is None else check_integer(refits, "refits", 0)
     regularization = Regularization() if regularization is None else resolve_regularization(regularization)
 
     t0 = time.perf_counter()
@@ -139,35 +176,31 @@ def fit_scan(
             f"{topology['genus']}, {topology['boundary_loops']} boundary loop(s)"
             + (f", {len(hole_fill.faces):,} triangles closing holes" if hole_fill is not None else "")
             + f" ({time.perf_counter() - t0:.1f} s)")
-        mesh, positions = cage_on_surface(filled, coarse_faces)
+        choices = cage_choices(filled, coarse_faces)
     else:
-        mesh, positions = cage
-        hole_fill = None
-        if close_holes and surface is not None and len(getattr(surface, "faces", ())):
-            _, hole_fill = scan_surface(points, surface, close_holes=True, max_hole=max_hole)
+        choices = [cage]
+        hole_fill = filled = None
+        if surface is not None and len(getattr(surface, "faces", ())):
+            filled, hole_fill = scan_surface(points, surface, close_holes=close_holes, max_hole=max_hole)
     timings["cage"] = time.perf_counter() - t0
-    say(f"cage: {mesh.n_faces:,} faces, {mesh.n_vertices:,} vertices ({timings['cage']:.1f} s)")
+    mesh, positions = choices[0]
+    also = f"; also fitting the best Instant Meshes cage ({choices[1][0].n_faces:,} faces)" if len(choices) > 1 else ""
+    say(f"cage: {mesh.n_faces:,} faces, {mesh.n_vertices:,} vertices ({timings['cage']:.1f} s){also}")
 
-    targets = _targets(points, surface, max_points, seed, mesh.n_faces)
+    targets = _targets(*_kept(points, surface, filled, hole_fill), max_points, seed, mesh.n_faces)
     t0 = time.perf_counter()
-    initial_mesh, initial_positions = mesh, np.asarray(positions, dtype=np.float64)
-    stages, fits = [], []
-    for stage in range(refinements + 1):
-        if stage > 0:
-            mesh, positions = subdivide(mesh, fits[-1].positions, 1)
-        weights = regularization if stage == 0 else dataclasses.replace(regularization, initial_smoothness=None)
-        fit = fit_cage(mesh, positions, targets, method, regularization=weights, max_steps=max_steps, tol=tol,
-                       progress=progress is True)
-        fits.append(fit)
-        stages.extend(fit.stages)
-        compiled = f", {fit.compile_time:.1f} s compiling" if fit.compile_time >= 0.05 else ""
-        say(f"fit {stage + 1}/{refinements + 1}: {mesh.n_vertices:,} vertices, {fit.n_iterations} iterations, RMS "
-            f"{100 * fit.rms / fit.diagonal:.4f}% max {100 * fit.max_distance / fit.diagonal:.3f}% of the diagonal "
-            f"({fit.stages[0].seconds:.1f} s{compiled}): {fit.message}")
-        if not fit.successful or (target_rms is not None and fit.rms <= target_rms * fit.diagonal):
-            break
+    options = dict(method=method, regularization=regularization, max_steps=max_steps, tol=tol, polish=polish,
+                   refits=refits, target_rms=target_rms, refinements=refinements, progress=progress, say=say)
+    outcomes = [_fit_cage_and_polish(mesh, positions, targets, filled, seed, **options) for mesh, positions in choices]
+    if len(outcomes) > 1:  # keep the one whose (polished) limit surface is closest to the scan
+        errors = [placement_error(o[0], o[3].positions, filled) for o in outcomes]
+        say(f"kept the {'first' if errors[0] <= errors[1] else 'second'} cage (placement error "
+            f"{errors[0]:.4g} against {errors[1]:.4g})")
+        index = int(np.argmin(errors))
+        choices, outcomes = [choices[index]], [outcomes[index]]
+    initial_mesh, initial_positions = choices[0][0], np.asarray(choices[0][1], dtype=np.float64)
+    mesh, fits, stages, last = outcomes[0]
     timings["fit"] = time.perf_counter() - t0
-    last = fits[-1]
     distance = None
     if metrics:
         t0 = time.perf_counter()
@@ -210,6 +243,84 @@ def _targets(points, surface, max_points, seed, n_faces) -> np.ndarray:
         return np.asarray(samples, dtype=np.float64)
     rng = np.random.default_rng(seed)
     return points[np.sort(rng.choice(len(points), int(max_points), replace=False))]
+
+
+def _fit_cage_and_polish(mesh, positions, targets, filled, seed, *, method, regularization, max_steps, tol, polish,
+                         refits, target_rms, refinements, progress, say):
+    """Stages 3 and 4 of the module docs on one cage: `(mesh, fits, stages, last)`, `last` the `FitResult` with
+    the polished positions."""
+    from ._fit.fit import fit_cage  # the device part, imported when a fit runs (this module imports without JAX)
+
+    stages, fits = [], []
+    for stage in range(refinements + 1):
+        if stage > 0:
+            mesh, positions = subdivide(mesh, fits[-1].positions, 1)
+        weights = regularization if stage == 0 else dataclasses.replace(regularization, initial_smoothness=None)
+        fit = fit_cage(mesh, positions, targets, method, regularization=weights, max_steps=max_steps, tol=tol,
+                       progress=progress is True)
+        fits.append(fit)
+        stages.extend(fit.stages)
+        compiled = f", {fit.compile_time:.1f} s compiling" if fit.compile_time >= 0.05 else ""
+        say(f"fit {stage + 1}/{refinements + 1}: {mesh.n_vertices:,} vertices, {fit.n_iterations} iterations, RMS "
+            f"{100 * fit.rms / fit.diagonal:.4f}% max {100 * fit.max_distance / fit.diagonal:.3f}% of the diagonal "
+            f"({fit.stages[0].seconds:.1f} s{compiled}): {fit.message}")
+        if not fit.successful or (target_rms is not None and fit.rms <= target_rms * fit.diagonal):
+            break
+    last = fits[-1]
+    if polish and filled is not None and last.successful:
+        final = dataclasses.replace(regularization, initial_smoothness=None)
+        for round_ in range(refits + 1):
+            t1 = time.perf_counter()
+            last = dataclasses.replace(last, positions=fit_limit_to_surface(mesh, last.positions, filled,
+                                                                            iterations=polish, seed=seed + round_))
+            say(f"polish: {polish} symmetric placement step(s) ({time.perf_counter() - t1:.1f} s)")
+            if round_ == refits:
+                break
+            fit = fit_cage(mesh, last.positions, targets, method, regularization=final,
+                           max_steps=min(max_steps, REFIT_STEPS), tol=tol, progress=progress is True)
+            fits.append(fit)
+            # The refit is part of the last cage's stage (`stages` has one entry per cage).
+            done, more = stages[-1], fit.stages[0]
+            stages[-1] = dataclasses.replace(
+                done, rms=more.rms, max=more.max, n_iterations=done.n_iterations + more.n_iterations,
+                seconds=done.seconds + more.seconds, compile_time=done.compile_time + more.compile_time,
+                result=more.result)
+            say(f"refit {round_ + 1}/{refits}: {fit.n_iterations} iterations, RMS {100 * fit.rms / fit.diagonal:.4f}% "
+                f"max {100 * fit.max_distance / fit.diagonal:.3f}% of the diagonal ({fit.stages[0].seconds:.1f} s): "
+                f"{fit.message}")
+            last = dataclasses.replace(fit, history=_joined(last.history, fit.history))
+            if not fit.successful:
+                break
+    return mesh, fits, stages, last
+
+
+def _joined(first, second):
+    """One `FitHistory` of a fit and its refit: the refit's records (its first is the polished cage) follow the
+    fit's, its times offset by the fit's."""
+    offset = float(first.time[-1]) if len(first.time) else 0.0
+    joined = {f.name: np.concatenate([np.asarray(getattr(first, f.name)), np.asarray(getattr(second, f.name))])
+              for f in dataclasses.fields(first)}
+    joined["time"] = np.concatenate([np.asarray(first.time), offset + np.asarray(second.time)])
+    return type(first)(**joined)
+
+
+def _kept(points, surface, filled, hole_fill):
+    """`(points, surface)` to fit: for a scan mesh, the cleaned surface (without the patches over holes) and the
+    points on it, so that the parts `scan_surface` dropped (small components, faces on non-manifold edges) are
+    not fitted; otherwise the scan's own."""
+    if filled is None or surface is None or not len(getattr(surface, "faces", ())):
+        return points, surface
+    import trimesh
+    from scipy.spatial import cKDTree
+
+    n_kept = len(filled.faces) - (0 if hole_fill is None else len(hole_fill.faces))
+    cleaned = trimesh.Trimesh(filled.vertices, np.asarray(filled.faces)[:n_kept], process=False)
+    cleaned.remove_unreferenced_vertices()
+    distance, _ = cKDTree(np.asarray(cleaned.vertices)).query(points, workers=-1)
+    on = distance <= 1e-9 * float(np.linalg.norm(np.ptp(points, axis=0)))
+    if on.all():
+        return points, surface
+    return (points[on] if on.sum() >= 4 else points), cleaned
 
 
 def _reporter(progress) -> Callable[[str], None]:

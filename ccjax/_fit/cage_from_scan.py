@@ -25,6 +25,10 @@ The pipeline (measured against the alternatives in `docs/cages.md`, `benchmarks/
    scan: `limit_masks(level-2 mesh) @ refinement @ P` is fitted by sparse least squares to the closest
    points of the scan (surface -> scan) and to area samples of the scan (scan -> surface), with a small
    damping toward the previous step.
+5. **Choice.** For `"quads"` with the limit placement, steps 3 and 4 run for each Instant Meshes setting of
+   `REMESH_VARIANTS` (its defaults, the field aligned to creases, the intrinsic field smoothing), and the cage whose
+   placed limit surface is closest to the scan (`placement_error`) among those with at most 5% more faces than
+   asked and the scan's topology (else with a warning) is returned. Which setting wins varies from scan to scan.
 """
 
 import os
@@ -45,8 +49,12 @@ from .._refinement.hierarchy import hierarchy
 from .._topology.mesh import Mesh
 
 __all__ = [
+    "ADAPTIVE_SHARE",
     "CAGE_METHODS",
+    "MAX_EXTRA_FACES",
+    "REMESH_VARIANTS",
     "boundary_loops",
+    "cage_choices",
     "cage_on_surface",
     "check_cage_options",
     "clean_surface",
@@ -54,8 +62,12 @@ __all__ = [
     "clean_cage",
     "dissolve_valence_two",
     "fill_holes",
+    "face_errors",
     "fit_limit_to_surface",
+    "placement_error",
     "quad_remesh",
+    "split_faces",
+    "split_worst_faces",
     "reconstruct_surface",
     "scan_surface",
 ]
@@ -94,16 +106,77 @@ def scan_surface(points, surface=None, *, close_holes: bool = True, max_hole: fl
     return surface, hole_fill
 
 
+REMESH_VARIANTS = ({}, {"creaseAngle": 60.0}, {"extrinsic": False})
+"""Instant Meshes settings tried for a `"quads"` cage with `fit_limit` (step 5 of the module docs): its defaults,
+the field aligned to creases of more than 60 degrees, and the intrinsic smoothing of the field. Which one gives the
+closest placed limit surface varies from scan to scan (`benchmarks/RESULTS.md`, section Scans)."""
+
+ADAPTIVE_SHARE = 0.2
+"""The adaptive candidate (step 5 of the module docs) starts from a cage of `1 - ADAPTIVE_SHARE` of the faces and
+spends the rest of the vertex budget on splitting the faces where its placed limit surface is farthest from the
+scan."""
+
+MAX_EXTRA_FACES = 0.05
+"""A remeshing variant may give at most this share more faces than `n_faces` to be a candidate."""
+
+
 def cage_on_surface(surface, n_faces: int = 1000, *, method: str = "quads", fit_limit: bool = True):
-    """Steps 3 and 4 of the module docs on a surface from `scan_surface`: `(mesh, positions (n_vertices, 3))`."""
+    """Steps 3 to 5 of the module docs on a surface from `scan_surface`: `(mesh, positions (n_vertices, 3))`."""
     expected = cage_topology(Mesh(np.asarray(surface.faces), len(surface.vertices)))
-    if method == "quads":
-        mesh, positions = quad_remesh(surface, n_faces, expected)
-    else:
+    if method != "quads":
         mesh, positions = _qem_cage(surface, n_faces, expected, quads=method == "qem-quads")
-    if fit_limit:
+        return mesh, (fit_limit_to_surface(mesh, positions, surface) if fit_limit else positions)
+    if not fit_limit:
+        return quad_remesh(surface, n_faces, expected)
+    return cage_choices(surface, n_faces, expected)[0]
+
+
+def cage_choices(surface, n_faces: int = 1000, expected: dict | None = None) -> list[tuple[Mesh, np.ndarray]]:
+    """Step 5 of the module docs: the placed cage kept, first; then, when that is the adaptive cage, the best
+    Instant Meshes cage as well (its closest placed surface does not always fit best: `ccjax.fit_scan` fits both
+    and keeps the closer). Warnings of the cage kept are re-emitted."""
+    if expected is None:
+        expected = cage_topology(Mesh(np.asarray(surface.faces), len(surface.vertices)))
+    candidates, error = [], None
+    for index, options in enumerate(REMESH_VARIANTS):
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            try:
+                mesh, positions = quad_remesh(surface, n_faces, expected, **options)
+            except InputError as failure:
+                error = error or failure
+                continue
+        if index > 0 and mesh.n_faces > (1 + MAX_EXTRA_FACES) * n_faces:
+            continue
         positions = fit_limit_to_surface(mesh, positions, surface)
-    return mesh, positions
+        # Candidates that keep the scan's topology (no warning) first, then the closest placed surface.
+        candidates.append((len(caught) > 0, placement_error(mesh, positions, surface), index, mesh, positions, caught))
+    if not candidates:
+        raise error
+    # One more candidate sized by the error: a coarser cage whose worst-placed faces are split.
+    default = next((c for c in candidates if c[2] == 0), None)
+    if default is not None and ADAPTIVE_SHARE > 0:
+        budget = default[3].n_vertices
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            try:
+                coarse, placed = quad_remesh(surface, int(round((1 - ADAPTIVE_SHARE) * n_faces)), expected)
+            except InputError:
+                coarse = None
+        if coarse is not None and cage_topology(coarse) == expected:
+            placed = fit_limit_to_surface(coarse, placed, surface)
+            mesh, positions = split_worst_faces(coarse, placed, surface, budget)
+            if mesh.n_vertices > coarse.n_vertices:
+                positions = fit_limit_to_surface(mesh, positions, surface)
+                candidates.append((len(caught) > 0, placement_error(mesh, positions, surface), len(REMESH_VARIANTS),
+                                   mesh, positions, caught))
+    ranked = sorted(candidates, key=lambda c: c[:3])
+    for warning in ranked[0][5]:
+        warnings.warn(warning.message, warning.category, stacklevel=4)
+    choices = [ranked[0][3:5]]
+    if ranked[0][2] == len(REMESH_VARIANTS):
+        choices += [c[3:5] for c in ranked if c[2] != len(REMESH_VARIANTS)][:1]
+    return choices
 
 
 def check_cage_options(n_faces, method: str = "quads", max_hole: float = 0.25) -> None:
@@ -322,10 +395,11 @@ def cage_topology(mesh: Mesh) -> dict:
     return {"components": components, "boundary_loops": loops, "genus": (2 * components - chi - loops) // 2}
 
 
-def quad_remesh(surface, n_faces: int, expected: dict | None = None) -> tuple[Mesh, np.ndarray]:
+def quad_remesh(surface, n_faces: int, expected: dict | None = None, **options) -> tuple[Mesh, np.ndarray]:
     """A pure-quad cage of about `n_faces` faces over `surface` (Instant Meshes): step 3 of the module docs.
 
-    `expected`: the `cage_topology` the cage must have (default: that of `surface`).
+    `expected`: the `cage_topology` the cage must have (default: that of `surface`); `options`: more keyword
+    arguments of `pynanoinstantmeshes.remesh` (`creaseAngle`, `extrinsic`, ...).
     """
     try:
         import pynanoinstantmeshes
@@ -345,7 +419,8 @@ def quad_remesh(surface, n_faces: int, expected: dict | None = None) -> tuple[Me
         target = max(int(round(scale * n_faces / 4)), 2)
         with _quiet():
             out_vertices, out_faces = pynanoinstantmeshes.remesh(
-                vertices, faces, target, deterministic=True, align_to_boundaries=expected["boundary_loops"] > 0
+                vertices, faces, target, deterministic=True, align_to_boundaries=expected["boundary_loops"] > 0,
+                **options,
             )
         result = _clean_cage(np.asarray(out_vertices, np.float64), np.asarray(out_faces, np.int64))
         if isinstance(result, str):
@@ -644,6 +719,114 @@ def fit_limit_to_surface(
         rhs = (limit.T @ closest) / len(x) + (rows.T @ samples) / len(samples) + damping * positions / n
         positions = spla.spsolve(sp.csc_matrix(lhs), rhs)
     return positions
+
+
+def split_worst_faces(mesh: Mesh, positions, surface, max_vertices: int) -> tuple[Mesh, np.ndarray]:
+    """`(mesh, positions)` with the faces where the limit surface is farthest from `surface` (`face_errors`)
+    split, worst first, as many as keep at most `max_vertices` vertices (`split_faces`; positions not placed)."""
+    positions = np.asarray(positions, dtype=np.float64)
+    order = np.argsort(face_errors(mesh, positions, surface))[::-1]
+
+    def split(k):
+        chosen = np.zeros(mesh.n_faces, dtype=bool)
+        chosen[order[:k]] = True
+        return split_faces(mesh, positions, chosen)
+
+    # The number of vertices grows with k (the closure of a larger choice holds the smaller's): bisect.
+    low, high = 0, mesh.n_faces
+    while low < high:
+        k = (low + high + 1) // 2
+        if split(k)[0].n_vertices <= max_vertices:
+            low = k
+        else:
+            high = k - 1
+    return split(low) if low else (mesh, positions)
+
+
+def split_faces(mesh: Mesh, positions, chosen) -> tuple[Mesh, np.ndarray]:
+    """Splits the faces `chosen` (`(n_faces,)` bool) like one Catmull-Clark step (a vertex at the centroid and at
+    each edge's midpoint, a quad per corner), after closing the choice under "a face with two or more split edges
+    is split"; a face with one split edge gains its midpoint as a corner (a quad becomes a pentagon).
+
+    **Returns:** the new `Mesh` (old vertices keep their indices, then the edge midpoints, then the centroids) and
+    its positions (midpoints and centroids of the old ones).
+    """
+    positions = np.asarray(positions, dtype=np.float64)
+    chosen = np.asarray(chosen, dtype=bool).copy()
+    face = mesh.corner_face
+    while True:
+        edge_split = np.zeros(mesh.n_edges, dtype=bool)
+        edge_split[mesh.corner_edge[chosen[face]]] = True
+        count = np.bincount(face, weights=edge_split[mesh.corner_edge], minlength=mesh.n_faces)
+        more = ~chosen & (count >= 2)
+        if not more.any():
+            break
+        chosen |= more
+    n = mesh.n_vertices
+    midpoint = np.full(mesh.n_edges, -1, dtype=np.int64)
+    midpoint[edge_split] = n + np.arange(int(edge_split.sum()))
+    centre = np.full(mesh.n_faces, -1, dtype=np.int64)
+    centre[chosen] = n + int(edge_split.sum()) + np.arange(int(chosen.sum()))
+    centroid = np.stack([np.bincount(face, weights=positions[mesh.face_verts, i], minlength=mesh.n_faces)
+                         for i in range(positions.shape[1])], 1) / mesh.face_sizes[:, None]
+    edges = mesh.edges[edge_split]
+    new_positions = np.concatenate([positions, 0.5 * (positions[edges[:, 0]] + positions[edges[:, 1]]),
+                                    centroid[chosen]])
+    previous = np.empty_like(mesh.corner_next)
+    previous[mesh.corner_next] = np.arange(len(previous))
+    corners = np.flatnonzero(chosen[face])
+    quads = np.stack([mesh.face_verts[corners], midpoint[mesh.corner_edge[corners]], centre[face[corners]],
+                      midpoint[mesh.corner_edge[previous[corners]]]], 1)
+    kept = np.flatnonzero(~chosen[face])
+    sequence = np.stack([mesh.face_verts[kept], midpoint[mesh.corner_edge[kept]]], 1).ravel()
+    owner = np.repeat(face[kept], 2)
+    sequence, owner = sequence[sequence >= 0], owner[sequence >= 0]
+    sizes = np.concatenate([np.bincount(owner, minlength=mesh.n_faces)[~chosen], np.full(len(quads), 4)])
+    return Mesh.from_flat(np.concatenate([sequence, quads.ravel()]), sizes, len(new_positions)), new_positions
+
+
+def face_errors(mesh: Mesh, positions, surface, *, levels: int = 2, n_samples: int = 20000, seed: int = 0
+                ) -> Float[np.ndarray, " n_faces"]:
+    """`(n_faces,)` squared distances between the limit surface and `surface`, summed per cage face: of its
+    level-`levels` faces' centres to the nearest scan vertex, and of the area samples of the scan nearest to them
+    to their nearest limit vertex's tangent plane (weighted so that both directions count alike)."""
+    import trimesh
+
+    levels_mesh = hierarchy(mesh, levels)
+    x = limit_masks(levels_mesh.mesh)[0] @ (levels_mesh.composite() @ np.asarray(positions, dtype=np.float64))
+    fine = levels_mesh.mesh
+    # Child faces start at their parent's corners: walk each finest face up to its cage face.
+    owner = np.arange(fine.n_faces)
+    for parent in reversed(levels_mesh.meshes[:-1]):
+        owner = parent.corner_face[owner]
+    centres = np.stack([np.bincount(fine.corner_face, weights=x[fine.face_verts, i], minlength=fine.n_faces)
+                        for i in range(3)], 1) / fine.face_sizes[:, None]
+    outward, _ = cKDTree(np.asarray(surface.vertices)).query(centres, workers=-1)
+    errors = np.bincount(owner, weights=outward**2, minlength=mesh.n_faces)
+    samples, _ = trimesh.sample.sample_surface(surface, int(n_samples), seed=seed)
+    samples = np.asarray(samples)
+    normals = np.asarray(trimesh.Trimesh(x, fine.triangles(), process=False).vertex_normals)
+    _, nearest = cKDTree(x).query(samples, workers=-1)
+    inward = np.einsum("ij,ij->i", samples - x[nearest], normals[nearest])
+    _, at = cKDTree(centres).query(samples, workers=-1)
+    errors += np.bincount(owner[at], weights=inward**2 * len(centres) / len(samples), minlength=mesh.n_faces)
+    return errors
+
+
+def placement_error(mesh: Mesh, positions, surface, *, levels: int = 2, n_samples: int = 20000, seed: int = 0) -> float:
+    """A quick symmetric RMS distance between the limit surface of `(mesh, positions)` and `surface`: the
+    level-`levels` limit vertices to their nearest scan vertex, and area samples of the scan to the tangent plane of
+    their nearest limit vertex (KD-trees only; for ranking cages, not a measurement)."""
+    import trimesh
+
+    levels_mesh = hierarchy(mesh, levels)
+    x = limit_masks(levels_mesh.mesh)[0] @ (levels_mesh.composite() @ np.asarray(positions, dtype=np.float64))
+    outward, _ = cKDTree(np.asarray(surface.vertices)).query(x, workers=-1)
+    samples, _ = trimesh.sample.sample_surface(surface, int(n_samples), seed=seed)
+    normals = np.asarray(trimesh.Trimesh(x, levels_mesh.mesh.triangles(), process=False).vertex_normals)
+    _, nearest = cKDTree(x).query(samples, workers=-1)
+    inward = np.einsum("ij,ij->i", np.asarray(samples) - x[nearest], normals[nearest])
+    return float(np.sqrt((np.sum(outward**2) + np.sum(inward**2)) / (len(outward) + len(inward))))
 
 
 class _quiet:
