@@ -11,7 +11,6 @@ the fit goes through its methods (`evaluate`, `closest_points`, `project`, `walk
 
 from typing import NamedTuple
 
-import equinox as eqx
 import jax
 import numpy as np
 import scipy.sparse as sp
@@ -21,12 +20,13 @@ from scipy.spatial import cKDTree
 from .._errors import InputError
 from .._inputs import check_integer, check_points, check_positions
 from .._limit.evaluator import LimitEvaluator
+from .._limit.project import project_with_tangents
 from .._operators.stencil import default_dtype
 from .._ptex import PtexCharts
 from .._refinement.hierarchy import compose, hierarchy
 from .._topology.mesh import Mesh
 from .jacobian import ChartProbes
-from .correspondence import SurfaceSamples, closest_points, project_points
+from .correspondence import SurfaceSamples
 from .padded_rows import PaddedRows
 from .regularizers import Regularization, thin_plate_factors
 from .residuals import Coverage, FitConstants, robust_scale, robust_weights
@@ -165,35 +165,17 @@ class FitProblem:
     ) -> tuple[Float[np.ndarray, "m 3"], Float[np.ndarray, "m 3"], Float[np.ndarray, "m 3"]]:
         """Numpy `(position, du, dv)` of the surface of `positions` at `(chart, uv)`.
 
-        Evaluated in chunks of one fixed size per fit (padded), so every call reuses one compiled function.
-        Raises `NonFiniteError` if the surface evaluates to NaN or Inf.
+        The program of `project` with no Newton step (`_feet`), so the fit compiles one surface program for
+        everything. Raises `NonFiniteError` if the surface evaluates to NaN or Inf.
         """
-        n = len(chart)
-        chunk = self._chunk
-        device_points = self.device(positions)
-        parts = []
-        for begin in range(0, max(n, 1), chunk):
-            c = np.zeros(chunk, np.int32)
-            w = np.full((chunk, 2), 0.5)
-            size = min(chunk, n - begin)
-            c[:size] = chart[begin : begin + size]
-            w[:size] = np.clip(uv[begin : begin + size], 0.0, 1.0)
-            out = _evaluate(self.evaluator, device_points, jax.device_put(c), self.device(w))
-            parts.append([np.asarray(a, dtype=np.float64)[:size] for a in out])
-        result = tuple(np.concatenate([part[k] for part in parts]) for k in range(3))
-        if not all(np.isfinite(a).all() for a in result):
-            raise NonFiniteError("the limit surface evaluated to NaN or Inf")
-        return result
-
-    def _evaluator_of(self, positions):
-        return lambda chart, uv: self.evaluate(positions, chart, uv)
+        feet = self._feet(positions, np.zeros((len(chart), 3)), chart, uv, 0)
+        return feet.position, feet.du, feet.dv
 
     def closest_points(self, positions: Float[np.ndarray, "V 3"], newton_steps: int) -> Feet:
-        """Foot points of every target on the surface of `positions`: nearest KD-tree sample, then
-        `newton_steps` Newton steps on the limit surface."""
-        feet = closest_points(self._evaluator_of(positions), self.targets, self.samples, self._charts,
-                              newton_steps=newton_steps)
-        return Feet(*feet)
+        """Foot points of every target on the surface of `positions`: `ccjax.project` (at most `newton_steps`
+        Newton steps) from each target's nearest KD-tree sample (`nearest_samples`)."""
+        _, chart, uv = self.nearest_samples(positions)
+        return self._feet(positions, self.targets, chart, uv, newton_steps)
 
     def project(
         self,
@@ -203,9 +185,35 @@ class FitProblem:
         steps: int,
         index: Int[np.ndarray, " m"] | None = None,
     ) -> Feet:
-        """Foot points by `steps` Newton steps from `(chart, uv)`, for every target or for `targets[index]`."""
+        """Foot points by `ccjax.project` (at most `steps` Newton steps) from `(chart, uv)`, for every target or
+        for `targets[index]`; no foot point is farther from its target than its start."""
         targets = self.targets if index is None else self.targets[index]
-        return Feet(*project_points(self._evaluator_of(positions), targets, chart, uv, self._charts, steps=steps))
+        return self._feet(positions, targets, chart, uv, steps)
+
+    def _feet(self, positions, targets, chart, uv, steps: int) -> Feet:
+        """`ccjax.project` of `targets (m, 3)` from `(chart (m,), uv (m, 2))` on the surface of `positions`
+        (`steps = 0`: the surface at the starts), in chunks of one size per fit (padded with repeats of the
+        chunk's rows), so that every call of a fit, any `m` and any `steps`, runs one compiled program."""
+        m = len(chart)
+        chunk = self._chunk
+        device_points = self.device(positions)
+        chart = np.asarray(chart, np.int32)
+        uv = np.clip(np.asarray(uv, np.float64), 0.0, 1.0)
+        parts = []
+        for begin in range(0, m, chunk):
+            rows = np.resize(np.arange(begin, min(begin + chunk, m)), chunk)
+            init = (jax.device_put(chart[rows]), self.device(uv[rows, 0]), self.device(uv[rows, 1]))
+            found, du, dv = project_with_tangents(self.evaluator, device_points, self.device(targets[rows]), init=init,
+                                                  steps=steps)
+            out = (found.chart, np.stack([found.u, found.v], axis=1), found.foot_points, du, dv)
+            parts.append([np.asarray(a)[: min(chunk, m - begin)] for a in out])
+        if not parts:
+            return Feet(np.zeros(0, np.int32), np.zeros((0, 2)), *(np.zeros((0, 3)) for _ in range(3)))
+        feet = Feet(*(np.concatenate([part[k] for part in parts]).astype(np.int64 if k == 0 else np.float64)
+                      for k in range(5)))
+        if not all(np.isfinite(a).all() for a in feet[1:]):
+            raise NonFiniteError("the limit surface evaluated to NaN or Inf")
+        return feet
 
     def walk(self, chart: Int[np.ndarray, " m"], uv: Float[np.ndarray, "m 2"]) -> tuple[Int[np.ndarray, " m"], Float[np.ndarray, "m 2"]]:
         """Moves chart points whose `uv` left `[0, 1]^2` into the chart they walked into (`PtexCharts.walk`)."""
@@ -268,8 +276,3 @@ def _bucket(n: int) -> int:
     while size < n:
         size = size * 3 // 2 if size & (size - 1) == 0 else size * 4 // 3
     return size
-
-
-@eqx.filter_jit
-def _evaluate(evaluator, points, chart, uv):
-    return evaluator.evaluate(points, chart, uv[:, 0], uv[:, 1], derivatives=1)

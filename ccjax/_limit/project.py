@@ -39,10 +39,11 @@ from jaxtyping import Array, ArrayLike, Float, Int
 from scipy.spatial import cKDTree
 
 from .._errors import InputError
+from .._inputs import check_integer
 from .._operators.vectors import safe_normalize
 from .evaluator import LimitEvaluator
 
-__all__ = ["Projection", "project"]
+__all__ = ["Projection", "project", "project_with_tangents"]
 
 
 class Projection(NamedTuple):
@@ -78,8 +79,8 @@ def project(
     - `queries`: `(n, 3)` points to project.
     - `init`: optional starting parameters `(chart (n,), u (n,), v (n,))` instead of the KD-tree seeds (e.g.
       the previous foot points of an iteration).
-    - `steps`: the most Newton steps per round (static; points stop when their step falls below ~1e-7 in
-      float32, 1e-13 in float64).
+    - `steps`: the most Newton steps per round (points stop when their step falls below ~1e-7 in float32,
+      1e-13 in float64); every count runs the same compiled program.
     - `seeds_per_side`: seed sites per chart side (static): `seeds_per_side^2` per chart.
     - `starts`: Newton runs per query from its `starts` nearest sites, the closest answer kept (static). The
       distance has local minima where sheets come close and inside the solid near a sharp edge (one on each
@@ -96,6 +97,27 @@ def project(
         chart, u, v, foot, distance = ccjax.project(ev, points, queries)
         ```
     """
+    return project_with_tangents(ev, points, queries, init=init, steps=steps, seeds_per_side=seeds_per_side,
+                                 starts=starts)[0]
+
+
+def project_with_tangents(
+    ev: LimitEvaluator,
+    points: Float[ArrayLike, "n_vertices 3"],
+    queries: Float[ArrayLike, "n 3"],
+    *,
+    init: tuple[Int[ArrayLike, " n"], Float[ArrayLike, " n"], Float[ArrayLike, " n"]] | None = None,
+    steps: int = 16,
+    seeds_per_side: int = 4,
+    starts: int | None = None,
+) -> tuple[Projection, Float[Array, "n 3"], Float[Array, "n 3"]]:
+    """`project`, and the surface's tangents `du`, `dv` `(n, 3)` at the foot points (from the evaluation that
+    found them; no derivatives flow through the tangents). Arguments as `project`'s; with `init` and
+    `steps=0` it evaluates the surface at `init` (position and tangents), in the same compiled program as the
+    projections from `init`.
+
+    **Returns:** `(Projection, du, dv)`.
+    """
     points = jnp.asarray(points)
     queries = jnp.asarray(queries, dtype=points.dtype)
     if points.ndim != 2 or points.shape != (ev.n_vertices, 3):
@@ -107,13 +129,14 @@ def project(
         raise InputError(f"queries must be finite; row(s) {bad[:5].tolist()} are not")
     if starts is None:
         starts = 2 if ev.walk.creased else 1
-    return _project(ev, points, queries, init, int(steps), int(seeds_per_side), int(starts))
+    steps = check_integer(steps, "steps", 0, integral_floats=True)
+    return _project(ev, points, queries, init, np.int32(steps), int(seeds_per_side), int(starts))
 
 
-@functools.partial(jax.jit, static_argnums=(4, 5, 6))
-def _project(ev: LimitEvaluator, points, queries, init, steps: int, seeds_per_side: int, starts: int) -> "Projection":
+@functools.partial(jax.jit, static_argnums=(5, 6))
+def _project(ev: LimitEvaluator, points, queries, init, steps, seeds_per_side: int, starts: int):
     """`project` after its checks, as one compiled program (eager calls would dispatch, and for the loops'
-    fresh closures recompile, op by op)."""
+    fresh closures recompile, op by op). `steps` is an int32 scalar: other step counts reuse the program."""
     fixed_points, fixed_queries = jax.lax.stop_gradient(points), jax.lax.stop_gradient(queries)
     rows = ev.control_rows(fixed_points)
     n = queries.shape[0]
@@ -131,7 +154,7 @@ def _project(ev: LimitEvaluator, points, queries, init, steps: int, seeds_per_si
         chart, uv, active = chart[best], uv[best], active[best]
         geometry = tuple(x[best] for x in geometry)
     u, v, foot, distance = _attach(ev, points, queries, chart, uv[:, 0], uv[:, 1], active, geometry)
-    return Projection(chart, u, v, foot, distance)
+    return Projection(chart, u, v, foot, distance), geometry[1], geometry[2]
 
 
 # ------------------------------------------------------------------------------------------------ seeds
@@ -208,67 +231,79 @@ def _reduced_solve(hess, rhs, active):
 
 
 def _solve(ev, rows, queries, chart, uv, steps):
-    """Projected Levenberg-Marquardt-Newton steps until every point has converged (at most `steps`), in one
-    loop (one compiled evaluation). On a cage with infinitely sharp creases a second round follows: points held
-    on a crease restart just across it, and each keeps the closer of its two answers.
+    """Projected Levenberg-Marquardt-Newton steps until every point has converged (at most `steps`, an int32
+    scalar, possibly traced), in one loop whose first pass evaluates the surface at the starts (so the compiled
+    program holds one evaluation of the surface). On a cage with infinitely sharp creases a second round
+    follows: points held on a crease restart just across it, and each keeps the closer of its two answers
+    (cages without such creases compile without that machinery). With `steps == 0` the answer is the start.
 
     **Returns:** `(chart, uv, active, geometry)`.
     """
-    geometry = _geometry(ev, rows, chart, uv)
-    g, hess, f = _system(geometry, queries)
-    n = f.shape[0]
-    dtype = f.dtype
+    n = queries.shape[0]
+    dtype = rows.dtype
     tolerance = 1e-13 if dtype == jnp.float64 else 3e-7  # step in (u, v) below which a point has converged
     eps = jnp.finfo(dtype).eps
-    rounds = 2 if ev.walk.creased else 1
+    creased = ev.walk.creased
+    rounds = jnp.where(steps > 0, 2, 1) if creased else 1
+    geometry = tuple(jnp.zeros((n, rows.shape[1]), dtype) for _ in range(6))
+    g, hess, f = jnp.zeros((n, 2), dtype), jnp.zeros((n, 2, 2), dtype), jnp.full(n, jnp.inf, dtype)
+    active = jnp.zeros((n, 2), bool)
     mu = jnp.full(n, 1e-3, dtype)
     done = jnp.zeros(n, bool)
-    first = (chart, uv, geometry, f, done)  # the first round's answer, and which points restarted
+    # The first round's answer, and which points restarted (creased cages only).
+    first = (chart, uv, active, geometry, f, done) if creased else ()
 
     def step(state):
-        i, round_, chart, uv, geometry, g, hess, f, mu, done, first = state
-        active = _active(ev, chart, uv, g, False)
+        i, round_, chart, uv, active, geometry, g, hess, f, mu, done, first = state
+        start = i < 0  # the first pass only evaluates the surface at the starts
         scale = jnp.stack([hess[:, 0, 0], hess[:, 1, 1]], axis=1)
         damped = hess + (mu[:, None] * jnp.maximum(jnp.abs(scale), 1e-30))[:, :, None] * jnp.eye(2, dtype=dtype)[None]
         delta = -_reduced_solve(damped, g, active)
         delta = delta * jnp.minimum(1.0, 0.5 / jnp.maximum(jnp.abs(delta).max(axis=1), 1e-30))[:, None]
-        delta = jnp.where(done[:, None], 0.0, delta)
-        # At the end of the first round, points held on a crease are pushed across it instead.
-        switch = (round_ + 1 < rounds) & (done.all() | (i >= steps))
-        restart = switch & _at_crease(ev, chart, uv, active)
-        push = jnp.where(active, jnp.where(uv > 0.5, 1e-6, -1e-6), 0.0)
-        delta = jnp.where(switch, jnp.where(restart[:, None], push, 0.0), delta)
+        delta = jnp.where(done[:, None] | start, 0.0, delta)
+        if creased:
+            # At the end of the first round, points held on a crease are pushed across it instead.
+            switch = ~start & (round_ + 1 < rounds) & (done.all() | (i >= steps))
+            restart = switch & _at_crease(ev, chart, uv, active)
+            push = jnp.where(active, jnp.where(uv > 0.5, 1e-6, -1e-6), 0.0)
+            delta = jnp.where(switch, jnp.where(restart[:, None], push, 0.0), delta)
+        else:
+            switch, restart = False, jnp.zeros(n, bool)
         new_chart, new_uv = ev.walk.walk(chart, uv + delta, cross_creases=switch)
         new_geometry = _geometry(ev, rows, new_chart, new_uv)
         new_g, new_hess, new_f = _system(new_geometry, queries)
         # Within rounding of f (float32 resolves |S - q|^2 only to ~sqrt(eps) in (u, v)) the gradient decides.
         level = (new_f < f) | ((new_f <= f * (1 + 16 * eps)) & (_norm2(new_g) < _norm2(g)))
-        better = (level & ~done) | restart
+        better = (level & ~done) | restart | start
         keep = lambda new, old: jnp.where(better.reshape((-1,) + (1,) * (new.ndim - 1)), new, old)
-        converged = better & (jnp.abs(delta).max(axis=1) < tolerance)
-        mu = jnp.where(better, jnp.maximum(mu * 0.2, 1e-12), jnp.minimum(mu * 5.0, 1e12))
+        converged = better & ~start & (jnp.abs(delta).max(axis=1) < tolerance)
+        mu = jnp.where(start, mu, jnp.where(better, jnp.maximum(mu * 0.2, 1e-12), jnp.minimum(mu * 5.0, 1e12)))
         stalled = mu >= 1e12
         mu = jnp.where(restart, 1e-3, mu)
         done = jnp.where(switch, done & ~restart, done | converged | stalled)
-        first = jax.tree.map(lambda a, b: jnp.where(switch, a, b), (chart, uv, geometry, f, restart), first)
-        state = (keep(new_chart, chart), keep(new_uv, uv), tuple(keep(a, b) for a, b in zip(new_geometry, geometry)),
-                 keep(new_g, g), keep(new_hess, hess), keep(new_f, f), mu, done, first)
-        return (i + 1, round_ + switch.astype(jnp.int32)) + state
+        if creased:
+            first = jax.tree.map(lambda a, b: jnp.where(switch, a, b), (chart, uv, active, geometry, f, restart), first)
+        chart, uv, g = keep(new_chart, chart), keep(new_uv, uv), keep(new_g, g)
+        active = _active(ev, chart, uv, g, False)
+        state = (chart, uv, active, tuple(keep(a, b) for a, b in zip(new_geometry, geometry)), g,
+                 keep(new_hess, hess), keep(new_f, f), mu, done, first)
+        return (i + 1, round_ + jnp.asarray(switch, jnp.int32)) + state
 
     def more(state):
-        i, round_, done = state[0], state[1], state[9]
-        return (round_ < rounds) & ~((round_ == rounds - 1) & (done.all() | (i >= rounds * steps)))
+        i, round_, done = state[0], state[1], state[10]
+        return (i < 0) | ((round_ < rounds) & ~((round_ == rounds - 1) & (done.all() | (i >= rounds * steps))))
 
-    state = (jnp.int32(0), jnp.int32(0), chart, uv, geometry, g, hess, f, mu, done, first)
+    state = (jnp.int32(-1), jnp.int32(0), chart, uv, active, geometry, g, hess, f, mu, done, first)
     state = jax.lax.while_loop(more, step, state)
-    chart, uv, geometry, g, _, f = state[2:8]
-    chart1, uv1, geometry1, f1, restarted = state[10]
-    second = ~restarted | (f < f1)
-    pick = lambda a, b: jnp.where(second.reshape((-1,) + (1,) * (a.ndim - 1)), a, b)
-    chart, uv = pick(chart, chart1), pick(uv, uv1)
-    geometry = tuple(pick(a, b) for a, b in zip(geometry, geometry1))
-    g, _, _ = _system(geometry, queries)
-    return chart, uv, _active(ev, chart, uv, g, False), geometry
+    chart, uv, active, geometry = state[2:6]
+    if creased:
+        f = state[8]
+        chart1, uv1, active1, geometry1, f1, restarted = state[11]
+        second = ~restarted | (f < f1)
+        pick = lambda a, b: jnp.where(second.reshape((-1,) + (1,) * (a.ndim - 1)), a, b)
+        chart, uv, active = pick(chart, chart1), pick(uv, uv1), pick(active, active1)
+        geometry = tuple(pick(a, b) for a, b in zip(geometry, geometry1))
+    return chart, uv, active, geometry
 
 
 def _norm2(g):
