@@ -34,7 +34,6 @@ from .schur import SchurCG
 
 __all__ = ["Lifted"]
 
-_REPROJECT_STEPS = 2  # Newton steps in (u, v) between rounds
 _RESEED_RATIO = 0.5  # re-seed targets whose nearest surface sample is this much closer
 _UV_WEIGHT_FLOOR = 1e-2
 """Least robust weight the `(u, v)` preconditioner assumes. The preconditioned step of a target scales like
@@ -84,11 +83,12 @@ class Lifted(AbstractFitMethod):
                                                         data, uv_scales)
         positions, uv = finite(positions), finite(uv)
         chart, uv = problem.walk(state.chart, uv)
-        feet = problem.project(positions, chart, uv, steps=_REPROJECT_STEPS)
-        distances = np.linalg.norm(feet.position - problem.targets, axis=1)
-        chart, uv, du, dv = feet.chart, feet.uv, feet.du, feet.dv
         if self.reseed:
-            chart, uv, du, dv, distances = _reseed(problem, positions, chart, uv, du, dv, distances, self.newton_steps)
+            chart, uv, du, dv, distances = _reproject(problem, positions, chart, uv, state.distances, self.newton_steps)
+        else:
+            feet = problem.project(positions, chart, uv, steps=self.newton_steps)
+            chart, uv, du, dv = feet.chart, feet.uv, feet.du, feet.dv
+            distances = np.linalg.norm(feet.position - problem.targets, axis=1)
         step_size = float(np.clip(float(step_size), 1e-4, 1e4))
         state = state._replace(positions=positions, chart=chart, uv=uv, du=du, dv=dv, distances=distances,
                                step_size=step_size)
@@ -149,18 +149,43 @@ def _uv_scales(
     return np.stack([np.stack([rc, -rb], axis=1), np.stack([-rb, ra], axis=1)], axis=1) / det[:, None, None]
 
 
-def _reseed(problem, positions, chart, uv, du, dv, distances, newton_steps):
-    """Moves targets to their nearest surface sample where that is clearly closer than their surface point."""
+def _reproject(problem, positions, chart, uv, previous, steps):
+    """Foot points after a round: every target projected from its walked `(chart, uv)`, then re-seeded at its
+    nearest surface sample where that sample is clearly closer (`_RESEED_RATIO`) than its foot point and the
+    projection from there ends closer.
+
+    The projections from the samples ride in the padding of the reprojection's last chunk
+    (`FitProblem.spare_rows`): they are started for the targets whose sample is closer than their distance
+    `previous` before the round, a superset of the re-seeded ones unless the round more than doubled a distance;
+    those few are projected in a second call.
+
+    **Returns:** `(chart, uv, du, dv, distances)`.
+    """
+    n = problem.n_points
     sample_distance, sample_chart, sample_uv = problem.nearest_samples(positions)
+    ratio = sample_distance / np.maximum(previous, 1e-30)
+    started = np.flatnonzero(ratio < 2.0 * _RESEED_RATIO)
+    started = started[np.argsort(ratio[started], kind="stable")[: problem.spare_rows(n)]]
+    index = np.concatenate([np.arange(n), started])
+    feet = problem.project(positions, np.concatenate([chart, sample_chart[started]]),
+                           np.concatenate([uv, sample_uv[started]]), steps, index=index)
+    chart, uv, du, dv = feet.chart[:n], feet.uv[:n], feet.du[:n], feet.dv[:n]
+    distances = np.linalg.norm(feet.position[:n] - problem.targets, axis=1)
     move = np.flatnonzero(sample_distance < _RESEED_RATIO * distances)
     if not move.size:
         return chart, uv, du, dv, distances
-    feet = problem.project(positions, sample_chart[move], sample_uv[move], steps=newton_steps, index=move)
-    moved_distance = np.linalg.norm(feet.position - problem.targets[move], axis=1)
+    slot = np.full(n, -1)
+    slot[started] = n + np.arange(len(started))
+    missing = move[slot[move] < 0]
+    if missing.size:
+        extra = problem.project(positions, sample_chart[missing], sample_uv[missing], steps, index=missing)
+        feet = type(feet)(*(np.concatenate([a, b]) for a, b in zip(feet, extra)))
+        slot[missing] = len(index) + np.arange(len(missing))
+    found = slot[move]
+    moved_distance = np.linalg.norm(feet.position[found] - problem.targets[move], axis=1)
     better = moved_distance < distances[move]
-    idx = move[better]
+    idx, found = move[better], found[better]
     chart, uv, du, dv, distances = chart.copy(), uv.copy(), du.copy(), dv.copy(), distances.copy()
-    chart[idx], uv[idx] = feet.chart[better], feet.uv[better]
-    du[idx], dv[idx] = feet.du[better], feet.dv[better]
+    chart[idx], uv[idx], du[idx], dv[idx] = feet.chart[found], feet.uv[found], feet.du[found], feet.dv[found]
     distances[idx] = moved_distance[better]
     return chart, uv, du, dv, distances

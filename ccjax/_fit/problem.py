@@ -139,7 +139,7 @@ class FitProblem:
         self._subdivision_sq = sp.csr_array(subdivision.multiply(subdivision))
         self.constants = FitConstants(self.evaluator, thin_plate_op, self.device(self.targets), self.device(self.cage))
         self.probes = ChartProbes(mesh, self.dtype)
-        self._chunk = min(_bucket(max(self.n_points, len(self.samples))), _MAX_CHUNK)
+        self._chunk = min(_bucket(self.n_points), _MAX_CHUNK)
 
     # ---------------------------------------------------------------------------------------- conversions
 
@@ -189,6 +189,11 @@ class FitProblem:
         for `targets[index]`; no foot point is farther from its target than its start."""
         targets = self.targets if index is None else self.targets[index]
         return self._feet(positions, targets, chart, uv, steps)
+
+    def spare_rows(self, m: int) -> int:
+        """How many more rows a `project` call of `m` rows could take at no cost (the padding of its last
+        chunk)."""
+        return (-m) % self._chunk
 
     def _feet(self, positions, targets, chart, uv, steps: int) -> Feet:
         """`ccjax.project` of `targets (m, 3)` from `(chart (m,), uv (m, 2))` on the surface of `positions`
