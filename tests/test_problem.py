@@ -75,6 +75,33 @@ def test_closest_points_find_points_on_the_limit_surface(problem, spot):
     assert sample_distance.max() < 0.05 and sample_chart.shape == (700,) and sample_uv.shape == (700, 2)
 
 
+def test_projections_never_move_away_and_share_one_program(problem):
+    """`FitProblem.project` (`ccjax.project` from given starts, here the nearest samples): never farther than
+    its start, for all targets or a subset; `steps=0` evaluates at the starts; every subset size and step count
+    runs one program."""
+    from ccjax._limit.project import _project
+
+    rng = np.random.default_rng(1)
+    n = problem.n_points
+    _, chart, uv = problem.nearest_samples(problem.cage)
+    start = problem.evaluate(problem.cage, chart, uv)
+    d0 = np.linalg.norm(start[0] - problem.targets, axis=1)
+    compiled = _project._cache_size()
+    for steps, index in ((0, None), (2, None), (5, rng.choice(n, 37, replace=False)), (16, np.arange(3001))):
+        rows = np.arange(n) if index is None else index
+        feet = problem.project(problem.cage, chart[rows], uv[rows], steps, index=index)
+        d = np.linalg.norm(feet.position - problem.targets[rows], axis=1)
+        assert feet.chart.shape == (len(rows),) and feet.du.shape == (len(rows), 3)
+        assert np.all(d <= d0[rows] * (1 + 1e-6) + 1e-7)
+        if steps == 0:
+            np.testing.assert_array_equal(feet.chart, chart)
+            np.testing.assert_allclose(feet.position, start[0], atol=1e-6)
+            np.testing.assert_allclose(feet.du, start[1], rtol=1e-5, atol=1e-5)
+        else:
+            assert np.sqrt(np.mean(d**2)) < 0.25 * np.sqrt(np.mean(d0[rows] ** 2))
+    assert _project._cache_size() == compiled
+
+
 def test_vertex_scales_and_coverage(problem):
     feet = problem.closest_points(problem.cage, newton_steps=2)
     weights = np.ones(problem.n_points)

@@ -161,3 +161,28 @@ def test_bad_input_is_rejected(bumpy_grid):
     bad[5, 1] = np.nan
     with pytest.raises(InputError, match="finite"):
         ccjax.project(ev, x, bad)
+
+
+def test_from_init_never_farther_than_the_start(bumpy_grid):
+    """With `init`, every answer is at most as far as its start (steps are accepted only where they bring the
+    point closer); `steps=0` returns the start itself; every step count runs one compiled program."""
+    from ccjax._limit.project import _project
+
+    ev, x, queries = bumpy_grid
+    rng = np.random.default_rng(4)
+    chart = rng.integers(0, ev.n_charts, N).astype(np.int32)
+    u, v = rng.random(N), rng.random(N)
+    start = np.asarray(ev(x, chart, u, v))
+    d0 = np.linalg.norm(start - queries, axis=1)
+    compiled = None
+    for steps in (0, 1, 3, 16):
+        r = ccjax.project(ev, x, queries, init=(chart, u, v), steps=steps)
+        distance = np.asarray(r.distance)
+        assert np.all(distance <= d0 * (1 + 1e-6) + 1e-6)
+        if steps == 0:
+            np.testing.assert_array_equal(np.asarray(r.chart), chart)
+            np.testing.assert_allclose(np.asarray(r.foot_points), start, atol=1e-6)
+        if steps == 16:
+            assert np.mean(distance < 0.5 * d0) > 0.5  # and they do move: random starts are far off
+        compiled = _project._cache_size() if compiled is None else compiled
+    assert _project._cache_size() == compiled

@@ -86,8 +86,8 @@ class ChartWalk(eqx.Module):
         scale = jnp.ldexp(jnp.ones_like(uv[:, 0]), self.depth[quad])
         st = scale[:, None] * rotate(jnp, uv - self.origin[quad], -self.rot[quad])
         twin = self._twin(cross_creases)
-        for _ in range(hops):
-            quad, st, _ = walk_hop(jnp, twin, quad, st)
+        # A loop, not unrolled: one hop compiled once (the hops are cheap; their compile is not).
+        quad, st = jax.lax.fori_loop(0, hops, lambda _, state: walk_hop(jnp, twin, *state)[:2], (quad, st))
         new_chart, new_uv = self.to_chart(quad, jnp.clip(st, 0.0, 1.0))
         return jnp.where(outside, new_chart, chart), jnp.where(outside[:, None], new_uv, uv)
 
