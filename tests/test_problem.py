@@ -87,7 +87,7 @@ def test_projections_never_move_away_and_share_one_program(problem):
     start = problem.evaluate(problem.cage, chart, uv)
     d0 = np.linalg.norm(start[0] - problem.targets, axis=1)
     compiled = _project._cache_size()
-    for steps, index in ((0, None), (2, None), (5, rng.choice(n, 37, replace=False)), (16, np.arange(3001))):
+    for steps, index in ((0, None), (2, None), (5, rng.choice(n, 37, replace=False)), (16, np.arange(0, n, 2))):
         rows = np.arange(n) if index is None else index
         feet = problem.project(problem.cage, chart[rows], uv[rows], steps, index=index)
         d = np.linalg.norm(feet.position - problem.targets[rows], axis=1)
