@@ -4,6 +4,7 @@
 own file (`lifted.Lifted`, `closest_point.ClosestPoint`, both `method.AbstractFitMethod`s). The solver pieces:
 `levenberg_marquardt` (the solver), `descent` (damped step), `trust_region` (carried step size), and the linear
 solvers `linear` (interface, `Truncated`), `cgls`, `schur`. Host-side pieces: `cages` (starting cages),
-`cage_from_scan` (quad cages built from scans), `correspondence` (foot points, on the Ptex charts of
-`ccjax._ptex`), `regularizers`, `residuals`, `results`, `metrics`, `progress`.
+`cage_from_scan` (quad cages built from scans), `correspondence` (the fixed sample sites of the refined
+surface: KD-tree starts and coverage sites; every foot point is `ccjax.project`'s, via `problem.FitProblem`),
+`regularizers`, `residuals`, `results`, `metrics`, `progress`.
 """

@@ -3,8 +3,8 @@
 Each outer iteration (a) takes every target's foot point from the previous iteration, (b) solves for the cage
 with the correspondences fixed, point-to-plane (default: the error along the surface normal plus 5% of the
 tangential error, so the cage cannot slide freely) or point-to-point, by a few Gauss-Newton (or
-Levenberg-Marquardt) steps, and (c) finds the foot points on the new surface afresh: nearest sample of a
-KD-tree over the level-`k` surface, then Newton steps on the exact limit surface.
+Levenberg-Marquardt) steps, and (c) finds the foot points on the new surface afresh: `ccjax.project` on the
+exact limit surface, started at the nearest sample of a KD-tree over the level-`k` surface.
 """
 
 from typing import ClassVar
@@ -38,7 +38,7 @@ class ClosestPoint(AbstractFitMethod):
     - `residual`: `"plane"` (point-to-plane, the default) or `"point"` (point-to-point).
     - `robust`, `robust_scale`, `coverage`: as for `Lifted`.
     - `solver_steps`: optimistix solver steps per iteration (the cage problem is linear: 2 suffice).
-    - `newton_steps`: Newton steps refining each foot point on the limit surface.
+    - `newton_steps`: the most Newton steps of each foot-point projection (`ccjax.project`'s `steps`).
     - `solver`: `"gauss_newton"` (default), `"levenberg_marquardt"` (damping carried between iterations) or
       any optimistix least-squares solver.
     - `linear_solver`: the inner solver of the named solvers (default `CGLS()`, matrix free); other lineax

@@ -3,12 +3,13 @@
 Cashman & Fitzgibbon (TPAMI 2013), Taylor et al. (CVPR 2014): minimise
 `sum_i w_i |S(P; chart_i, u_i, v_i) - x_i|^2 + regularisation` over the cage `P` and every `(u_i, v_i)` with
 Levenberg-Marquardt, in rounds of a few steps. Between rounds, points whose `(u, v)` left `[0, 1]^2` walk into
-the neighbouring chart, take two Newton steps in `(u, v)` with the cage fixed (variable projection), robust
-weights and the preconditioner are refreshed, and targets with a clearly closer sample of the surface are
-re-seeded there. The damping is carried from round to round (`CarriedTrustRegion`); each damped step is
-solved by `SchurCG` (the 2x2 `(u, v)` block of every point eliminated exactly). The surface's derivative in the
-cage is applied as explicit sparse rows read off with colour probes (`jacobian.py`), so the compiled solve
-holds one copy of the evaluator, not its forward and transposed linearisations as well.
+the neighbouring chart and are projected onto the new surface from there (`ccjax.project`, the cage fixed:
+variable projection), targets with a clearly closer sample of the surface are re-seeded there (in the same
+projection call), and robust weights and the preconditioner are refreshed. The damping is carried from round
+to round (`CarriedTrustRegion`); each damped step is solved by `SchurCG` (the 2x2 `(u, v)` block of every point
+eliminated exactly). The surface's derivative in the cage is applied as explicit sparse rows read off with
+colour probes (`jacobian.py`), so the compiled solve holds one copy of the evaluator, not its forward and
+transposed linearisations as well.
 
 The solve runs in variables scaled by a block-Jacobi preconditioner: one scale per cage vertex (`Round.scales`)
 and the exact inverse square root of each point's 2x2 `(u, v)` block `J_uv^T J_uv`, so the damping is
@@ -57,7 +58,8 @@ class Lifted(AbstractFitMethod):
       default) fits scan -> surface only. It helps poor starts where the surface spans gaps between parts of
       the scan; on clean scans it adds a small bias from point spacing.
     - `solver_steps`: Levenberg-Marquardt steps per round.
-    - `newton_steps`: Newton steps refining each foot point when it is (re-)seeded from the KD-tree.
+    - `newton_steps`: the most Newton steps of each foot-point projection (`ccjax.project`'s `steps`): at the
+      start, between rounds and when re-seeded.
     - `reseed`: move targets whose nearest surface sample is clearly closer than their current surface point
       there between rounds.
     - `linear_solver`: the solver of each damped step: `SchurCG` (the default), `CGLS`, or any lineax solver
@@ -76,7 +78,7 @@ class Lifted(AbstractFitMethod):
     )
 
     def step(self, problem: FitProblem, state: FitState, data: Round) -> tuple[FitState, int]:
-        """One round: a Levenberg-Marquardt solve, the chart walk, two Newton steps, re-seeding."""
+        """One round: a Levenberg-Marquardt solve, the chart walk, the projection of every target (re-seeding)."""
         solver = LevenbergMarquardt(self.linear_solver, jnp.asarray(state.step_size))
         uv_scales = problem.device(_uv_scales(state.du, state.dv, np.maximum(state.weights, _UV_WEIGHT_FLOOR)))
         positions, uv, steps, step_size = _lifted_solve(solver, self.solver_steps, problem.constants, problem.probes,

@@ -3,8 +3,8 @@
 A method (`Lifted`, `ClosestPoint`) holds its own options and its own jitted solve; the outer loop shared by
 all methods (`fit.py`: regularisation schedule, robust weights, history, stopping rules, failures, best so
 far) calls `init` once and `step` once per outer iteration. The options every method has (the robust loss,
-the coverage term, Newton steps of the foot points, solver steps and linear solver of the cage solve) are
-abstract fields checked here; each concrete method declares them with its own defaults.
+the coverage term, the most Newton steps of each foot-point projection, solver steps and linear solver of the
+cage solve) are abstract fields checked here; each concrete method declares them with its own defaults.
 """
 
 import abc
@@ -56,9 +56,9 @@ class AbstractFitMethod(eqx.Module):
 
     Abstract fields (declared by every method): `robust` (`None`, `"huber"` or `"cauchy"`), `robust_scale`
     (the loss's scale in data units, or `None` for the estimate of `reweight`, re-estimated every
-    iteration), `coverage` (weight of the surface -> scan term, `0` for none), `newton_steps` (Newton steps
-    refining each foot point), `solver_steps` (optimistix solver steps per outer iteration), `linear_solver`
-    (the inner lineax solver).
+    iteration), `coverage` (weight of the surface -> scan term, `0` for none), `newton_steps` (the most
+    Newton steps of each `ccjax.project` call finding foot points), `solver_steps` (optimistix solver steps
+    per outer iteration), `linear_solver` (the inner lineax solver).
     """
 
     name: ClassVar[str]
@@ -79,7 +79,8 @@ class AbstractFitMethod(eqx.Module):
         check_integer(self.solver_steps, "solver_steps", 1, integral_floats=True)
 
     def init(self, problem: FitProblem) -> FitState:
-        """The state at the starting cage: every target's foot point found afresh (KD-tree, then Newton)."""
+        """The state at the starting cage: every target's foot point found afresh (`ccjax.project` from its
+        nearest surface sample)."""
         feet = problem.closest_points(problem.cage, self.newton_steps)
         distances = np.linalg.norm(feet.position - problem.targets, axis=1)
         neighbours = None if self.robust is None else target_neighbours(problem.targets, NEIGHBOURS)

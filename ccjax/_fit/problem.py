@@ -7,6 +7,13 @@ scipy matrices of the preconditioner) and, as `constants`, the device side that 
 argument (`FitConstants`: the limit evaluator, the thin-plate operator, targets and start). All chart work of
 the fit goes through its methods (`evaluate`, `closest_points`, `project`, `walk`, `nearest_samples`,
 `vertex_scales`).
+
+Foot points are `ccjax.project`'s (`_limit/project.py`: projected Newton with second derivatives on the exact
+limit surface, chart walking, held at boundaries and creases), started at each target's nearest sample
+(`closest_points`) or at given `(chart, uv)` (`project`); from a given start a foot point is never farther than
+the start. `evaluate` is the same compiled program with no Newton step (`project_with_tangents(..., steps=0)`).
+Every call is padded (with repeats of its rows) to one chunk size per fit and `steps` is traced, so a fit
+compiles that program once, for any number of rows and steps.
 """
 
 from typing import NamedTuple
@@ -79,8 +86,8 @@ class FitProblem:
     - `mesh`: the cage's `Mesh` (topology fixed; any polygons, closed or open).
     - `cage`: `(n_vertices, 3)` starting cage.
     - `points`: `(n, 3)` target points.
-    - `levels`: refinement level `k >= 1` of the surface whose samples seed the KD-tree search and whose
-      thin-plate energy is the smoothness term.
+    - `levels`: refinement level `k >= 1` of the surface whose samples seed the KD-tree search (the starts of
+      `ccjax.project`) and whose thin-plate energy is the smoothness term.
     - `samples_per_side`: KD-tree samples per level-`k` quad side (`samples_per_side^2` per quad).
     - `evaluator`: a limit evaluator to use instead of `ccjax.LimitEvaluator(mesh)`.
 
@@ -173,7 +180,8 @@ class FitProblem:
 
     def closest_points(self, positions: Float[np.ndarray, "V 3"], newton_steps: int) -> Feet:
         """Foot points of every target on the surface of `positions`: `ccjax.project` (at most `newton_steps`
-        Newton steps) from each target's nearest KD-tree sample (`nearest_samples`)."""
+        Newton steps, fewer where all points converged) from each target's nearest KD-tree sample
+        (`nearest_samples`)."""
         _, chart, uv = self.nearest_samples(positions)
         return self._feet(positions, self.targets, chart, uv, newton_steps)
 
