@@ -6,6 +6,7 @@ import pytest
 
 import ccjax
 from ccjax._fit.problem import FitProblem, NonFiniteError, finite
+from helpers import shape
 
 
 @pytest.fixture(scope="module")
@@ -100,6 +101,23 @@ def test_projections_never_move_away_and_share_one_program(problem):
         else:
             assert np.sqrt(np.mean(d**2)) < 0.25 * np.sqrt(np.mean(d0[rows] ** 2))
     assert _project._cache_size() == compiled
+
+
+def test_no_samples_or_foot_points_on_hole_faces():
+    """A cage with hole faces: no KD-tree sample or coverage site lies on them, so no foot point starts there
+    (the solves would stop on the evaluator's hole check)."""
+    mesh, positions = shape("hole_test1")
+    surface = ccjax.limit_surface_mesh(mesh, positions, levels=2)
+    problem = FitProblem(mesh, positions, ccjax.sample_surface(surface, 1000, seed=0))
+    holes = np.asarray(problem.evaluator.chart_hole)
+    assert holes.any() and not holes[problem.samples.chart].any() and not holes[problem.coverage_sites.chart].any()
+    rng = np.random.default_rng(0)
+    chart = rng.choice(np.flatnonzero(~holes), 500)
+    on_surface = problem.to_data(problem.evaluate(problem.cage, chart, rng.random((500, 2)))[0])
+    on_problem = FitProblem(mesh, positions, on_surface)
+    feet = on_problem.closest_points(on_problem.cage, newton_steps=8)
+    assert not holes[feet.chart].any()
+    assert np.linalg.norm(feet.position - on_problem.targets, axis=1).max() < 1e-4
 
 
 def test_vertex_scales_and_coverage(problem):

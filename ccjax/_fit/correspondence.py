@@ -17,7 +17,8 @@ __all__ = ["SurfaceSamples"]
 class SurfaceSamples:
     """Fixed sample sites on the level-`levels` quads: `per_side^2` cell centres per quad.
 
-    **Arguments:** `atlas` (the cage's `PtexCharts`), `levels` (`>= 1`), `per_side`.
+    **Arguments:** `atlas` (the cage's `PtexCharts`), `levels` (`>= 1`), `per_side`, and optionally
+    `holes`, `(n_charts,)` bool: charts without surface (hole faces), which get no sites.
 
     **Attributes:** `chart (m,)` int and `uv (m, 2)` of the sites, quad by quad in the order of the
     level-`levels` mesh.
@@ -26,7 +27,7 @@ class SurfaceSamples:
     chart: Int[np.ndarray, " m"]
     uv: Float[np.ndarray, "m 2"]
 
-    def __init__(self, atlas: PtexCharts, levels: int, per_side: int = 2):
+    def __init__(self, atlas: PtexCharts, levels: int, per_side: int = 2, holes: np.ndarray | None = None):
         frames = atlas.frames(levels)
         g = (np.arange(per_side) + 0.5) / per_side
         s, t = np.meshgrid(g, g, indexing="ij")
@@ -36,6 +37,9 @@ class SurfaceSamples:
         st = np.tile(local, (n_quads, 1))
         self.chart = frames.chart[quad]
         self.uv = frames.to_chart(quad, st)
+        if holes is not None:
+            keep = ~np.asarray(holes, bool)[self.chart]
+            self.chart, self.uv = self.chart[keep], self.uv[keep]
 
     def __len__(self) -> int:
         return len(self.chart)

@@ -135,10 +135,11 @@ class FitProblem:
         self._charts = PtexCharts(mesh, refined=meshes[1:])
         self.refined_mesh = meshes[-1]
         subdivision = compose(matrices, mesh.n_vertices)
-        self.samples = SurfaceSamples(self._charts, self.levels, int(samples_per_side))
-        self.coverage_sites = SurfaceSamples(self._charts, self.levels, 1)
         self._target_tree = cKDTree(self.targets)
         self.evaluator = LimitEvaluator(mesh, dtype=self.dtype) if evaluator is None else evaluator
+        holes = np.asarray(self.evaluator.chart_hole)  # hole faces have no surface: no samples there
+        self.samples = SurfaceSamples(self._charts, self.levels, int(samples_per_side), holes)
+        self.coverage_sites = SurfaceSamples(self._charts, self.levels, 1, holes)
         factors = thin_plate_factors(self.refined_mesh, matrices)
         self.thin_plate = compose(factors, mesh.n_vertices)
         thin_plate_op = PaddedRows.from_scipy(self.thin_plate, self.dtype)  # one gather per use when compiled
