@@ -234,6 +234,8 @@ def bench_latency(with_fit):
 
 # ------------------------------------------------------------------------------------------------ 4. memory
 
+REUSE = [False]  # --reuse-memory: the memory child applies it too
+
 MEMORY = r"""
 import json, sys, time
 sys.path.insert(0, sys.argv[3])
@@ -241,6 +243,8 @@ import jax, jax.numpy as jnp, numpy as np
 import ccjax
 from _common import torus
 n, levels = int(sys.argv[1]), int(sys.argv[2])
+if sys.argv[4] == "1":
+    ccjax.reuse_freed_memory()
 faces, positions = torus(n, n)
 mesh = ccjax.Mesh(faces)
 def peak():  # VmHWM: the high-water mark of this process (ru_maxrss would include the parent's before exec)
@@ -263,7 +267,7 @@ print(json.dumps(dict(faces=mesh.n_faces, rows=op.shape[0], entries=op.composite
 
 def bench_memory(n: int, levels: int):
     env = dict(os.environ, PYTHONPATH=str(ROOT))
-    result = subprocess.run([sys.executable, "-c", MEMORY, str(n), str(levels), str(ROOT / "benchmarks")],
+    result = subprocess.run([sys.executable, "-c", MEMORY, str(n), str(levels), str(ROOT / "benchmarks"), str(int(REUSE[0]))],
                             capture_output=True, text=True, env=env, cwd=ROOT)
     if result.returncode != 0:
         print(f"\nmemory: level {levels} on a {n}x{n} torus failed: {result.stderr.strip()[-500:]}")
@@ -316,10 +320,29 @@ def main():
     parser.add_argument("--quick", action="store_true",
                         help="torus level 3 and Spot only, fewer repeats, smaller memory and scaling runs, no fit")
     parser.add_argument("--no-blender", action="store_true")
+    parser.add_argument("--reuse-memory", action="store_true",
+                        help="ccjax.reuse_freed_memory() first (this process: apply, build, scaling)")
+    parser.add_argument("--only", default=None, help="comma-separated sections: apply,build,latency,memory,scaling")
     args = parser.parse_args()
     repeats = 3 if args.quick else 7
+    sections = set(args.only.split(",")) if args.only else {"apply", "build", "latency", "memory", "scaling"}
     print(machine_line())
-    print(f"devices: {', '.join(str(d) for d in jax.devices())}; {load()}")
+    reused = ccjax.reuse_freed_memory() if args.reuse_memory else False
+    REUSE[0] = reused
+    print(f"devices: {', '.join(str(d) for d in jax.devices())}; {load()}; reuse_freed_memory: {reused}")
+    if "apply" in sections:
+        bench_all_apply(args, repeats)
+    if "build" in sections:
+        bench_build(repeats=2 if args.quick else 4)
+    if "latency" in sections:
+        bench_latency(with_fit=not args.quick)
+    if "memory" in sections:
+        bench_memory(158 if args.quick else 316, 4)  # 25k or 100k faces
+    if "scaling" in sections:
+        bench_scaling([100, 200] if args.quick else [100, 200, 400], 3, repeats)
+
+
+def bench_all_apply(args, repeats):
     faces, positions = torus(200, 200)
     with_blender = not (args.quick or args.no_blender)
     bench_apply("torus 200x200 (40,000 quads)", ccjax.Mesh(faces), positions, [3] if args.quick else [1, 2, 3],
@@ -333,10 +356,6 @@ def main():
             bench_apply("catmark_car (creased, 1,575 quads)", mesh, points, [3], repeats, with_blender)
     mesh, points = ccjax.bundled_cage("spot")
     bench_apply("Spot", mesh, points, [3], repeats, with_blender)
-    bench_build(repeats=2 if args.quick else 4)
-    bench_latency(with_fit=not args.quick)
-    bench_memory(158 if args.quick else 316, 4)  # 25k or 100k faces
-    bench_scaling([100, 200] if args.quick else [100, 200, 400], 3, repeats)
 
 
 if __name__ == "__main__":

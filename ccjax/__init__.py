@@ -19,6 +19,7 @@ from ._fit.metrics import limit_surface_mesh as limit_surface_mesh
 from ._fit.metrics import surface_distance as surface_distance
 from ._fit.regularizers import Regularization as Regularization
 from ._inputs import check_positions as check_positions
+from ._memory import reuse_freed_memory as reuse_freed_memory
 from ._refinement.hierarchy import Hierarchy as Hierarchy
 from ._refinement.hierarchy import hierarchy as hierarchy
 from ._refinement.hierarchy import subdivide as subdivide

@@ -2,7 +2,7 @@
 
 Layers, lowest first (`docs/architecture.md`); a module may import modules of its own layer or below:
 
-0. `_errors`, `_inputs`, `_types`: errors, input checks, type aliases
+0. `_errors`, `_inputs`, `_types`, `_memory`: errors, input checks, type aliases, the allocator setting
 1. `_topology`: the `Mesh` value (numpy)
 2. `_refinement`: rules, one level, hierarchies (numpy/scipy)
 3. `_operators`: bucketed tables (numpy) and the JAX operators
@@ -24,7 +24,7 @@ import pytest
 
 PACKAGE = pathlib.Path(__file__).resolve().parents[1] / "ccjax"
 LAYERS = [
-    ("_errors", "_inputs", "_types"),
+    ("_errors", "_inputs", "_types", "_memory"),
     ("_topology",),
     ("_refinement",),
     ("_operators",),

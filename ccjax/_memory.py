@@ -1,0 +1,44 @@
+"""`reuse_freed_memory()`: large arrays from memory the process already holds, not fresh pages on every call.
+
+glibc's `malloc` serves each request above its mmap threshold (at most 32 MB) with fresh pages from the kernel
+and returns them on `free`. XLA:CPU allocates the outputs and temporaries of a computation on every call, so a
+computation whose arrays pass 32 MB pays the kernel's page faults (zeroing every 4 KB page) on every call:
+measured on the 200x200 torus at level 3, the float64 apply (61 MB of output) took 35 ms with them and 16 ms
+without (float32, 31 MB: 9.4 ms either way). `reuse_freed_memory` makes `malloc` serve large requests from its
+heap and keep up to `keep_bytes` of freed memory for reuse (`mallopt(M_MMAP_MAX, 0)`,
+`mallopt(M_TRIM_THRESHOLD, keep_bytes)`). It affects the whole process (every library's allocations), and the
+memory stays with the process after its arrays are freed: level 4 of a 100k-face cage peaked at 5.5 GB with it
+against 3.8 GB without. So it is opt-in, for loops of large applies (float64, or outputs above 32 MB).
+"""
+
+import ctypes
+import platform
+
+__all__ = ["reuse_freed_memory"]
+
+_M_TRIM_THRESHOLD = -1
+_M_MMAP_MAX = -4
+
+
+def reuse_freed_memory(keep_bytes: int = 1 << 30) -> bool:
+    """Serve large allocations from the heap and keep up to `keep_bytes` of freed memory (see the module docs).
+
+    **Arguments:** `keep_bytes`, how much freed memory the heap keeps before it returns any to the system.
+
+    **Returns:** `True` where it was applied (glibc), `False` elsewhere (nothing changes: other C libraries and
+    operating systems have their own policies).
+
+    !!! Example
+        ```python
+        ccjax.reuse_freed_memory()   # before a loop of large float64 applies
+        ```
+    """
+    if isinstance(keep_bytes, bool) or not isinstance(keep_bytes, int) or not 0 <= keep_bytes < 2**31:
+        raise ValueError(f"keep_bytes must be an int in [0, 2**31), got {keep_bytes!r}")
+    if platform.system() != "Linux" or platform.libc_ver()[0] != "glibc":
+        return False
+    try:
+        libc = ctypes.CDLL("libc.so.6")
+    except OSError:
+        return False
+    return bool(libc.mallopt(_M_MMAP_MAX, 0)) and bool(libc.mallopt(_M_TRIM_THRESHOLD, int(keep_bytes)))
