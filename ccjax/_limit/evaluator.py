@@ -156,7 +156,7 @@ class LimitEvaluator(eqx.Module):
     to regular patches (16 rows per point) and few points to irregular ones (`W` rows and a table per point);
     `isolation=0` builds faster and holds fewer rows. Isolation stops early at a level whose refinement could
     pass 2^20 faces (dense irregular corners: every chart of a triangle mesh; on `icosphere(5)` the build went
-    from 24 s to 10 s and evaluation did not get slower). `jacfwd` with respect to the control points pushes one
+    from 23.4 s to 10.1 s and positions with first derivatives from 3.31 to 3.13 M points/s). `jacfwd` with respect to the control points pushes one
     tangent `T0` per direction; prefer `jvp`/`vjp`/`grad`, or `jacrev` for few outputs.
 
     Bad input (concrete, outside `jit`): chart indices out of range, `u`/`v` outside `[0, 1]` or not finite,

@@ -53,7 +53,8 @@ ISOLATION = 2  # default extra levels of refinement around irregular patches
 ISOLATION_FACES = 1 << 20
 """Isolation stops at a level whose refinement could pass this many faces (4x the level's faces): where
 irregular corners are dense (every chart of a triangle mesh has one) each isolation level refines nearly the
-whole surface, 4x the faces, for no faster evaluation (icosphere(5): level 4 would hold 2M faces)."""
+whole surface, 4x the faces, for little faster evaluation (icosphere(5): level 4 would hold 2M faces; the cap
+makes the build 2.3x faster and evaluation 5% slower)."""
 _ROOT_LEVELS = 3  # a quadtree node spans up to 3 levels (64 cells): most charts are one lookup
 _MAX_LEVEL = 24  # safety net: semi-sharp tags vanish after 10 levels, irregular corners separate after 2
 
