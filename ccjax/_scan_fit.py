@@ -17,6 +17,9 @@ The stages, each reported by a progress line:
 4. **Polish** (`fit_limit_to_surface`, `polish` steps): the symmetric limit placement of step 2 from the fitted
    cage, pulling back the surface where the fit, which pulls it toward the scan's points only, let it drift
    where there are none; then `refits` times a short refit from there (final smoothness weight) and a polish.
+   The polished result is kept only if it is no farther from the scan than the fit before it (symmetric RMS no
+   higher, symmetric max at most `POLISH_MAX_SLACK` times higher): on an open range scan with a ragged edge
+   (`bun000`) the polish raised the scan -> surface max from 1.1% to 5.2% of the diagonal.
 5. **Metrics** (`surface_distance`): scan -> surface, surface -> scan, and the surface over holes apart.
 """
 
@@ -63,6 +66,10 @@ the symmetric RMS on all four (`benchmarks/RESULTS.md`, section Scans)."""
 DEFAULT_REFITS = 1
 """Refits after the first polish (`refits`): the fit again from the polished cage, with the final smoothness weight
 and at most `REFIT_STEPS` iterations, then a polish again."""
+
+POLISH_MAX_SLACK = 1.25
+"""The polished result may have a symmetric max distance up to this factor above the fit before the polish (and
+no higher symmetric RMS); otherwise the fit before the polish is kept."""
 
 REFIT_STEPS = 10
 
@@ -199,14 +206,28 @@ def fit_scan(
         index = int(np.argmin(errors))
         choices, outcomes = [choices[index]], [outcomes[index]]
     initial_mesh, initial_positions = choices[0][0], np.asarray(choices[0][1], dtype=np.float64)
-    mesh, fits, stages, last = outcomes[0]
-    timings["fit"] = time.perf_counter() - t0
+    mesh, fits, stages, last, plain = outcomes[0]
     distance = None
+    guard_time = 0.0
+    if plain is not None:  # the polish must not take the surface farther from the scan
+        t1 = time.perf_counter()
+        distance = surface_distance(mesh, last.positions, points, surface, hole_fill=hole_fill, seed=seed)
+        before = surface_distance(mesh, plain[0].positions, points, surface, hole_fill=hole_fill, seed=seed)
+        if before.rms < distance.rms or distance.max > POLISH_MAX_SLACK * before.max:
+            say(f"kept the fit before the polish (symmetric RMS {100 * before.rms / before.diagonal:.4f}% max "
+                f"{100 * before.max / before.diagonal:.3f}% against {100 * distance.rms / distance.diagonal:.4f}% "
+                f"/ {100 * distance.max / distance.diagonal:.3f}% polished)")
+            (last, fits, stages), distance = plain, before
+        guard_time = time.perf_counter() - t1
+    timings["fit"] = time.perf_counter() - t0
     if metrics:
         t0 = time.perf_counter()
-        distance = surface_distance(mesh, last.positions, points, surface, hole_fill=hole_fill, seed=seed)
-        timings["metrics"] = time.perf_counter() - t0
+        if distance is None:
+            distance = surface_distance(mesh, last.positions, points, surface, hole_fill=hole_fill, seed=seed)
+        timings["metrics"] = time.perf_counter() - t0 + guard_time
         say(f"metrics: {distance} ({timings['metrics']:.1f} s)")
+    else:
+        distance = None
     timings["total"] = time.perf_counter() - start
     return dataclasses.replace(
         last,
@@ -247,8 +268,9 @@ def _targets(points, surface, max_points, seed, n_faces) -> np.ndarray:
 
 def _fit_cage_and_polish(mesh, positions, targets, filled, seed, *, method, regularization, max_steps, tol, polish,
                          refits, target_rms, refinements, progress, say):
-    """Stages 3 and 4 of the module docs on one cage: `(mesh, fits, stages, last)`, `last` the `FitResult` with
-    the polished positions."""
+    """Stages 3 and 4 of the module docs on one cage: `(mesh, fits, stages, last, plain)`, `last` the `FitResult`
+    with the polished positions and `plain` the `(last, fits, stages)` of the fit before the polish (`None` without
+    a polish)."""
     from ._fit.fit import fit_cage  # the device part, imported when a fit runs (this module imports without JAX)
 
     stages, fits = [], []
@@ -266,8 +288,9 @@ def _fit_cage_and_polish(mesh, positions, targets, filled, seed, *, method, regu
             f"({fit.stages[0].seconds:.1f} s{compiled}): {fit.message}")
         if not fit.successful or (target_rms is not None and fit.rms <= target_rms * fit.diagonal):
             break
-    last = fits[-1]
+    last, plain = fits[-1], None
     if polish and filled is not None and last.successful:
+        plain = (last, list(fits), list(stages))
         final = dataclasses.replace(regularization, initial_smoothness=None)
         for round_ in range(refits + 1):
             t1 = time.perf_counter()
@@ -291,7 +314,7 @@ def _fit_cage_and_polish(mesh, positions, targets, filled, seed, *, method, regu
             last = dataclasses.replace(fit, history=_joined(last.history, fit.history))
             if not fit.successful:
                 break
-    return mesh, fits, stages, last
+    return mesh, fits, stages, last, plain
 
 
 def _joined(first, second):

@@ -32,8 +32,9 @@ def test_coarse_to_fine_fit_of_a_scan_with_a_hole():
     # The cap over the hole is reported apart: about its share of the area, farther from the scan.
     assert 0.02 < distance.over_holes_area < 0.15
     assert distance.over_holes_max > distance.to_target_max
-    assert [line.split(":")[0] for line in lines] == ["surface", "cage", "fit 1/2", "fit 2/2", "polish", "refit 1/1",
-                                                     "polish", "metrics"]
+    # (The polish of a refined cage may be undone: "kept the fit before the polish", when it takes it farther away.)
+    assert [line.split(":")[0] for line in lines if not line.startswith("kept")] == [
+        "surface", "cage", "fit 1/2", "fit 2/2", "polish", "refit 1/1", "polish", "metrics"]
     assert set(result.timings) == {"load", "cage", "fit", "metrics", "total"}
     assert result.compile_time <= result.timings["fit"] and result.n_iterations == sum(s.n_iterations for s in
                                                                                        result.stages)
@@ -150,3 +151,17 @@ def test_a_non_manifold_scan_mesh_is_repaired_and_fitted():
     assert cage_topology(result.mesh) == {"components": 2, "boundary_loops": 0, "genus": 0}
     distance = result.surface_distance.relative()
     assert distance["to_surface_rms"] < 0.005 and distance["to_target_rms"] < 0.005
+
+
+def test_a_polish_that_takes_the_surface_away_from_the_scan_is_not_kept(monkeypatch):
+    """The polished cage is kept only if it is no farther from the scan than the fit before it."""
+    import ccjax._scan_fit as scan_fit
+
+    polish = scan_fit.fit_limit_to_surface
+    monkeypatch.setattr(scan_fit, "fit_limit_to_surface",
+                        lambda mesh, positions, *a, **k: polish(mesh, positions, *a, **k) * 1.05)  # 5% too large
+    lines = []
+    result = ccjax.fit_scan(holed_sphere(), 96, max_steps=3, refits=0, progress=lines.append)
+    assert any(line.startswith("kept the fit before the polish") for line in lines)
+    assert result.surface_distance.relative()["rms"] < 0.01  # the fit's, not the 5% larger surface's
+    assert result.n_iterations == sum(stage.n_iterations for stage in result.stages)
