@@ -16,6 +16,7 @@ def test_spot_recovery_from_a_perturbed_start(spot, spot_scan, spot_start, close
     check_recovery(spot[0], spot_start, closest_point_fit, spot_scan, "closest_point")
 
 
+@pytest.mark.slow  # float64 compiles of the alternating method (~9 s); Spot's recovery runs by default
 def test_float64_fit_of_an_open_cage(x64, open_grid):
     """Under float64, an open cage (a bent 4x4 grid: boundaries, clamped walks) recovers a surface of its own
     family to near float64-solver precision."""

@@ -153,6 +153,7 @@ def test_a_non_manifold_scan_mesh_is_repaired_and_fitted():
     assert distance["to_surface_rms"] < 0.005 and distance["to_target_rms"] < 0.005
 
 
+@pytest.mark.slow  # a fit (~10 s)
 def test_a_polish_that_takes_the_surface_away_from_the_scan_is_not_kept(monkeypatch):
     """The polished cage is kept only if it is no farther from the scan than the fit before it."""
     import ccjax._scan_fit as scan_fit
@@ -161,7 +162,7 @@ def test_a_polish_that_takes_the_surface_away_from_the_scan_is_not_kept(monkeypa
     monkeypatch.setattr(scan_fit, "fit_limit_to_surface",
                         lambda mesh, positions, *a, **k: polish(mesh, positions, *a, **k) * 1.05)  # 5% too large
     lines = []
-    result = ccjax.fit_scan(holed_sphere(), 96, max_steps=3, refits=0, progress=lines.append)
+    result = ccjax.fit_scan(holed_sphere(), cage=ccjax.sphere_cage(4), max_steps=3, refits=0, progress=lines.append)
     assert any(line.startswith("kept the fit before the polish") for line in lines)
     assert result.surface_distance.relative()["rms"] < 0.01  # the fit's, not the 5% larger surface's
     assert result.n_iterations == sum(stage.n_iterations for stage in result.stages)
