@@ -43,6 +43,7 @@ def clean_error(problem):
     return error(problem, fit(problem, problem[2]))
 
 
+@pytest.mark.slow  # a robust fit (~11 s); the weights that single out the outliers are checked by default
 def test_robust_fit_with_gross_outliers_is_within_2x_of_the_clean_fit(problem, clean_error):
     corrupt, _ = outliers(problem[2], 0.05, seed=0)
     assert error(problem, fit(problem, corrupt, robust="cauchy")) <= 2.0 * clean_error

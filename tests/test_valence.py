@@ -78,6 +78,7 @@ def test_exact_evaluation_at_poles_of_valence_360_and_500(name, x64):
     assert _evaluation_error(mesh, positions, 2, x64) < EVAL_TOLERANCE[x64]
 
 
+@pytest.mark.slow  # builds valence-360/500 tables (~10 s); the valence-500 stencils run by default
 def test_extraordinary_tables_need_no_dense_eigen_decomposition_at_high_valence(monkeypatch):
     """Poles need only the few leading eigenpairs of their local subdivision matrix (W = 2N + 8 wide): a dense
     O(W^3) decomposition (minutes at N = 500) is refused above `DENSE_EIGEN_WIDTH`, and the tables still
