@@ -772,17 +772,22 @@ def split_faces(mesh: Mesh, positions, chosen) -> tuple[Mesh, np.ndarray]:
     edges = mesh.edges[edge_split]
     new_positions = np.concatenate([positions, 0.5 * (positions[edges[:, 0]] + positions[edges[:, 1]]),
                                     centroid[chosen]])
-    previous = np.empty_like(mesh.corner_next)
-    previous[mesh.corner_next] = np.arange(len(previous))
     corners = np.flatnonzero(chosen[face])
     quads = np.stack([mesh.face_verts[corners], midpoint[mesh.corner_edge[corners]], centre[face[corners]],
-                      midpoint[mesh.corner_edge[previous[corners]]]], 1)
+                      midpoint[mesh.corner_edge[mesh.corner_prev[corners]]]], 1)
     kept = np.flatnonzero(~chosen[face])
     sequence = np.stack([mesh.face_verts[kept], midpoint[mesh.corner_edge[kept]]], 1).ravel()
     owner = np.repeat(face[kept], 2)
     sequence, owner = sequence[sequence >= 0], owner[sequence >= 0]
     sizes = np.concatenate([np.bincount(owner, minlength=mesh.n_faces)[~chosen], np.full(len(quads), 4)])
     return Mesh.from_flat(np.concatenate([sequence, quads.ravel()]), sizes, len(new_positions)), new_positions
+
+
+def _limit_points(mesh: Mesh, positions, levels: int):
+    """`(hierarchy, x (n_level_vertices, 3))`: the level-`levels` hierarchy of `mesh` and its vertices pushed to
+    the limit surface of `positions`."""
+    levels_mesh = hierarchy(mesh, levels)
+    return levels_mesh, limit_masks(levels_mesh.mesh)[0] @ (levels_mesh.composite() @ np.asarray(positions, np.float64))
 
 
 def face_errors(mesh: Mesh, positions, surface, *, levels: int = 2, n_samples: int = 20000, seed: int = 0
@@ -792,8 +797,7 @@ def face_errors(mesh: Mesh, positions, surface, *, levels: int = 2, n_samples: i
     to their nearest limit vertex's tangent plane (weighted so that both directions count alike)."""
     import trimesh
 
-    levels_mesh = hierarchy(mesh, levels)
-    x = limit_masks(levels_mesh.mesh)[0] @ (levels_mesh.composite() @ np.asarray(positions, dtype=np.float64))
+    levels_mesh, x = _limit_points(mesh, positions, levels)
     fine = levels_mesh.mesh
     # Child faces start at their parent's corners: walk each finest face up to its cage face.
     owner = np.arange(fine.n_faces)
@@ -819,8 +823,7 @@ def placement_error(mesh: Mesh, positions, surface, *, levels: int = 2, n_sample
     their nearest limit vertex (KD-trees only; for ranking cages, not a measurement)."""
     import trimesh
 
-    levels_mesh = hierarchy(mesh, levels)
-    x = limit_masks(levels_mesh.mesh)[0] @ (levels_mesh.composite() @ np.asarray(positions, dtype=np.float64))
+    levels_mesh, x = _limit_points(mesh, positions, levels)
     outward, _ = cKDTree(np.asarray(surface.vertices)).query(x, workers=-1)
     samples, _ = trimesh.sample.sample_surface(surface, int(n_samples), seed=seed)
     normals = np.asarray(trimesh.Trimesh(x, levels_mesh.mesh.triangles(), process=False).vertex_normals)
