@@ -35,9 +35,13 @@ def test_api_table_lists_every_public_name_once():
 SNIPPETS = [textwrap.dedent(code) for code in re.findall(r"```python\n(.*?)```", README, flags=re.S)]
 
 
-# A snippet that fits (seconds of solver compiles) runs with the slow tests; its API is exercised by the fit tests.
+# A snippet that fits, projects or trains (seconds of compiles) runs with the slow tests; its API is exercised by
+# the fit, project and layer tests.
+SLOW_CALLS = ("fit_cage(", "fit_scan(", "project(", "optax.")
+
+
 @pytest.mark.parametrize("index", [
-    pytest.param(i, marks=pytest.mark.slow) if "fit_cage(" in code or "fit_scan(" in code else i
+    pytest.param(i, marks=pytest.mark.slow) if any(call in code for call in SLOW_CALLS) else i
     for i, code in enumerate(SNIPPETS)
 ])
 def test_readme_snippet_runs(index, tmp_path):

@@ -58,6 +58,7 @@ def test_robust_weights_single_out_the_outliers(problem):
     assert weights[inlier].mean() > 0.8 and weights[~inlier].max() < 0.1
 
 
+@pytest.mark.slow  # two fits (~12 s)
 def test_noisy_fit_is_within_2x_of_the_clean_fit_and_the_noise_floor(problem, clean_error):
     mesh, _, points, _ = problem
     sigma = 0.005  # relative to the diagonal: 3-D RMS noise of 0.5%
@@ -67,6 +68,7 @@ def test_noisy_fit_is_within_2x_of_the_clean_fit_and_the_noise_floor(problem, cl
     assert error(problem, fit(problem, noisy)) <= 2.0 * np.hypot(clean_error, floor)
 
 
+@pytest.mark.slow  # two fits (~6 s)
 def test_fit_with_a_missing_region_stops_with_a_reason_and_fits_the_rest(problem, clean_error):
     mesh, _, points, _ = problem
     keep = np.linalg.norm(points - points[0], axis=1) > 0.25 * diagonal(points)
