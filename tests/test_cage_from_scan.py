@@ -47,8 +47,11 @@ def limit_error(mesh, positions, scan, points=None):
 def assert_quad_cage(mesh, positions):
     assert isinstance(mesh, ccjax.Mesh)
     assert positions.shape == (mesh.n_vertices, 3) and np.isfinite(positions).all()
-    # All quads, but for the pentagons around split faces when the adaptive candidate is kept.
-    assert np.isin(mesh.face_sizes, [4, 5]).all() and np.mean(mesh.face_sizes == 4) >= 0.8
+    # All quads, but for the pentagons around split faces when the adaptive candidate is kept, or the triangles
+    # left unpaired when the mixed cage is.
+    sizes = mesh.face_sizes
+    assert np.isin(sizes, [4, 5]).all() and np.mean(sizes == 4) >= 0.8 or (
+        np.isin(sizes, [3, 4]).all() and np.mean(sizes == 4) >= 0.5)
     ccjax.Mesh(mesh.faces_list(), mesh.n_vertices)  # revalidates: manifold, oriented, no repeated corners
 
 
@@ -199,9 +202,20 @@ def test_the_cage_is_the_closest_placed_of_the_remeshing_variants():
         mesh, positions = cages.quad_remesh(surface, 200, expected, **options)
         if mesh.n_faces <= (1 + cages.MAX_EXTRA_FACES) * 200:
             errors.append(cages.placement_error(mesh, cages.fit_limit_to_surface(mesh, positions, surface), surface))
+    mixed, placed = cages.cage_on_surface(surface, cages.quad_remesh(surface, 200, expected)[0].n_vertices,
+                                          method="mixed")
+    mixed_error = cages.placement_error(mixed, placed, surface)
     mesh, positions = cages.cage_on_surface(surface, 200)
     assert cage_topology(mesh) == expected and mesh.n_faces <= (1 + cages.MAX_EXTRA_FACES) * 200
-    assert cages.placement_error(mesh, positions, surface) == pytest.approx(min(errors))
+    # The closest of the Instant Meshes cages, unless the mixed cage is closer by more than its penalty (or the
+    # adaptive cage is closer still).
+    error = cages.placement_error(mesh, positions, surface)
+    if np.all(mesh.face_sizes == 4):
+        assert error == pytest.approx(min(errors)) and min(errors) <= cages.MIXED_PENALTY * mixed_error
+    elif np.any(mesh.face_sizes == 3):
+        assert error == pytest.approx(mixed_error) and cages.MIXED_PENALTY * mixed_error < min(errors)
+    else:
+        assert error < min(errors)
     # Without the placement there is nothing to compare: Instant Meshes' defaults.
     bare, _ = cages.cage_on_surface(surface, 200, fit_limit=False)
     assert np.array_equal(bare.face_verts, cages.quad_remesh(surface, 200, expected)[0].face_verts)
@@ -233,3 +247,68 @@ def test_splitting_faces_keeps_the_topology_and_closes_the_choice():
     budget = mesh.n_vertices + 20
     worst, _ = cages.split_worst_faces(mesh, positions, surface, budget)
     assert mesh.n_vertices < worst.n_vertices <= budget
+
+
+def grid_triangles(n=6, diagonal_first=True):
+    """An `n x n` grid of unit squares, each split into two triangles along a diagonal: `(faces, positions)`."""
+    index = np.arange((n + 1) ** 2).reshape(n + 1, n + 1)
+    a, b, c, d = index[:-1, :-1], index[1:, :-1], index[1:, 1:], index[:-1, 1:]
+    triangles = np.concatenate([np.stack([a, b, c], -1).reshape(-1, 3), np.stack([a, c, d], -1).reshape(-1, 3)])
+    x, y = np.meshgrid(np.arange(n + 1.0), np.arange(n + 1.0), indexing="ij")
+    squares = np.stack([a, b, c, d], -1).reshape(-1, 4)
+    return triangles, np.stack([x.ravel(), y.ravel(), np.zeros(x.size)], 1), squares
+
+
+def test_pairing_triangles_recovers_the_squares_of_a_split_grid():
+    """`pair_triangles`: the two halves of each square make the best quad (right angles), so a grid of split
+    squares gives back its squares, in the triangles' orientation; the topology and the vertices are kept."""
+    from ccjax._fit import cage_from_scan as cages
+
+    triangles, positions, squares = grid_triangles()
+    mesh = ccjax.Mesh(triangles, len(positions))
+    paired = cages.pair_triangles(mesh, positions)
+    assert np.all(paired.face_sizes == 4) and paired.n_faces == len(squares) and paired.n_vertices == mesh.n_vertices
+    assert cage_topology(paired) == cage_topology(mesh)
+    as_sets = {frozenset(q) for q in paired.faces_list()}
+    assert as_sets == {frozenset(q) for q in squares.tolist()}
+    # The orientation is the triangles': every quad's normal points along +z like theirs.
+    corners = positions[np.asarray(paired.faces_list())]
+    normal = np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0])
+    assert np.all(normal[:, 2] > 0) and np.all(np.cross(corners[:, 3] - corners[:, 2], corners[:, 0] - corners[:, 2])[:, 2] > 0)
+
+
+def test_pairing_keeps_sharp_and_badly_shaped_pairs_apart_and_other_faces_as_they_are():
+    """A cube whose faces are split into triangles pairs into its 6 squares (coplanar halves), never across its
+    90-degree edges (also with `max_dihedral` 80); a face that is already a quad stays as it is; and a
+    pair (|cos| at or above `max_cos`) is not merged."""
+    from ccjax._fit import cage_from_scan as cages
+
+    cube = trimesh.creation.box()
+    mesh = ccjax.Mesh(np.asarray(cube.faces), len(cube.vertices))
+    paired = cages.pair_triangles(mesh, cube.vertices)
+    assert np.all(paired.face_sizes == 4) and paired.n_faces == 6 and cage_topology(paired) == cage_topology(mesh)
+    # Mixed input: one square stays a quad, the other triangles still pair; nothing merges across 90 degrees.
+    faces = [list(f) for f in paired.faces_list()]
+    tri = trimesh.geometry.triangulate_quads(np.asarray(faces[1:]))
+    mixed = ccjax.Mesh([faces[0]] + tri.tolist(), paired.n_vertices)
+    again = cages.pair_triangles(mixed, cube.vertices)
+    assert np.all(again.face_sizes == 4) and again.n_faces == 6
+    assert faces[0] in again.faces_list()
+    assert cages.pair_triangles(mesh, cube.vertices, max_dihedral=80.0).n_faces == 6
+    # No corner has |cos| below 0, so max_cos=0 pairs nothing (the squares' corners have cos exactly 0).
+    assert np.all(cages.pair_triangles(mesh, cube.vertices, max_cos=0.0).face_sizes == 3)
+    assert np.all(cages.pair_triangles(mesh, cube.vertices, max_cos=-1.0).face_sizes == 3)
+
+
+def test_the_mixed_cage_is_quad_dominant_with_the_scan_topology():
+    """`method="mixed"`: quadric decimation and paired triangles, about `n_faces` faces: mostly quads, the scan's
+    topology, valid, its limit surface on the scan."""
+    from ccjax._fit import cage_from_scan as cages
+
+    scan = torus()
+    mesh, positions = ccjax.cage_from_scan(scan, 300, method="mixed")
+    assert cage_topology(mesh) == {"components": 1, "boundary_loops": 0, "genus": 1}
+    assert np.isin(mesh.face_sizes, [3, 4]).all() and np.mean(mesh.face_sizes == 4) >= 0.5
+    assert 240 <= mesh.n_faces <= (1 + cages.MAX_EXTRA_FACES) * 300 and mesh.n_vertices < mesh.n_faces
+    ccjax.Mesh(mesh.faces_list(), mesh.n_vertices)
+    assert limit_error(mesh, positions, scan)["rms"] < 2e-3

@@ -97,7 +97,7 @@ def test_fit_a_scan_builds_its_own_cage(tmp_path, capsys):
     )
     assert code == 0, stderr
     mesh, positions = ccjax.load_obj(out)
-    assert 40 <= mesh.n_faces <= 80 and np.isin(mesh.face_sizes, [4, 5]).all() and np.isfinite(positions).all()
+    assert 40 <= mesh.n_faces <= 80 and np.isin(mesh.face_sizes, [3, 4, 5]).all() and np.isfinite(positions).all()
     for stage in ("surface:", "cage:", "fit 1/1:", "metrics:", "written to"):
         assert stage in stdout
     assert picture.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"

@@ -52,6 +52,8 @@ __all__ = [
     "ADAPTIVE_SHARE",
     "CAGE_METHODS",
     "MAX_EXTRA_FACES",
+    "MIXED_PENALTY",
+    "mixed_cage",
     "REMESH_VARIANTS",
     "boundary_loops",
     "cage_choices",
@@ -64,6 +66,7 @@ __all__ = [
     "fill_holes",
     "face_errors",
     "fit_limit_to_surface",
+    "pair_triangles",
     "placement_error",
     "quad_remesh",
     "split_faces",
@@ -72,10 +75,12 @@ __all__ = [
     "scan_surface",
 ]
 
-CAGE_METHODS = ("quads", "qem-quads", "qem")
-"""`"quads"`: Instant Meshes (default); `"qem-quads"`: quadric decimation to `n_faces / 3` triangles, then one
-Catmull-Clark split (every triangle becomes 3 quads); `"qem"`: a triangle cage of `n_faces` triangles from quadric
-decimation (`fast-simplification`), the common baseline."""
+CAGE_METHODS = ("quads", "mixed", "qem-quads", "qem")
+"""`"quads"`: the closest placed of the candidates of step 5 of the module docs (default); `"mixed"`: quadric
+decimation to about `n_faces` vertices (`2 n_faces` triangles), its triangles paired into quads (`pair_triangles`);
+`"qem-quads"`: quadric decimation to `n_faces / 3` triangles, then one Catmull-Clark split (every triangle becomes 3
+quads); `"qem"`: a triangle cage of `n_faces` triangles from quadric decimation (`fast-simplification`), the common
+baseline."""
 
 MIN_FACES = 8
 _INSTALL = "pip install 'ccjax[points]'"
@@ -116,6 +121,18 @@ ADAPTIVE_SHARE = 0.2
 spends the rest of the vertex budget on splitting the faces where its placed limit surface is farthest from the
 scan."""
 
+MIXED_PENALTY = 1.1
+"""The mixed cage (quadric decimation, triangles paired into quads: step 5 of the module docs) is chosen when its
+placement error times this factor is the lowest. On the benchmark scans the mixed cage fits detailed scans far
+better (armadillo, Nefertiti, Demosthenes: placement 15-22% closer, fits 1.4-1.8x closer) and the smooth bunny
+worse (placement 3% closer, fit 1.6x farther) than the Instant Meshes quads (`benchmarks/RESULTS.md`, Scans)."""
+
+PAIR_MAX_COS = 0.95
+"""`pair_triangles`: the largest |cos| of a corner angle of a merged quad (corners between about 18 and 162 degrees)."""
+
+PAIR_MAX_DIHEDRAL = 70.0
+"""`pair_triangles`: the largest angle in degrees between the normals of two triangles merged into a quad."""
+
 MAX_EXTRA_FACES = 0.05
 """A remeshing variant may give at most this share more faces than `n_faces` to be a candidate."""
 
@@ -123,6 +140,9 @@ MAX_EXTRA_FACES = 0.05
 def cage_on_surface(surface, n_faces: int = 1000, *, method: str = "quads", fit_limit: bool = True):
     """Steps 3 to 5 of the module docs on a surface from `scan_surface`: `(mesh, positions (n_vertices, 3))`."""
     expected = cage_topology(Mesh(np.asarray(surface.faces), len(surface.vertices)))
+    if method == "mixed":
+        mesh, positions = mixed_cage(surface, n_faces, expected)
+        return mesh, (fit_limit_to_surface(mesh, positions, surface) if fit_limit else positions)
     if method != "quads":
         mesh, positions = _qem_cage(surface, n_faces, expected, quads=method == "qem-quads")
         return mesh, (fit_limit_to_surface(mesh, positions, surface) if fit_limit else positions)
@@ -170,6 +190,18 @@ def cage_choices(surface, n_faces: int = 1000, expected: dict | None = None) -> 
                 positions = fit_limit_to_surface(mesh, positions, surface)
                 candidates.append((len(caught) > 0, placement_error(mesh, positions, surface), len(REMESH_VARIANTS),
                                    mesh, positions, caught))
+    # And the mixed cage, of as many faces: quadric decimation, its triangles paired into quads. Its placement
+    # error counts `MIXED_PENALTY` times: a quad cage with few extraordinary vertices is kept unless the mixed
+    # cage places clearly closer.
+    mixed = len(REMESH_VARIANTS) + 1
+    try:
+        mesh, positions = mixed_cage(surface, n_faces, expected)
+    except InputError:
+        mesh = None
+    if mesh is not None and mesh.n_faces <= (1 + MAX_EXTRA_FACES) * n_faces:
+        positions = fit_limit_to_surface(mesh, positions, surface)
+        candidates.append((False, MIXED_PENALTY * placement_error(mesh, positions, surface), mixed, mesh, positions,
+                           []))
     ranked = sorted(candidates, key=lambda c: c[:3])
     for warning in ranked[0][5]:
         warnings.warn(warning.message, warning.category, stacklevel=4)
@@ -662,25 +694,115 @@ def _orient_like(mesh: Mesh, positions: np.ndarray, surface) -> Mesh:
 
 
 def _qem_cage(surface, n_faces: int, expected: dict, *, quads: bool) -> tuple[Mesh, np.ndarray]:
-    """Quadric decimation (`fast-simplification`), optionally followed by one Catmull-Clark split into quads."""
+    """Quadric decimation (`fast-simplification`), optionally followed by one Catmull-Clark split into quads.
+
+    Decimation can leave an edge with three faces or change the topology; it is retried at 3% more and fewer
+    triangles and with less aggressive collapses (`agg` 7, 5, 3) before an `InputError` lists what each try
+    gave."""
     try:
         import fast_simplification
     except ImportError:
-        raise ImportError("QEM cages need fast-simplification: pip install 'ccjax[qem]'") from None
+        raise ImportError("QEM cages need fast-simplification: pip install fast-simplification") from None
     from .._refinement.hierarchy import subdivide
 
     triangles = n_faces // 3 if quads else n_faces
-    vertices, faces = fast_simplification.simplify(
-        np.asarray(surface.vertices, np.float64), np.asarray(surface.faces, np.int32), target_count=max(triangles, 4)
-    )
-    mesh, positions = clean_cage(vertices, faces, surface)
-    if quads:
-        mesh, positions = subdivide(mesh, positions, 1)
-    found = cage_topology(mesh)
-    if found != expected:
-        raise InputError(f"quadric decimation to {triangles} triangles changed the topology: {_describe(found)} "
-                         f"instead of {_describe(expected)}")
+    problems = []
+    for aggressiveness, scale in [(a, s) for a in (7, 5, 3) for s in (1.0, 1.03, 0.97)]:
+        target = max(int(round(scale * triangles)), 4)
+        vertices, faces = fast_simplification.simplify(
+            np.asarray(surface.vertices, np.float64), np.asarray(surface.faces, np.int32), target_count=target,
+            agg=aggressiveness,
+        )
+        result = _clean_cage(np.asarray(vertices, np.float64), np.asarray(faces, np.int64))
+        if isinstance(result, str):
+            problems.append(f"{target} triangles (agg {aggressiveness}): {result}")
+            continue
+        mesh, positions = _orient_like(result[0], result[1], surface), result[1]
+        found = cage_topology(mesh)
+        if found != expected:
+            problems.append(f"{target} triangles (agg {aggressiveness}): {_describe(found)}")
+            continue
+        return subdivide(mesh, positions, 1) if quads else (mesh, positions)
+    raise InputError(f"quadric decimation to about {triangles} triangles gave no valid cage with "
+                     f"{_describe(expected)}: {'; '.join(problems)}")
+
+
+def mixed_cage(surface, n_faces: int, expected: dict | None = None) -> tuple[Mesh, np.ndarray]:
+    """The mixed cage of about `n_faces` faces over `surface`: quadric decimation to a triangle mesh, its triangles
+    paired into quads (`pair_triangles`); decimated again to fewer triangles (twice at most) while it has more
+    than `MAX_EXTRA_FACES` more faces than asked. Vertices are where the decimation put them (not placed).
+
+    **Returns:** `(mesh, positions (n_vertices, 3))`: quads and the triangles left unpaired, with the topology
+    `expected` (default: that of `surface`). Raises `InputError` when decimation gives no valid cage."""
+    if expected is None:
+        expected = cage_topology(Mesh(np.asarray(surface.faces), len(surface.vertices)))
+    triangles = 2 * n_faces  # a closed triangle mesh has about 2 V triangles; pairing halves most of them
+    for _ in range(3):
+        triangles_mesh, positions = _qem_cage(surface, triangles, expected, quads=False)
+        mesh = pair_triangles(triangles_mesh, positions)
+        if mesh.n_faces <= (1 + MAX_EXTRA_FACES) * n_faces:
+            break
+        triangles = int(round(triangles * n_faces / mesh.n_faces))
     return mesh, positions
+
+
+def pair_triangles(mesh: Mesh, positions, *, max_cos: float = PAIR_MAX_COS, max_dihedral: float = PAIR_MAX_DIHEDRAL
+                   ) -> Mesh:
+    """Merges pairs of adjacent triangles of `mesh` into quads, best-shaped first (greedy matching).
+
+    Two triangles sharing an edge are a candidate when the quad they make has every corner angle's |cos| below
+    `max_cos` (so it is convex and not a sliver) and the angle between their normals is below `max_dihedral`
+    degrees; candidates are taken in order of `1 - max |cos| - dihedral / 180`, each triangle in at most one
+    quad (rounds of "the best candidate of both its triangles", vectorised). Faces that are not triangles, and
+    triangles left unpaired, are kept as they are.
+
+    **Arguments:** `mesh`, `positions (n_vertices, 3)`.
+
+    **Returns:** the mesh of quads and remaining faces over the same vertices (quads first).
+    """
+    x = np.asarray(positions, dtype=np.float64)
+    face = mesh.corner_face
+    twin = mesh.corner_twin
+    triangle = mesh.face_sizes == 3
+    # A candidate per interior edge between two triangles, from its corner of lower index.
+    corner = np.flatnonzero((twin > np.arange(mesh.n_corners)) & triangle[face] & triangle[face[np.maximum(twin, 0)]])
+    other = twin[corner]
+    verts = mesh.face_verts
+    a, b = verts[corner], verts[mesh.corner_next[corner]]
+    c, d = verts[mesh.corner_prev[corner]], verts[mesh.corner_prev[other]]
+    quads = np.stack([b, c, a, d], axis=1)  # a -> b -> c and b -> a -> d: the boundary b c a d keeps the orientation
+    p = x[quads]
+    forward = np.roll(p, -1, axis=1) - p
+    backward = np.roll(p, 1, axis=1) - p
+    cos = np.einsum("qkj,qkj->qk", forward, backward) / np.maximum(
+        np.linalg.norm(forward, axis=2) * np.linalg.norm(backward, axis=2), 1e-300)
+    worst = np.abs(cos).max(axis=1)
+    n0 = np.cross(x[b] - x[a], x[c] - x[a])
+    n1 = np.cross(x[a] - x[b], x[d] - x[b])
+    dihedral = np.degrees(np.arccos(np.clip(np.einsum("qj,qj->q", n0, n1) / np.maximum(
+        np.linalg.norm(n0, axis=1) * np.linalg.norm(n1, axis=1), 1e-300), -1.0, 1.0)))
+    eligible = (worst < max_cos) & (dihedral < max_dihedral)
+    corner, other, quads = corner[eligible], other[eligible], quads[eligible]
+    score = (1.0 - worst - dihedral / 180.0)[eligible]
+    rank = np.empty(len(score), dtype=np.int64)
+    rank[np.argsort(-score, kind="stable")] = np.arange(len(score))
+    f0, f1 = face[corner], face[other]
+    taken = np.zeros(mesh.n_faces, dtype=bool)
+    chosen = np.zeros(len(score), dtype=bool)
+    alive = np.ones(len(score), dtype=bool)
+    while alive.any():  # each round takes at least the best live candidate
+        best = np.full(mesh.n_faces, len(score), dtype=np.int64)
+        np.minimum.at(best, f0[alive], rank[alive])
+        np.minimum.at(best, f1[alive], rank[alive])
+        now = alive & (best[f0] == rank) & (best[f1] == rank)
+        chosen |= now
+        taken[f0[now]] = taken[f1[now]] = True
+        alive &= ~(taken[f0] | taken[f1])
+    kept = np.flatnonzero(~taken)
+    kept_corners = np.flatnonzero(~taken[face])
+    flat = np.concatenate([quads[chosen].ravel(), verts[kept_corners]])
+    sizes = np.concatenate([np.full(int(chosen.sum()), 4), mesh.face_sizes[kept]])
+    return Mesh.from_flat(flat, sizes, mesh.n_vertices)
 
 
 # ---------------------------------------------------------------------------------------- limit placement

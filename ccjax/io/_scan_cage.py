@@ -30,10 +30,11 @@ def cage_from_scan(
     The scan's surface (a point cloud is reconstructed first: screened Poisson, cut back to the points) is
     cleaned, its holes closed, remeshed into about `n_faces` quads by Instant Meshes, and the cage is moved so
     that its Catmull-Clark *limit* surface, not the cage, lies on the scan. With `method="quads"` and
-    `fit_limit=True`, four candidates are built and placed (Instant Meshes with three settings, and an adaptive
+    `fit_limit=True`, five candidates are built and placed (Instant Meshes with three settings; an adaptive
     cage: 80% of the faces, then its worst-placed faces split to the same vertex budget, which leaves a few
-    pentagons) and the one whose limit surface is closest to the scan is returned. `docs/cages.md` has the
-    measurements behind these choices.
+    pentagons; and a mixed cage: quadric decimation to the same vertex count, its triangles paired into quads)
+    and the one whose limit surface is closest to the scan is returned (the mixed cage only when it is more than
+    10% closer: `MIXED_PENALTY`). `docs/cages.md` has the measurements behind these choices.
 
     **Arguments:**
 
@@ -47,15 +48,17 @@ def cage_from_scan(
       range image, a bust cut off at the neck) and stay open. `False` keeps every boundary, so the cage's
       boundaries follow the scan's.
     - `max_hole`: see `close_holes` (a fraction in `[0, 1]`).
-    - `method`: `"quads"` (Instant Meshes, the default), `"qem-quads"` (quadric decimation then one
-      Catmull-Clark split: all quads) or `"qem"` (a triangle cage by quadric decimation, with `n_faces`
-      triangles; needs `pip install 'ccjax[qem]'`).
+    - `method`: `"quads"` (the closest of the candidates above, the default), `"mixed"` (only the mixed cage:
+      about `n_faces` vertices, quads and the triangles left unpaired), `"qem-quads"` (quadric decimation then
+      one Catmull-Clark split: all quads) or `"qem"` (a triangle cage by quadric decimation, with `n_faces`
+      triangles).
     - `fit_limit`: move the cage so that its limit surface lies on the scan (default); `False` leaves the
       cage's vertices on the scan, whose limit surface then lies inside it.
 
     **Returns:** `(mesh, positions (n_vertices, 3))`: a manifold, consistently oriented cage (outward for
     closed scans) with the scan's components, genus and boundary loops, validated by `Mesh`; all quads, but
-    for the pentagons around split faces when the adaptive candidate is the closest.
+    for the pentagons around split faces when the adaptive candidate is the closest, and the unpaired triangles
+    (about a quarter of the faces) when the mixed cage is.
 
     **Behaviour on bad input:** `InputError` for no points, NaN or Inf coordinates, too few points (64) or
     collinear points for a point cloud, a mesh with no usable faces, `n_faces` too small (below 8, or below
