@@ -26,9 +26,14 @@ The pipeline (measured against the alternatives in `docs/cages.md`, `benchmarks/
    points of the scan (surface -> scan) and to area samples of the scan (scan -> surface), with a small
    damping toward the previous step.
 5. **Choice.** For `"quads"` with the limit placement, steps 3 and 4 run for each Instant Meshes setting of
-   `REMESH_VARIANTS` (its defaults, the field aligned to creases, the intrinsic field smoothing), and the cage whose
-   placed limit surface is closest to the scan (`placement_error`) among those with at most 5% more faces than
-   asked and the scan's topology (else with a warning) is returned. Which setting wins varies from scan to scan.
+   `REMESH_VARIANTS` (its defaults, the field aligned to creases, the intrinsic field smoothing), for an adaptive
+   cage (`ADAPTIVE_SHARE`: a coarser cage whose worst-placed faces are split) and for the **mixed** cage
+   (`mixed_cage`: quadric decimation, whose vertices are dense where the scan has detail, its triangles paired
+   into quads by `pair_triangles`: about three quarters of the faces are quads). The cage whose placed limit
+   surface is closest to the scan (`placement_error`; the mixed cage's error counted `MIXED_PENALTY` times) among
+   those with at most 5% more faces than asked and the scan's topology (else with a warning) is returned. Which
+   one wins varies from scan to scan: Instant Meshes quads on smooth scans (the bunny), the mixed cage on detailed
+   ones (the armadillo, Nefertiti, Demosthenes).
 """
 
 import os
@@ -697,8 +702,8 @@ def _qem_cage(surface, n_faces: int, expected: dict, *, quads: bool) -> tuple[Me
     """Quadric decimation (`fast-simplification`), optionally followed by one Catmull-Clark split into quads.
 
     Decimation can leave an edge with three faces or change the topology; it is retried at 3% more and fewer
-    triangles and with less aggressive collapses (`agg` 7, 5, 3) before an `InputError` lists what each try
-    gave."""
+    triangles and with less aggressive collapses (`agg` 7 down to 3; a try that stops more than 10% short of its
+    target does not count) before an `InputError` lists what each try gave."""
     try:
         import fast_simplification
     except ImportError:
@@ -707,12 +712,15 @@ def _qem_cage(surface, n_faces: int, expected: dict, *, quads: bool) -> tuple[Me
 
     triangles = n_faces // 3 if quads else n_faces
     problems = []
-    for aggressiveness, scale in [(a, s) for a in (7, 5, 3) for s in (1.0, 1.03, 0.97)]:
+    for aggressiveness, scale in [(a, s) for a in (7, 6, 5, 4, 3) for s in (1.0, 1.03, 0.97)]:
         target = max(int(round(scale * triangles)), 4)
         vertices, faces = fast_simplification.simplify(
             np.asarray(surface.vertices, np.float64), np.asarray(surface.faces, np.int32), target_count=target,
             agg=aggressiveness,
         )
+        if len(faces) > 1.1 * target:  # gentler collapses can stop short of the target
+            problems.append(f"{target} triangles (agg {aggressiveness}): stopped at {len(faces)}")
+            continue
         result = _clean_cage(np.asarray(vertices, np.float64), np.asarray(faces, np.int64))
         if isinstance(result, str):
             problems.append(f"{target} triangles (agg {aggressiveness}): {result}")
@@ -742,7 +750,7 @@ def mixed_cage(surface, n_faces: int, expected: dict | None = None) -> tuple[Mes
         mesh = pair_triangles(triangles_mesh, positions)
         if mesh.n_faces <= (1 + MAX_EXTRA_FACES) * n_faces:
             break
-        triangles = int(round(triangles * n_faces / mesh.n_faces))
+        triangles = int(round(triangles_mesh.n_faces * n_faces / mesh.n_faces))
     return mesh, positions
 
 
