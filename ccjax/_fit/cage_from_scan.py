@@ -703,7 +703,7 @@ def _qem_cage(surface, n_faces: int, expected: dict, *, quads: bool) -> tuple[Me
 
     Decimation can leave an edge with three faces or change the topology; it is retried at 3% more and fewer
     triangles and with less aggressive collapses (`agg` 7 down to 3; a try that stops more than 10% short of its
-    target does not count) before an `InputError` lists what each try gave."""
+    target ends the search: gentler collapses get no farther) before an `InputError` lists what each try gave."""
     try:
         import fast_simplification
     except ImportError:
@@ -718,9 +718,9 @@ def _qem_cage(surface, n_faces: int, expected: dict, *, quads: bool) -> tuple[Me
             np.asarray(surface.vertices, np.float64), np.asarray(surface.faces, np.int32), target_count=target,
             agg=aggressiveness,
         )
-        if len(faces) > 1.1 * target:  # gentler collapses can stop short of the target
+        if len(faces) > 1.1 * target:  # stopped short of the target: gentler collapses get no farther
             problems.append(f"{target} triangles (agg {aggressiveness}): stopped at {len(faces)}")
-            continue
+            break
         result = _clean_cage(np.asarray(vertices, np.float64), np.asarray(faces, np.int64))
         if isinstance(result, str):
             problems.append(f"{target} triangles (agg {aggressiveness}): {result}")
