@@ -17,8 +17,8 @@ The stages, each reported by a progress line:
 4. **Polish** (`fit_limit_to_surface`, `polish` steps): the symmetric limit placement of step 2 from the fitted
    cage, pulling back the surface where the fit, which pulls it toward the scan's points only, let it drift
    where there are none; then `refits` times a short refit from there (final smoothness weight) and a polish.
-   The polished result is kept only if it is no farther from the scan than the fit before it (symmetric RMS no
-   higher, symmetric max at most `POLISH_MAX_SLACK` times higher): on an open range scan with a ragged edge
+   The polished result is kept only if it is no farther from the scan than the fit before it (symmetric RMS at
+   most `POLISH_RMS_SLACK` = 2% higher, symmetric max at most `POLISH_MAX_SLACK` times higher): on an open range scan with a ragged edge
    (`bun000`) the polish raised the scan -> surface max from 1.1% to 5.2% of the diagonal.
 5. **Metrics** (`surface_distance`): scan -> surface, surface -> scan, and the surface over holes apart.
 """
@@ -41,14 +41,15 @@ from ._fit.cage_from_scan import (
     placement_error,
     scan_surface,
 )
-from ._fit.metrics import surface_distance
+from ._fit.metrics import SurfaceDistance, surface_distance
 from ._fit.regularizers import Regularization, resolve_regularization
 from ._inputs import check_integer, check_number, check_points
 from ._refinement.hierarchy import subdivide
 from ._topology.mesh import Mesh
 from .io._scan_cage import scan_points_and_surface
 
-__all__ = ["DEFAULT_POLISH", "DEFAULT_REFINEMENTS", "DEFAULT_REFITS", "REFIT_STEPS", "MIN_POINTS_PER_FACE", "fit_scan"]
+__all__ = ["DEFAULT_POLISH", "DEFAULT_REFINEMENTS", "DEFAULT_REFITS", "MIN_POINTS_PER_FACE", "POLISH_MAX_SLACK",
+           "POLISH_RMS_SLACK", "REFIT_STEPS", "fit_scan", "polish_kept"]
 
 MIN_POINTS_PER_FACE = 5
 """A scan mesh with fewer points than this per cage face is fitted to its points and area samples of its mesh."""
@@ -69,7 +70,11 @@ and at most `REFIT_STEPS` iterations, then a polish again."""
 
 POLISH_MAX_SLACK = 1.25
 """The polished result may have a symmetric max distance up to this factor above the fit before the polish (and
-no higher symmetric RMS); otherwise the fit before the polish is kept."""
+a symmetric RMS at most `POLISH_RMS_SLACK` times higher); otherwise the fit before the polish is kept."""
+
+POLISH_RMS_SLACK = 1.02
+"""See `POLISH_MAX_SLACK`: the polish often trades a fraction of a percent of RMS for a lower max (Nefertiti at
+1,000 faces: RMS 0.0408% -> 0.0411%, max 0.476% -> 0.443%); a larger RMS loss is not taken."""
 
 REFIT_STEPS = 10
 
@@ -213,7 +218,7 @@ def fit_scan(
         t1 = time.perf_counter()
         distance = surface_distance(mesh, last.positions, points, surface, hole_fill=hole_fill, seed=seed)
         before = surface_distance(mesh, plain[0].positions, points, surface, hole_fill=hole_fill, seed=seed)
-        if before.rms < distance.rms or distance.max > POLISH_MAX_SLACK * before.max:
+        if not polish_kept(before, distance):
             say(f"kept the fit before the polish (symmetric RMS {100 * before.rms / before.diagonal:.4f}% max "
                 f"{100 * before.max / before.diagonal:.3f}% against {100 * distance.rms / distance.diagonal:.4f}% "
                 f"/ {100 * distance.max / distance.diagonal:.3f}% polished)")
@@ -240,6 +245,12 @@ def fit_scan(
         surface_distance=distance,
         timings=timings,
     )
+
+
+def polish_kept(before: SurfaceDistance, polished: SurfaceDistance) -> bool:
+    """Whether the polished surface replaces the fit before the polish: its symmetric RMS at most `POLISH_RMS_SLACK`
+    and its symmetric max at most `POLISH_MAX_SLACK` times the fit's."""
+    return polished.rms <= POLISH_RMS_SLACK * before.rms and polished.max <= POLISH_MAX_SLACK * before.max
 
 
 def _targets(points, surface, max_points, seed, n_faces) -> np.ndarray:

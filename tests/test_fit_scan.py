@@ -166,3 +166,18 @@ def test_a_polish_that_takes_the_surface_away_from_the_scan_is_not_kept(monkeypa
     assert any(line.startswith("kept the fit before the polish") for line in lines)
     assert result.surface_distance.relative()["rms"] < 0.01  # the fit's, not the 5% larger surface's
     assert result.n_iterations == sum(stage.n_iterations for stage in result.stages)
+
+
+def test_the_polish_is_kept_when_it_trades_a_little_rms_for_a_lower_max():
+    """`polish_kept`: RMS up to 2% higher and max up to 1.25x are accepted, either beyond is not."""
+    from ccjax._fit.metrics import SurfaceDistance
+    from ccjax._scan_fit import POLISH_MAX_SLACK, POLISH_RMS_SLACK, polish_kept
+
+    def distance(rms, largest):
+        return SurfaceDistance(rms, largest, rms, largest, 100.0)
+
+    fit = distance(0.0408, 0.476)
+    assert polish_kept(fit, distance(0.0411, 0.443))  # Nefertiti: +0.7% RMS, max 7% lower
+    assert polish_kept(fit, distance(0.0408 * POLISH_RMS_SLACK, 0.476 * POLISH_MAX_SLACK))
+    assert not polish_kept(fit, distance(0.0408 * POLISH_RMS_SLACK * 1.001, 0.3))
+    assert not polish_kept(fit, distance(0.03, 0.476 * POLISH_MAX_SLACK * 1.001))
