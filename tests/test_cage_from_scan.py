@@ -312,3 +312,14 @@ def test_the_mixed_cage_is_quad_dominant_with_the_scan_topology():
     assert 240 <= mesh.n_faces <= (1 + cages.MAX_EXTRA_FACES) * 300 and mesh.n_vertices < mesh.n_faces
     ccjax.Mesh(mesh.faces_list(), mesh.n_vertices)
     assert limit_error(mesh, positions, scan)["rms"] < 2e-3
+
+
+def test_a_scan_with_fewer_triangles_than_the_mixed_cage_asks_for_is_taken_as_it_is():
+    """A small scan mesh (320 triangles) and a budget of 200 faces: the mixed cage would decimate to 400 triangles,
+    more than there are; it pairs the scan's own triangles instead (and the default choice still works)."""
+    scan = trimesh.creation.icosphere(subdivisions=2)
+    mesh, positions = ccjax.cage_from_scan(scan, 200, method="mixed")
+    assert mesh.n_vertices == len(scan.vertices) and np.isin(mesh.face_sizes, [3, 4]).all()
+    assert cage_topology(mesh)["genus"] == 0
+    mesh, positions = ccjax.cage_from_scan(scan, 200)
+    assert cage_topology(mesh) == {"components": 1, "boundary_loops": 0, "genus": 0}

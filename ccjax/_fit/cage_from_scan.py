@@ -701,7 +701,8 @@ def _orient_like(mesh: Mesh, positions: np.ndarray, surface) -> Mesh:
 def _qem_cage(surface, n_faces: int, expected: dict, *, quads: bool) -> tuple[Mesh, np.ndarray]:
     """Quadric decimation (`fast-simplification`), optionally followed by one Catmull-Clark split into quads.
 
-    Decimation can leave an edge with three faces or change the topology; it is retried at 3% more and fewer
+    A surface of no more triangles than asked is taken as it is. Decimation can leave an edge with three faces or
+    change the topology; it is retried at 3% more and fewer
     triangles and with less aggressive collapses (`agg` 7 down to 3; a try that stops more than 10% short of its
     target ends the search: gentler collapses get no farther) before an `InputError` lists what each try gave."""
     try:
@@ -714,10 +715,13 @@ def _qem_cage(surface, n_faces: int, expected: dict, *, quads: bool) -> tuple[Me
     problems = []
     for aggressiveness, scale in [(a, s) for a in (7, 6, 5, 4, 3) for s in (1.0, 1.03, 0.97)]:
         target = max(int(round(scale * triangles)), 4)
-        vertices, faces = fast_simplification.simplify(
-            np.asarray(surface.vertices, np.float64), np.asarray(surface.faces, np.int32), target_count=target,
-            agg=aggressiveness,
-        )
+        if target >= len(surface.faces):  # nothing to decimate: the surface's own triangles
+            vertices, faces = np.asarray(surface.vertices), np.asarray(surface.faces)
+        else:
+            vertices, faces = fast_simplification.simplify(
+                np.asarray(surface.vertices, np.float64), np.asarray(surface.faces, np.int32), target_count=target,
+                agg=aggressiveness,
+            )
         if len(faces) > 1.1 * target:  # stopped short of the target: gentler collapses get no farther
             problems.append(f"{target} triangles (agg {aggressiveness}): stopped at {len(faces)}")
             break
