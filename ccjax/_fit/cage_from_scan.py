@@ -33,7 +33,9 @@ The pipeline (measured against the alternatives in `docs/cages.md`, `benchmarks/
    surface is closest to the scan (`placement_error`; the mixed cage's error counted `MIXED_PENALTY` times) among
    those with at most 5% more faces than asked and the scan's topology (else with a warning) is returned. Which
    one wins varies from scan to scan: Instant Meshes quads on smooth scans (the bunny), the mixed cage on detailed
-   ones (the armadillo, Nefertiti, Demosthenes).
+   ones (the armadillo, Nefertiti, Demosthenes). Every candidate is first creased along the scan's sharp features
+   (`feature_creases`: cage edges that follow scan edges sharper than `FEATURE_ANGLE`, in chains at least
+   `FEATURE_MIN_LENGTH` of the diagonal long), so that a box or a cut plane keeps its edges.
 """
 
 import os
@@ -56,6 +58,8 @@ from .._topology.mesh import Mesh
 __all__ = [
     "ADAPTIVE_SHARE",
     "CAGE_METHODS",
+    "FEATURE_ANGLE",
+    "FEATURE_MIN_LENGTH",
     "MAX_EXTRA_FACES",
     "MIXED_PENALTY",
     "mixed_cage",
@@ -68,6 +72,7 @@ __all__ = [
     "cage_topology",
     "clean_cage",
     "dissolve_valence_two",
+    "feature_creases",
     "fill_holes",
     "face_errors",
     "fit_limit_to_surface",
@@ -132,6 +137,14 @@ placement error times this factor is the lowest. On the benchmark scans the mixe
 better (armadillo, Nefertiti, Demosthenes: placement 15-22% closer, fits 1.4-1.8x closer) and the smooth bunny
 worse (placement 3% closer, fit 1.6x farther) than the Instant Meshes quads (`benchmarks/RESULTS.md`, Scans)."""
 
+FEATURE_ANGLE = 60.0
+"""`feature_creases`: scan edges whose faces' normals differ by more than this many degrees are feature edges."""
+
+FEATURE_MIN_LENGTH = 0.25
+"""`feature_creases`: a chain of cage edges along the scan's features is tagged only if its length is at least this
+fraction of the scan's bounding-box diagonal (isolated sharp edges of an organic scan are noise: tagging them
+cost Nefertiti and Demosthenes 4-5% RMS, while the 12 edges of a box are one chain many diagonals long)."""
+
 PAIR_MAX_COS = 0.95
 """`pair_triangles`: the largest |cos| of a corner angle of a merged quad (corners between about 18 and 162 degrees)."""
 
@@ -173,6 +186,7 @@ def cage_choices(surface, n_faces: int = 1000, expected: dict | None = None) -> 
                 continue
         if index > 0 and mesh.n_faces > (1 + MAX_EXTRA_FACES) * n_faces:
             continue
+        mesh = feature_creases(mesh, positions, surface)
         positions = fit_limit_to_surface(mesh, positions, surface)
         # Candidates that keep the scan's topology (no warning) first, then the closest placed surface.
         candidates.append((len(caught) > 0, placement_error(mesh, positions, surface), index, mesh, positions, caught))
@@ -192,6 +206,7 @@ def cage_choices(surface, n_faces: int = 1000, expected: dict | None = None) -> 
             placed = fit_limit_to_surface(coarse, placed, surface)
             mesh, positions = split_worst_faces(coarse, placed, surface, budget)
             if mesh.n_vertices > coarse.n_vertices:
+                mesh = feature_creases(mesh, positions, surface)
                 positions = fit_limit_to_surface(mesh, positions, surface)
                 candidates.append((len(caught) > 0, placement_error(mesh, positions, surface), len(REMESH_VARIANTS),
                                    mesh, positions, caught))
@@ -204,6 +219,7 @@ def cage_choices(surface, n_faces: int = 1000, expected: dict | None = None) -> 
     except InputError:
         mesh = None
     if mesh is not None and mesh.n_faces <= (1 + MAX_EXTRA_FACES) * n_faces:
+        mesh = feature_creases(mesh, positions, surface)
         positions = fit_limit_to_surface(mesh, positions, surface)
         candidates.append((False, MIXED_PENALTY * placement_error(mesh, positions, surface), mixed, mesh, positions,
                            []))
@@ -737,6 +753,61 @@ def _qem_cage(surface, n_faces: int, expected: dict, *, quads: bool) -> tuple[Me
         return subdivide(mesh, positions, 1) if quads else (mesh, positions)
     raise InputError(f"quadric decimation to about {triangles} triangles gave no valid cage with "
                      f"{_describe(expected)}: {'; '.join(problems)}")
+
+
+def feature_creases(mesh: Mesh, positions, surface, *, angle: float = FEATURE_ANGLE, tolerance: float = 0.2,
+                    min_length: float | None = None) -> Mesh:
+    """`mesh` with its edges along the sharp features of `surface` tagged infinitely sharp (creases; where three
+    or more meet, the crease rules make a corner).
+
+    A scan edge is a feature edge when the normals of its two faces differ by more than `angle` degrees. A cage
+    edge follows a feature when 5 points along it (its ends, a quarter, half and three quarters of the way) each
+    lie within `tolerance` times its length of a feature edge, and the feature there runs along it (|cos| > 0.9).
+    Such edges are kept in chains (connected through shared vertices) at least `min_length` times the scan's
+    bounding-box diagonal long (default `FEATURE_MIN_LENGTH`); shorter chains are left smooth.
+
+    **Arguments:** `mesh` and `positions (n_vertices, 3)` on the scan (a remesher's output, before the limit
+    placement), `surface` a `trimesh.Trimesh`.
+
+    **Returns:** `mesh`, or a copy of it with `edge_sharpness` 10 on the feature edges (other tags kept).
+    """
+    min_length = FEATURE_MIN_LENGTH if min_length is None else min_length
+    x = np.asarray(positions, dtype=np.float64)
+    sharp_pairs = np.asarray(surface.face_adjacency_angles) > np.radians(angle)
+    if not sharp_pairs.any():
+        return mesh
+    vertices = np.asarray(surface.vertices, dtype=np.float64)
+    ends = np.asarray(surface.face_adjacency_edges)[sharp_pairs]
+    t = np.linspace(0.0, 1.0, 5)[:, None]
+    samples = (vertices[ends[:, 0], None] * (1 - t) + vertices[ends[:, 1], None] * t).reshape(-1, 3)
+    along = vertices[ends[:, 1]] - vertices[ends[:, 0]]
+    along = np.repeat(along / np.linalg.norm(along, axis=1, keepdims=True), len(t), axis=0)
+    tree = cKDTree(samples)
+    a, b = mesh.edges[:, 0], mesh.edges[:, 1]
+    vector = x[b] - x[a]
+    length = np.linalg.norm(vector, axis=1)
+    unit = vector / np.maximum(length, 1e-300)[:, None]
+    follows = length > 0
+    for s in (0.0, 0.25, 0.5, 0.75, 1.0):
+        distance, nearest = tree.query(x[a] + s * vector, workers=-1)
+        follows &= distance < tolerance * length
+        if 0.0 < s < 1.0:
+            follows &= np.abs(np.einsum("ij,ij->i", along[nearest], unit)) > 0.9
+    if not follows.any():
+        return mesh
+    edges = np.flatnonzero(follows)
+    graph = sp.coo_array((np.ones(len(edges)), (a[edges], b[edges])), shape=(mesh.n_vertices, mesh.n_vertices))
+    _, label = csgraph.connected_components(graph, directed=False)
+    chain = np.bincount(label[a[edges]], weights=length[edges], minlength=int(label.max()) + 1)
+    diagonal = float(np.linalg.norm(np.ptp(vertices, axis=0)))
+    edges = edges[chain[label[a[edges]]] >= min_length * diagonal]
+    if not len(edges):
+        return mesh
+    sharpness = np.array(mesh.edge_sharpness, dtype=np.float64)
+    sharpness[edges] = np.maximum(sharpness[edges], 10.0)
+    return Mesh.from_flat(mesh.face_verts, mesh.face_sizes, mesh.n_vertices, edge_sharpness=sharpness,
+                          vertex_sharpness=mesh.vertex_sharpness, holes=mesh.holes, boundary=mesh.boundary,
+                          crease_method=mesh.crease_method, triangle_rule=mesh.triangle_rule)
 
 
 def mixed_cage(surface, n_faces: int, expected: dict | None = None) -> tuple[Mesh, np.ndarray]:
