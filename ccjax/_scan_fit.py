@@ -6,9 +6,10 @@ The stages, each reported by a progress line:
 
 1. **Surface** (`scan_surface`): the scan cleaned (or reconstructed from bare points) and its small holes
    closed; the patches closing them are kept to tell the surface over holes apart in the metrics.
-2. **Cage** (`cage_choices`): a quad cage of `n_faces / 4^refinements` faces whose limit surface lies on
-   the scan (or the cage given); when the closest placed cage is the adaptive one, the best Instant Meshes cage
-   is fitted as well and the closer of the two after stage 4 kept.
+2. **Cage** (`cage_choices`): a cage of `n_faces / 4^refinements` faces whose limit surface lies on the scan
+   (Instant Meshes quads, or the mixed cage of quads and triangles on detailed scans; creased along sharp
+   features), or the cage given; when the closest placed cage is the adaptive one, the next best is fitted as
+   well and the closer of the two after stage 4 kept.
 3. **Fit** (`fit_cage`), then `refinements` times: one Catmull-Clark step of the fitted cage (4x the faces,
    the same limit surface) and a refit from there, with the final smoothness weight only (the continuation
    of the first fit is not needed from a cage already on the scan). Refinement stops early once the RMS
@@ -107,7 +108,8 @@ def fit_scan(
     - `scan`: a path (any format of `ccjax.load_scan`: a mesh, or a point cloud), the name of a bundled scan
       (`ccjax.BUNDLED_SCANS`, e.g. `"nefertiti"`), a `trimesh.Trimesh`, an `(n, 3)` array of points, or a
       `(points, trimesh or None)` pair as returned by `ccjax.load_scan`.
-    - `n_faces`: the budget of cage faces of the final cage (a closed quad cage has about as many vertices).
+    - `n_faces`: the budget of cage faces of the final cage (a closed quad cage has about as many vertices, the
+      mixed cage about 0.83 times as many).
     - `cage`: `(mesh, positions)` to start from instead of building one (then `n_faces` and `refinements`
       only apply through `refinements`).
     - `refinements`: coarse-to-fine steps: build a cage of `n_faces / 4^refinements` faces, fit it, then

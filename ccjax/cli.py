@@ -317,7 +317,7 @@ def build_parser() -> argparse.ArgumentParser:
         parents=[common],
         help="fit a Catmull-Clark control cage to a scan (PLY, OBJ, OFF, STL, XYZ, NPZ) and write the cage",
         description="Fit a Catmull-Clark control cage to a scan: `ccjax fit SCAN -o CAGE.obj [--faces N]` builds "
-        "a quad cage from the scan and fits its limit surface; `ccjax fit CAGE SCAN -o FITTED.obj` (or --cage "
+        "a cage from the scan and fits its limit surface; `ccjax fit CAGE SCAN -o FITTED.obj` (or --cage "
         "CAGE) fits a cage you give. Try it with the bundled data: ccjax fit nefertiti -o nefertiti_cage.obj "
         "--plot nefertiti_fit.png",
     )
@@ -328,7 +328,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("-o", "--output", required=True, help="where to write the fitted cage (OBJ)")
     p.add_argument("--faces", type=int, default=1000,
                    help="SCAN form: the budget of cage faces (default 1000; a closed quad cage has about as many "
-                   "vertices)")
+                   "vertices, a mixed cage of quads and triangles about 0.83 times as many)")
     p.add_argument("--cage", default=None, help="SCAN form: start from this cage instead of building one")
     p.add_argument("--refinements", type=int, default=None,
                    help="SCAN form: coarse-to-fine steps (fit a cage of faces/4^k faces, refine it k times and refit; "
