@@ -198,7 +198,7 @@ def fit_scan(
             filled, hole_fill = scan_surface(points, surface, close_holes=close_holes, max_hole=max_hole)
     timings["cage"] = time.perf_counter() - t0
     mesh, positions = choices[0]
-    also = f"; also fitting the best Instant Meshes cage ({choices[1][0].n_faces:,} faces)" if len(choices) > 1 else ""
+    also = f"; also fitting the next best cage ({choices[1][0].n_faces:,} faces)" if len(choices) > 1 else ""
     say(f"cage: {mesh.n_faces:,} faces, {mesh.n_vertices:,} vertices ({timings['cage']:.1f} s){also}")
 
     targets = _targets(*_kept(points, surface, filled, hole_fill), max_points, seed, mesh.n_faces)

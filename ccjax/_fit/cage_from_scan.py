@@ -87,7 +87,7 @@ __all__ = [
 
 CAGE_METHODS = ("quads", "mixed", "qem-quads", "qem")
 """`"quads"`: the closest placed of the candidates of step 5 of the module docs (default); `"mixed"`: quadric
-decimation to about `n_faces` vertices (`2 n_faces` triangles), its triangles paired into quads (`pair_triangles`);
+decimation, its triangles paired into quads (`mixed_cage`), about `n_faces` faces;
 `"qem-quads"`: quadric decimation to `n_faces / 3` triangles, then one Catmull-Clark split (every triangle becomes 3
 quads); `"qem"`: a triangle cage of `n_faces` triangles from quadric decimation (`fast-simplification`), the common
 baseline."""
@@ -170,9 +170,9 @@ def cage_on_surface(surface, n_faces: int = 1000, *, method: str = "quads", fit_
 
 
 def cage_choices(surface, n_faces: int = 1000, expected: dict | None = None) -> list[tuple[Mesh, np.ndarray]]:
-    """Step 5 of the module docs: the placed cage kept, first; then, when that is the adaptive cage, the best
-    Instant Meshes cage as well (its closest placed surface does not always fit best: `ccjax.fit_scan` fits both
-    and keeps the closer). Warnings of the cage kept are re-emitted."""
+    """Step 5 of the module docs: the placed cage kept, first; then, when that is the adaptive cage, the next best
+    candidate as well (its closest placed surface does not always fit best: `ccjax.fit_scan` fits both and keeps
+    the closer). Warnings of the cage kept are re-emitted."""
     if expected is None:
         expected = cage_topology(Mesh(np.asarray(surface.faces), len(surface.vertices)))
     candidates, error = [], None
@@ -186,16 +186,14 @@ def cage_choices(surface, n_faces: int = 1000, expected: dict | None = None) -> 
                 continue
         if index > 0 and mesh.n_faces > (1 + MAX_EXTRA_FACES) * n_faces:
             continue
-        mesh = feature_creases(mesh, positions, surface)
-        positions = fit_limit_to_surface(mesh, positions, surface)
         # Candidates that keep the scan's topology (no warning) first, then the closest placed surface.
-        candidates.append((len(caught) > 0, placement_error(mesh, positions, surface), index, mesh, positions, caught))
+        candidates.append((len(caught) > 0, *_placed(mesh, positions, surface), index, caught))
     if not candidates:
         raise error
     # One more candidate sized by the error: a coarser cage whose worst-placed faces are split.
-    default = next((c for c in candidates if c[2] == 0), None)
+    default = next((c for c in candidates if c[4] == 0), None)
     if default is not None and ADAPTIVE_SHARE > 0:
-        budget = default[3].n_vertices
+        budget = default[2].n_vertices
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always")
             try:
@@ -206,10 +204,7 @@ def cage_choices(surface, n_faces: int = 1000, expected: dict | None = None) -> 
             placed = fit_limit_to_surface(coarse, placed, surface)
             mesh, positions = split_worst_faces(coarse, placed, surface, budget)
             if mesh.n_vertices > coarse.n_vertices:
-                mesh = feature_creases(mesh, positions, surface)
-                positions = fit_limit_to_surface(mesh, positions, surface)
-                candidates.append((len(caught) > 0, placement_error(mesh, positions, surface), len(REMESH_VARIANTS),
-                                   mesh, positions, caught))
+                candidates.append((len(caught) > 0, *_placed(mesh, positions, surface), len(REMESH_VARIANTS), caught))
     # And the mixed cage, of as many faces: quadric decimation, its triangles paired into quads. Its placement
     # error counts `MIXED_PENALTY` times: a quad cage with few extraordinary vertices is kept unless the mixed
     # cage places clearly closer.
@@ -219,17 +214,24 @@ def cage_choices(surface, n_faces: int = 1000, expected: dict | None = None) -> 
     except InputError:
         mesh = None
     if mesh is not None and mesh.n_faces <= (1 + MAX_EXTRA_FACES) * n_faces:
-        mesh = feature_creases(mesh, positions, surface)
-        positions = fit_limit_to_surface(mesh, positions, surface)
-        candidates.append((False, MIXED_PENALTY * placement_error(mesh, positions, surface), mixed, mesh, positions,
-                           []))
-    ranked = sorted(candidates, key=lambda c: c[:3])
+        error, mesh, positions = _placed(mesh, positions, surface)
+        candidates.append((False, MIXED_PENALTY * error, mesh, positions, mixed, []))
+    # Entries: (warned, error, mesh, positions, index, warnings).
+    ranked = sorted(candidates, key=lambda c: (c[0], c[1], c[4]))
     for warning in ranked[0][5]:
         warnings.warn(warning.message, warning.category, stacklevel=4)
-    choices = [ranked[0][3:5]]
-    if ranked[0][2] == len(REMESH_VARIANTS):
-        choices += [c[3:5] for c in ranked if c[2] != len(REMESH_VARIANTS)][:1]
+    choices = [ranked[0][2:4]]
+    if ranked[0][4] == len(REMESH_VARIANTS):
+        choices += [c[2:4] for c in ranked if c[4] != len(REMESH_VARIANTS)][:1]
     return choices
+
+
+def _placed(mesh: Mesh, positions, surface) -> tuple[float, Mesh, np.ndarray]:
+    """A candidate of step 5: `mesh` creased along the features of `surface` (`positions` on it), placed
+    (`fit_limit_to_surface`): `(placement_error, mesh, placed positions)`."""
+    mesh = feature_creases(mesh, positions, surface)
+    positions = fit_limit_to_surface(mesh, positions, surface)
+    return placement_error(mesh, positions, surface), mesh, positions
 
 
 def check_cage_options(n_faces, method: str = "quads", max_hole: float = 0.25) -> None:
@@ -995,13 +997,23 @@ def _limit_points(mesh: Mesh, positions, levels: int):
     return levels_mesh, limit_masks(levels_mesh.mesh)[0] @ (levels_mesh.composite() @ np.asarray(positions, np.float64))
 
 
+def _inward(fine: Mesh, x, surface, n_samples: int, seed: int):
+    """`(samples (s, 3), distance (s,))`: area samples of `surface` and their signed distances to the tangent plane
+    of their nearest limit vertex `x (n, 3)` (of the mesh `fine`)."""
+    import trimesh
+
+    samples, _ = trimesh.sample.sample_surface(surface, int(n_samples), seed=seed)
+    samples = np.asarray(samples)
+    normals = np.asarray(trimesh.Trimesh(x, fine.triangles(), process=False).vertex_normals)
+    _, nearest = cKDTree(x).query(samples, workers=-1)
+    return samples, np.einsum("ij,ij->i", samples - x[nearest], normals[nearest])
+
+
 def face_errors(mesh: Mesh, positions, surface, *, levels: int = 2, n_samples: int = 20000, seed: int = 0
                 ) -> Float[np.ndarray, " n_faces"]:
     """`(n_faces,)` squared distances between the limit surface and `surface`, summed per cage face: of its
     level-`levels` faces' centres to the nearest scan vertex, and of the area samples of the scan nearest to them
     to their nearest limit vertex's tangent plane (weighted so that both directions count alike)."""
-    import trimesh
-
     levels_mesh, x = _limit_points(mesh, positions, levels)
     fine = levels_mesh.mesh
     # Child faces start at their parent's corners: walk each finest face up to its cage face.
@@ -1012,11 +1024,7 @@ def face_errors(mesh: Mesh, positions, surface, *, levels: int = 2, n_samples: i
                         for i in range(3)], 1) / fine.face_sizes[:, None]
     outward, _ = cKDTree(np.asarray(surface.vertices)).query(centres, workers=-1)
     errors = np.bincount(owner, weights=outward**2, minlength=mesh.n_faces)
-    samples, _ = trimesh.sample.sample_surface(surface, int(n_samples), seed=seed)
-    samples = np.asarray(samples)
-    normals = np.asarray(trimesh.Trimesh(x, fine.triangles(), process=False).vertex_normals)
-    _, nearest = cKDTree(x).query(samples, workers=-1)
-    inward = np.einsum("ij,ij->i", samples - x[nearest], normals[nearest])
+    samples, inward = _inward(fine, x, surface, n_samples, seed)
     _, at = cKDTree(centres).query(samples, workers=-1)
     errors += np.bincount(owner[at], weights=inward**2 * len(centres) / len(samples), minlength=mesh.n_faces)
     return errors
@@ -1026,14 +1034,9 @@ def placement_error(mesh: Mesh, positions, surface, *, levels: int = 2, n_sample
     """A quick symmetric RMS distance between the limit surface of `(mesh, positions)` and `surface`: the
     level-`levels` limit vertices to their nearest scan vertex, and area samples of the scan to the tangent plane of
     their nearest limit vertex (KD-trees only; for ranking cages, not a measurement)."""
-    import trimesh
-
     levels_mesh, x = _limit_points(mesh, positions, levels)
     outward, _ = cKDTree(np.asarray(surface.vertices)).query(x, workers=-1)
-    samples, _ = trimesh.sample.sample_surface(surface, int(n_samples), seed=seed)
-    normals = np.asarray(trimesh.Trimesh(x, levels_mesh.mesh.triangles(), process=False).vertex_normals)
-    _, nearest = cKDTree(x).query(samples, workers=-1)
-    inward = np.einsum("ij,ij->i", np.asarray(samples) - x[nearest], normals[nearest])
+    _, inward = _inward(levels_mesh.mesh, x, surface, n_samples, seed)
     return float(np.sqrt((np.sum(outward**2) + np.sum(inward**2)) / (len(outward) + len(inward))))
 
 

@@ -32,9 +32,9 @@ def cage_from_scan(
     that its Catmull-Clark *limit* surface, not the cage, lies on the scan. With `method="quads"` and
     `fit_limit=True`, five candidates are built and placed (Instant Meshes with three settings; an adaptive
     cage: 80% of the faces, then its worst-placed faces split to the same vertex budget, which leaves a few
-    pentagons; and a mixed cage: quadric decimation to the same vertex count, its triangles paired into quads)
-    and the one whose limit surface is closest to the scan is returned (the mixed cage only when it is more than
-    10% closer: `MIXED_PENALTY`). `docs/cages.md` has the measurements behind these choices.
+    pentagons; and a mixed cage: quadric decimation to as many faces, its triangles paired into quads), each
+    creased along the scan's sharp features, and the one whose limit surface is closest to the scan is returned
+    (the mixed cage only when it is more than 10% closer: `MIXED_PENALTY`). `docs/cages.md` has the measurements behind these choices.
 
     **Arguments:**
 
@@ -49,7 +49,7 @@ def cage_from_scan(
       boundaries follow the scan's.
     - `max_hole`: see `close_holes` (a fraction in `[0, 1]`).
     - `method`: `"quads"` (the closest of the candidates above, the default), `"mixed"` (only the mixed cage:
-      about `n_faces` vertices, quads and the triangles left unpaired), `"qem-quads"` (quadric decimation then
+      about `n_faces` faces, quads and the triangles left unpaired), `"qem-quads"` (quadric decimation then
       one Catmull-Clark split: all quads) or `"qem"` (a triangle cage by quadric decimation, with `n_faces`
       triangles).
     - `fit_limit`: move the cage so that its limit surface lies on the scan (default); `False` leaves the
