@@ -32,6 +32,32 @@ def test_applied_on_glibc_and_results_unchanged():
     assert same == "True"
 
 
+FAULTS = """
+import resource, jax, jax.numpy as jnp, ccjax
+applied = ccjax.reuse_freed_memory()
+double = jax.jit(lambda x: x * 2.0)
+x = jnp.ones((16 << 20,), jnp.float32)  # 64 MB in and out: above glibc's largest mmap threshold
+faults = []
+for _ in range(10):
+    start = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
+    jax.block_until_ready(double(x))
+    faults.append(resource.getrusage(resource.RUSAGE_SELF).ru_minflt - start)
+print(applied, min(faults[-3:]))
+"""
+
+
+@pytest.mark.skipif(
+    platform.system() != "Linux" or platform.libc_ver()[0] != "glibc", reason="the setting exists on glibc only"
+)
+def test_large_outputs_are_not_faulted_in_on_every_call():
+    """A 64 MB output is 16,384 pages. Without `M_ARENA_MAX = 1` XLA's worker threads got it from an arena that
+    glibc unmaps when empty, so every call faulted all of them in again (measured: 16,385 faults per call)."""
+    out = subprocess.run([sys.executable, "-c", FAULTS], capture_output=True, text=True, check=True, timeout=300)
+    applied, faults = out.stdout.split()
+    assert applied == "True"
+    assert int(faults) < 1000
+
+
 @pytest.mark.parametrize("bad", [-1, 2**31, 1.5, True, "1"])
 def test_bad_keep_bytes_is_a_clear_error(bad):
     with pytest.raises(ValueError, match="keep_bytes"):
