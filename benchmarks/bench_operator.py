@@ -2,8 +2,8 @@
 
 Run: `python benchmarks/bench_operator.py [--quick] [--no-blender]`; `benchmarks/RESULTS.md` keeps the last full
 run. Every ratio compares timings taken in the same process: best of several runs after a warm-up, wall clock
-(`ms`) and, because the machine may be shared, process CPU time as well (`cpu ms`: both XLA threads counted,
-scipy is single-threaded). Load average and machine are printed first. Sections:
+(`ms`) and, because the machine may be shared, process CPU time as well (`cpu ms`: the mean over the runs, both
+XLA threads counted, scipy is single-threaded). Load average and machine are printed first. Sections:
 
 1. **Apply**: the 200x200 quad torus (40,000 quads; 33.6M composite weights at level 3), an icosphere and a
    creased cage: ccjax forward and VJP against scipy CSR (the composite matrix, float32 and float64) and a naive
@@ -41,15 +41,20 @@ from _common import ROOT, SHARED, blender_times, machine_line, print_table, toru
 
 
 def timed(fn, *, repeats: int = 7, warmup: int = 1) -> tuple[float, float]:
-    """`(wall, cpu)`: best wall time and best process CPU time of `fn()` in seconds (JAX results blocked on)."""
+    """`(wall, cpu)`: best wall time and mean process CPU time of `fn()` in seconds (JAX results blocked on).
+
+    The CPU time is the mean over all repeats, not the best single one: the kernel brings the CPU time of threads
+    running on other cores up to date only now and then, so the CPU time of one short call (XLA's worker threads)
+    reads low, down to 4% of the wall time for a 0.9 ms call."""
     for _ in range(warmup):
         jax.block_until_ready(fn())
-    wall = cpu = float("inf")
+    wall = float("inf")
+    c = time.process_time()
     for _ in range(repeats):
-        w, c = time.perf_counter(), time.process_time()
+        w = time.perf_counter()
         jax.block_until_ready(fn())
-        wall, cpu = min(wall, time.perf_counter() - w), min(cpu, time.process_time() - c)
-    return wall, cpu
+        wall = min(wall, time.perf_counter() - w)
+    return wall, (time.process_time() - c) / repeats
 
 
 def load() -> str:
