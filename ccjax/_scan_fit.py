@@ -49,18 +49,11 @@ from ._refinement.hierarchy import subdivide
 from ._topology.mesh import Mesh
 from .io._scan_cage import scan_points_and_surface
 
-__all__ = ["DEFAULT_POLISH", "DEFAULT_REFINEMENTS", "DEFAULT_REFITS", "MAX_POINTS", "MAX_POINTS_PER_FACE",
-           "MIN_POINTS_PER_FACE", "POLISH_MAX_SLACK", "POLISH_RMS_SLACK", "REFIT_STEPS", "fit_scan", "polish_kept"]
+__all__ = ["DEFAULT_POLISH", "DEFAULT_REFINEMENTS", "DEFAULT_REFITS", "MIN_POINTS_PER_FACE", "POLISH_MAX_SLACK",
+           "POLISH_RMS_SLACK", "REFIT_STEPS", "fit_scan", "polish_kept"]
 
 MIN_POINTS_PER_FACE = 5
 """A scan mesh with fewer points than this per cage face is fitted to its points and area samples of its mesh."""
-
-MAX_POINTS = 50_000
-MAX_POINTS_PER_FACE = 50
-"""`max_points="auto"` fits at most `max(MAX_POINTS, MAX_POINTS_PER_FACE * n_faces)` points (area samples of a
-larger scan mesh, a random subset of a larger point cloud): 35,000 points fit 1,000 faces to 0.04% of the diagonal
-on the benchmark scans, and the fit's time grows with the points (a 139k-point scan, the bunny subdivided once,
-took 61 s to fit at 1,000 faces from 100,000 points, 28 s from 50,000, to 0.044% RMS both times)."""
 
 DEFAULT_REFINEMENTS = 0
 """Coarse-to-fine refinements of `fit_scan` by default: fitting the final-size cage directly was as accurate
@@ -96,7 +89,7 @@ def fit_scan(
     target_rms: float | None = None,
     close_holes: bool = True,
     max_hole: float = 0.25,
-    max_points: int | str | None = "auto",
+    max_points: int | None = 100_000,
     method="lifted",
     regularization: Regularization | float | dict | None = None,
     max_steps: int = 40,
@@ -127,9 +120,7 @@ def fit_scan(
       scan's bounding-box diagonal.
     - `close_holes`, `max_hole`: as `ccjax.cage_from_scan` (`close_holes=False`: the cage's boundaries follow
       the scan's).
-    - `max_points`: fit at most this many points (area samples of a larger scan mesh; `None`: all points;
-      `"auto"`: `max(MAX_POINTS, MAX_POINTS_PER_FACE * n_faces)`, 50,000 at 1,000 faces; the faces of `cage` when
-      it is given). A
+    - `max_points`: fit at most this many points (area samples of a larger scan mesh; `None`: all points). A
       scan mesh with fewer than 5 points per cage face is fitted to its points and area samples of its triangles
       (10 per face in all): with fewer, the surface wiggles between the points.
     - `method`, `regularization`, `max_steps`, `tol`: as `ccjax.fit_cage` (`method`: `"lifted"`,
@@ -181,10 +172,7 @@ def fit_scan(
     refinements = DEFAULT_REFINEMENTS if refinements is None else check_integer(refinements, "refinements", 0)
     if target_rms is not None:
         target_rms = check_number(target_rms, "target_rms", minimum=0.0)
-    if isinstance(max_points, str) and max_points == "auto":
-        budget = cage[0].n_faces if cage is not None and isinstance(cage[0], Mesh) else n_faces
-        max_points = max(MAX_POINTS, MAX_POINTS_PER_FACE * int(budget))
-    elif max_points is not None:
+    if max_points is not None:
         check_integer(max_points, "max_points", 4)
     polish = DEFAULT_POLISH if polish is None else check_integer(polish, "polish", 0)
     refits = DEFAULT_REFITS if refits is None else check_integer(refits, "refits", 0)

@@ -219,7 +219,7 @@ def _cmd_fit_scan(args) -> int:
     try:
         result = ccjax.fit_scan(
             (points, surface), args.faces, cage=cage, refinements=args.refinements, close_holes=not args.keep_holes,
-            max_points=None if args.points is not None else "auto", method=_fit_method(args),
+            max_points=None if args.points is not None else 100_000, method=_fit_method(args),
             regularization=regularization, max_steps=args.max_steps, tol=args.tol,
             progress=lambda line: print(line, flush=True),
         )

@@ -105,21 +105,6 @@ def test_a_sparse_scan_mesh_is_fitted_to_samples_of_its_triangles_too():
     assert len(result.distances) == 10 * result.mesh.n_faces
 
 
-@pytest.mark.slow
-def test_max_points_auto_caps_the_points_fitted_by_the_cage_size(monkeypatch):
-    """`max_points="auto"` (the default) fits `max(MAX_POINTS, MAX_POINTS_PER_FACE * n_faces)` points of a larger scan
-    (scaled down here so that the fit is small)."""
-    import ccjax._scan_fit as scan_fit
-
-    monkeypatch.setattr(scan_fit, "MAX_POINTS", 300)
-    monkeypatch.setattr(scan_fit, "MAX_POINTS_PER_FACE", 20)
-    scan = trimesh.creation.icosphere(subdivisions=4)  # 2,562 vertices
-    result = ccjax.fit_scan(scan, 24, max_steps=1, metrics=False, progress=False)
-    assert len(result.distances) == max(300, 20 * 24) < len(scan.vertices)  # of the budget of faces
-    everything = ccjax.fit_scan(scan, 24, max_points=None, max_steps=1, metrics=False, progress=False)
-    assert len(everything.distances) == len(scan.vertices)
-
-
 @pytest.mark.slow  # a fit, 8-12 s on 2 shared cores
 def test_a_scan_of_several_components_gets_a_cage_per_component():
     """Two spheres apart are fitted as one cage of two components; a speck under 2% of the area is dropped with
