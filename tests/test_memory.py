@@ -38,11 +38,11 @@ applied = ccjax.reuse_freed_memory()
 double = jax.jit(lambda x: x * 2.0)
 x = jnp.ones((16 << 20,), jnp.float32)  # 64 MB in and out: above glibc's largest mmap threshold
 faults = []
-for _ in range(10):
+for _ in range(20):
     start = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
     jax.block_until_ready(double(x))
     faults.append(resource.getrusage(resource.RUSAGE_SELF).ru_minflt - start)
-print(applied, min(faults[-3:]))
+print(applied, sum(count < 1000 for count in faults[-10:]))
 """
 
 
@@ -51,11 +51,13 @@ print(applied, min(faults[-3:]))
 )
 def test_large_outputs_are_not_faulted_in_on_every_call():
     """A 64 MB output is 16,384 pages. Without `M_ARENA_MAX = 1` XLA's worker threads got it from an arena that
-    glibc unmaps when empty, so every call faulted all of them in again (measured: 16,385 faults per call)."""
+    glibc unmaps when empty, so every call faulted all of them in again (measured: 16,385 faults per call). With
+    it, the heap settles after 3-10 calls (until freed blocks line up) and then calls are served from it, with a
+    rare call that grows it again: most of the last 10 of 20 calls fault nothing."""
     out = subprocess.run([sys.executable, "-c", FAULTS], capture_output=True, text=True, check=True, timeout=300)
-    applied, faults = out.stdout.split()
+    applied, served = out.stdout.split()
     assert applied == "True"
-    assert int(faults) < 1000
+    assert int(served) >= 5
 
 
 @pytest.mark.parametrize("bad", [-1, 2**31, 1.5, True, "1"])
