@@ -9,12 +9,12 @@ keep up to `keep_bytes` of freed memory for reuse (`mallopt(M_MMAP_MAX, 0)`, `ma
 keep_bytes)`), and makes every thread allocate from the main heap (`mallopt(M_ARENA_MAX, 1)`): a worker thread's
 arena lives in mmapped heaps of 64 MB that glibc unmaps as soon as they are empty, so memory freed there went back
 to the kernel all the same. (Measured on the 400x400 torus at level 3, whose 123 MB output XLA allocates on its
-worker threads: without the arena setting 30,000 page faults per call and 92 ms, with it none and 54-58 ms; the
-default allocator: 45,000 faults and 92-120 ms.) It affects the whole process (every library's allocations), and
-the memory stays with the process after its arrays are freed: level 4 of a 100k-face cage peaked at 5.5 GB with the
-first version of it against 3.8 GB without (4.7 GB with one arena; 3.8 GB when it is called after the build). So it
-is opt-in, for loops of large applies (float64, or outputs above 32 MB), best called once the large operators are
-built.
+worker threads: without the arena setting 30,000 page faults per call and 92 ms, with it none once the heap has
+settled (after 3-10 calls) and 54-58 ms; the default allocator: 45,000 faults and 92-120 ms.) It affects the whole
+process (every library's allocations), and the memory stays with the process after its arrays are freed: level 4 of
+a 100k-face cage peaked at 5.5 GB with the first version of it against 3.8 GB without (4.7 GB with one arena; 3.8
+GB when it is called after the build). So it is opt-in, for loops of large applies (float64, or outputs above 32
+MB), best called once the large operators are built.
 """
 
 import ctypes
