@@ -239,7 +239,7 @@ def bench_latency(with_fit):
 
 # ------------------------------------------------------------------------------------------------ 4. memory
 
-REUSE = [False]  # --reuse-memory: the memory child applies it too, after its build
+REUSE = [False]  # --reuse-memory: the memory child applies it too, first
 
 MEMORY = r"""
 import json, sys, time
@@ -248,6 +248,8 @@ import jax, jax.numpy as jnp, numpy as np
 import ccjax
 from _common import torus
 n, levels = int(sys.argv[1]), int(sys.argv[2])
+if sys.argv[4] == "1":  # first: XLA's worker threads attach to a malloc arena when they first allocate
+    ccjax.reuse_freed_memory()
 faces, positions = torus(n, n)
 mesh = ccjax.Mesh(faces)
 def peak():  # VmHWM: the high-water mark of this process (ru_maxrss would include the parent's before exec)
@@ -256,8 +258,6 @@ def peak():  # VmHWM: the high-water mark of this process (ru_maxrss would inclu
 base = peak()
 t = time.perf_counter(); op = ccjax.subdivision_operator(mesh, levels=levels); build = time.perf_counter() - t
 after_build = peak()
-if sys.argv[4] == "1":  # after the build, as the README advises: the build's temporaries go back to the system
-    ccjax.reuse_freed_memory()
 x = jax.device_put(positions.astype(np.float32))
 apply = jax.jit(lambda o, x: o(x))
 vjp = jax.jit(lambda o, x, c: jax.vjp(o, x)[1](c)[0])
@@ -280,7 +280,7 @@ def bench_memory(n: int, levels: int):
     r = json.loads(result.stdout.strip().splitlines()[-1])
     print_table(
         f"memory: level {levels} on a {n}x{n} torus cage, fresh process, peak resident memory"
-        + (", reuse_freed_memory() after the build" if REUSE[0] else "") + f" ({load()})",
+        + (", reuse_freed_memory() first" if REUSE[0] else "") + f" ({load()})",
         ["faces", "rows", "table entries (fwd + rev)", "build s", "fwd s", "vjp s", "GB after import",
          "GB after build", "peak GB"],
         [[r["faces"], r["rows"], r["entries"], r["build"], r["fwd"], r["bwd"], r["base"], r["after_build"],

@@ -12,9 +12,10 @@ to the kernel all the same. (Measured on the 400x400 torus at level 3, whose 123
 worker threads: without the arena setting 30,000 page faults per call and 92 ms, with it none once the heap has
 settled (after 3-10 calls) and 54-58 ms; the default allocator: 45,000 faults and 92-120 ms.) It affects the whole
 process (every library's allocations), and the memory stays with the process after its arrays are freed: level 4 of
-a 100k-face cage peaked at 5.5 GB with the first version of it against 3.8 GB without (4.7 GB with one arena; 3.8
-GB when it is called after the build). So it is opt-in, for loops of large applies (float64, or outputs above 32
-MB), best called once the large operators are built.
+a 100k-face cage peaked at 5.5 GB with the first version of it against 3.8 GB without (4.7 GB with one arena). So
+it is opt-in, for loops of large applies (float64, or outputs above 32 MB). Call it first, before JAX creates any
+array: a thread keeps the arena it first allocated from, so once XLA's worker threads have run, a later call does
+not reach them (measured: 30,000-45,000 faults per call at 160k faces all the same).
 """
 
 import ctypes
@@ -29,6 +30,8 @@ _M_ARENA_MAX = -8
 
 def reuse_freed_memory(keep_bytes: int = 1 << 30) -> bool:
     """Serve large allocations from the heap and keep up to `keep_bytes` of freed memory (see the module docs).
+    Call it first, before JAX creates any array: XLA's worker threads that have allocated already keep their own
+    malloc arenas, which this does not change.
 
     **Arguments:** `keep_bytes`, how much freed memory the heap keeps before it returns any to the system.
 
@@ -37,7 +40,8 @@ def reuse_freed_memory(keep_bytes: int = 1 << 30) -> bool:
 
     !!! Example
         ```python
-        ccjax.reuse_freed_memory()   # before a loop of large float64 applies
+        import ccjax
+        ccjax.reuse_freed_memory()   # first: before any JAX array, then build and apply as usual
         ```
     """
     if isinstance(keep_bytes, bool) or not isinstance(keep_bytes, int) or not 0 <= keep_bytes < 2**31:
