@@ -67,6 +67,8 @@ def main():
     parser.add_argument("--plot", default=None, help="directory for a picture per fit")
     parser.add_argument("--polish", type=int, default=None, help="fit_scan's polish (default: its default)")
     parser.add_argument("--refits", type=int, default=None, help="fit_scan's refits (default: its default)")
+    parser.add_argument("--tol", type=float, default=None, help="fit_scan's tol (default: its default)")
+    parser.add_argument("--max-steps", type=int, default=None, help="fit_scan's max_steps (default: its default)")
     args = parser.parse_args()
     print(machine_line())
     print(f"load average before: {os.getloadavg()}")
@@ -83,8 +85,9 @@ def main():
                 start = time.perf_counter()
                 with warnings.catch_warnings():
                     warnings.simplefilter("ignore")
+                    options = {k: v for k, v in (("tol", args.tol), ("max_steps", args.max_steps)) if v is not None}
                     result = ccjax.fit_scan((points, surface), size, refinements=refinements, progress=False,
-                                                 polish=args.polish, refits=args.refits)
+                                            polish=args.polish, refits=args.refits, **options)
                 seconds = result.timings["cage"] + result.timings["fit"]
                 kind = "fit_scan" if refinements == 0 else f"fit_scan r={refinements}"
                 n_vertices = result.mesh.n_vertices if n_vertices is None else n_vertices

@@ -73,9 +73,10 @@ POLISH_MAX_SLACK = 1.25
 """The polished result may have a symmetric max distance up to this factor above the fit before the polish (and
 a symmetric RMS at most `POLISH_RMS_SLACK` times higher); otherwise the fit before the polish is kept."""
 
-POLISH_RMS_SLACK = 1.02
-"""See `POLISH_MAX_SLACK`: the polish often trades a fraction of a percent of RMS for a lower max (Nefertiti at
-1,000 faces: RMS 0.0408% -> 0.0411%, max 0.476% -> 0.443%); a larger RMS loss is not taken."""
+POLISH_RMS_SLACK = 1.05
+"""See `POLISH_MAX_SLACK`: the polish often trades a few percent of RMS for a lower max (Nefertiti at 1,000 faces:
+RMS 0.0408% -> 0.0411%, max 0.476% -> 0.443%; at 2,000 faces with `tol=1e-5`: 0.0247% -> 0.0259%, max 0.843% ->
+0.339%, a fold the fit had left); a larger RMS loss is not taken."""
 
 REFIT_STEPS = 10
 
@@ -93,7 +94,7 @@ def fit_scan(
     method="lifted",
     regularization: Regularization | float | dict | None = None,
     max_steps: int = 40,
-    tol: float = 1e-4,
+    tol: float = 1e-5,
     polish: int | None = None,
     refits: int | None = None,
     metrics: bool = True,
@@ -125,7 +126,9 @@ def fit_scan(
       (10 per face in all): with fewer, the surface wiggles between the points.
     - `method`, `regularization`, `max_steps`, `tol`: as `ccjax.fit_cage` (`method`: `"lifted"`,
       `"closest_point"` or a `ccjax.Lifted(...)` / `ccjax.ClosestPoint(...)`), for every stage (stages after the
-      first use the final smoothness weight throughout).
+      first use the final smoothness weight throughout). `tol` defaults to 1e-5 here, a tenth of `fit_cage`'s:
+      at 1e-4 the fits stopped while each iteration still gained up to 1% of the RMS (Nefertiti at 500 faces:
+      0.0954% -> 0.0777%, 19 s -> 34 s; `benchmarks/RESULTS.md`, section Scans).
     - `polish`: Gauss-Newton steps of the symmetric limit placement (`ccjax.cage_from_scan`'s step 4: closest
       scan points of the limit surface's vertices and the surface's points nearest to area samples of the scan,
       host sparse least squares) after the fit; default 2, `0` for none. The fit pulls the surface toward the

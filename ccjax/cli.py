@@ -216,12 +216,13 @@ def _cmd_fit_scan(args) -> int:
              else f"a cage of about {args.faces} faces built from the scan")
     print(f"fitting {start} to {args.scan} ({len(points):,} points)", flush=True)
     regularization = ccjax.Regularization() if args.smoothness is None else ccjax.Regularization(args.smoothness)
+    tol = {} if args.tol is None else {"tol": args.tol}  # else fit_scan's own default
     try:
         result = ccjax.fit_scan(
             (points, surface), args.faces, cage=cage, refinements=args.refinements, close_holes=not args.keep_holes,
             max_points=None if args.points is not None else 100_000, method=_fit_method(args),
-            regularization=regularization, max_steps=args.max_steps, tol=args.tol,
-            progress=lambda line: print(line, flush=True),
+            regularization=regularization, max_steps=args.max_steps, progress=lambda line: print(line, flush=True),
+            **tol,
         )
     except ccjax.FitError as error:
         return _fail(str(error))
@@ -264,7 +265,7 @@ def _cmd_fit_cage(args) -> int:
     try:
         result = ccjax.fit_cage(
             mesh, positions, points, _fit_method(args), levels=args.levels, regularization=regularization,
-            max_steps=args.max_steps, tol=args.tol, progress=not args.no_progress,
+            max_steps=args.max_steps, tol=1e-4 if args.tol is None else args.tol, progress=not args.no_progress,
         )
     except ccjax.FitError as error:
         return _fail(str(error))
@@ -339,7 +340,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--levels", type=int, default=2,
                    help="CAGE SCAN form: refinement level of the KD-tree / smoothness surface")
     p.add_argument("--max-steps", type=int, default=40, help="most outer iterations (default 40)")
-    p.add_argument("--tol", type=float, default=1e-4, help="convergence tolerance relative to the scan's diagonal")
+    p.add_argument("--tol", type=float, default=None,
+                   help="convergence tolerance relative to the scan's diagonal (default: fit_scan's 1e-5 for a scan "
+                        "alone, fit_cage's 1e-4 with a cage)")
     p.add_argument("--robust", choices=["none", "huber", "cauchy"], default="none", help="robust loss for outliers")
     p.add_argument("--smoothness", type=float, default=None,
                    help="constant smoothness weight (default: 0.1 decaying to 0.001)")
