@@ -93,7 +93,7 @@ def fit_scan(
     max_points: int | None = 100_000,
     method="lifted",
     regularization: Regularization | float | dict | None = None,
-    max_steps: int = 40,
+    max_steps: int = 60,
     tol: float = 1e-5,
     polish: int | None = None,
     refits: int | None = None,
@@ -126,9 +126,10 @@ def fit_scan(
       (10 per face in all): with fewer, the surface wiggles between the points.
     - `method`, `regularization`, `max_steps`, `tol`: as `ccjax.fit_cage` (`method`: `"lifted"`,
       `"closest_point"` or a `ccjax.Lifted(...)` / `ccjax.ClosestPoint(...)`), for every stage (stages after the
-      first use the final smoothness weight throughout). `tol` defaults to 1e-5 here, a tenth of `fit_cage`'s:
-      at 1e-4 the fits stopped while each iteration still gained up to 1% of the RMS (Nefertiti at 500 faces:
-      0.0954% -> 0.0777%, 19 s -> 34 s; `benchmarks/RESULTS.md`, section Scans).
+      first use the final smoothness weight throughout). `tol` defaults to 1e-5 here, a tenth of `fit_cage`'s,
+      and `max_steps` to 60 (`fit_cage`: 40): at 1e-4 the fits stopped while each iteration still gained up to 1%
+      of the RMS (Nefertiti at 500 faces: 0.0954% -> 0.0703%, 19 s -> 39 s; `benchmarks/RESULTS.md`, section
+      Scans).
     - `polish`: Gauss-Newton steps of the symmetric limit placement (`ccjax.cage_from_scan`'s step 4: closest
       scan points of the limit surface's vertices and the surface's points nearest to area samples of the scan,
       host sparse least squares) after the fit; default 2, `0` for none. The fit pulls the surface toward the

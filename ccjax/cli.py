@@ -161,6 +161,12 @@ def cmd_fit(args) -> int:
     return _cmd_fit_cage(args)
 
 
+def _fit_options(args) -> dict:
+    """`tol` and `max_steps` where given on the command line; the others are left to the fit's own defaults
+    (`fit_scan`: 1e-5 and 60, `fit_cage`: 1e-4 and 40)."""
+    return {name: value for name, value in (("tol", args.tol), ("max_steps", args.max_steps)) if value is not None}
+
+
 def _fit_method(args):
     import ccjax
 
@@ -216,13 +222,12 @@ def _cmd_fit_scan(args) -> int:
              else f"a cage of about {args.faces} faces built from the scan")
     print(f"fitting {start} to {args.scan} ({len(points):,} points)", flush=True)
     regularization = ccjax.Regularization() if args.smoothness is None else ccjax.Regularization(args.smoothness)
-    tol = {} if args.tol is None else {"tol": args.tol}  # else fit_scan's own default
+    options = _fit_options(args)
     try:
         result = ccjax.fit_scan(
             (points, surface), args.faces, cage=cage, refinements=args.refinements, close_holes=not args.keep_holes,
             max_points=None if args.points is not None else 100_000, method=_fit_method(args),
-            regularization=regularization, max_steps=args.max_steps, progress=lambda line: print(line, flush=True),
-            **tol,
+            regularization=regularization, progress=lambda line: print(line, flush=True), **options,
         )
     except ccjax.FitError as error:
         return _fail(str(error))
@@ -262,10 +267,11 @@ def _cmd_fit_cage(args) -> int:
         f"({len(points):,} points) with method={args.method}, levels={args.levels}",
         flush=True,
     )
+    options = _fit_options(args)
     try:
         result = ccjax.fit_cage(
             mesh, positions, points, _fit_method(args), levels=args.levels, regularization=regularization,
-            max_steps=args.max_steps, tol=1e-4 if args.tol is None else args.tol, progress=not args.no_progress,
+            progress=not args.no_progress, **options,
         )
     except ccjax.FitError as error:
         return _fail(str(error))
@@ -339,7 +345,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--method", choices=["lifted", "closest_point"], default="lifted")
     p.add_argument("--levels", type=int, default=2,
                    help="CAGE SCAN form: refinement level of the KD-tree / smoothness surface")
-    p.add_argument("--max-steps", type=int, default=40, help="most outer iterations (default 40)")
+    p.add_argument("--max-steps", type=int, default=None,
+                   help="most outer iterations (default: fit_scan's 60 for a scan alone, fit_cage's 40 with a cage)")
     p.add_argument("--tol", type=float, default=None,
                    help="convergence tolerance relative to the scan's diagonal (default: fit_scan's 1e-5 for a scan "
                         "alone, fit_cage's 1e-4 with a cage)")
