@@ -19,8 +19,8 @@ The stages, each reported by a progress line:
    cage, pulling back the surface where the fit, which pulls it toward the scan's points only, let it drift
    where there are none; then `refits` times a short refit from there (final smoothness weight) and a polish.
    The polished result is kept only if it is no farther from the scan than the fit before it (symmetric RMS at
-   most `POLISH_RMS_SLACK` = 2% higher, symmetric max at most `POLISH_MAX_SLACK` times higher): on an open range scan with a ragged edge
-   (`bun000`) the polish raised the scan -> surface max from 1.1% to 5.2% of the diagonal.
+   most `POLISH_RMS_SLACK` = 5% higher, symmetric max at most `POLISH_MAX_SLACK` times higher): on an open range
+   scan with a ragged edge (`bun000`) the polish raised the scan -> surface max from 1.1% to 5.2% of the diagonal.
 5. **Metrics** (`surface_distance`): scan -> surface, surface -> scan, and the surface over holes apart.
 """
 

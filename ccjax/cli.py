@@ -163,7 +163,7 @@ def cmd_fit(args) -> int:
 
 def _fit_options(args) -> dict:
     """`tol` and `max_steps` where given on the command line; the others are left to the fit's own defaults
-    (`fit_scan`: 1e-5 and 60, `fit_cage`: 1e-4 and 40)."""
+    (`fit_scan`, the SCAN form: 1e-5 and 60; `fit_cage`, the CAGE SCAN form: 1e-4 and 40)."""
     return {name: value for name, value in (("tol", args.tol), ("max_steps", args.max_steps)) if value is not None}
 
 
@@ -346,10 +346,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--levels", type=int, default=2,
                    help="CAGE SCAN form: refinement level of the KD-tree / smoothness surface")
     p.add_argument("--max-steps", type=int, default=None,
-                   help="most outer iterations (default: fit_scan's 60 for a scan alone, fit_cage's 40 with a cage)")
+                   help="most outer iterations (default: fit_scan's 60 in the SCAN form, --cage included; fit_cage's 40 "
+                        "in the CAGE SCAN form)")
     p.add_argument("--tol", type=float, default=None,
-                   help="convergence tolerance relative to the scan's diagonal (default: fit_scan's 1e-5 for a scan "
-                        "alone, fit_cage's 1e-4 with a cage)")
+                   help="convergence tolerance relative to the scan's diagonal (default: fit_scan's 1e-5 in the SCAN "
+                        "form, --cage included; fit_cage's 1e-4 in the CAGE SCAN form)")
     p.add_argument("--robust", choices=["none", "huber", "cauchy"], default="none", help="robust loss for outliers")
     p.add_argument("--smoothness", type=float, default=None,
                    help="constant smoothness weight (default: 0.1 decaying to 0.001)")

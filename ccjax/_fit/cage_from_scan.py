@@ -41,6 +41,7 @@ The pipeline (measured against the alternatives in `docs/cages.md`, `benchmarks/
 import os
 import sys
 import warnings
+from typing import NamedTuple
 
 import numpy as np
 import scipy.sparse as sp
@@ -169,12 +170,25 @@ def cage_on_surface(surface, n_faces: int = 1000, *, method: str = "quads", fit_
     return cage_choices(surface, n_faces, expected)[0]
 
 
+class _Candidate(NamedTuple):
+    """A cage of step 5, placed: ranked by `(warned, error, index)` (the scan's topology first, then the closest
+    placed limit surface, then the order tried)."""
+
+    warned: bool
+    error: float
+    mesh: Mesh
+    positions: np.ndarray
+    index: int
+    caught: list
+
+
 def cage_choices(surface, n_faces: int = 1000, expected: dict | None = None) -> list[tuple[Mesh, np.ndarray]]:
     """Step 5 of the module docs: the placed cage kept, first; then, when that is the adaptive cage, the next best
     candidate as well (its closest placed surface does not always fit best: `ccjax.fit_scan` fits both and keeps
     the closer). Warnings of the cage kept are re-emitted."""
     if expected is None:
         expected = cage_topology(Mesh(np.asarray(surface.faces), len(surface.vertices)))
+    adaptive, mixed = len(REMESH_VARIANTS), len(REMESH_VARIANTS) + 1  # the indices after the Instant Meshes variants
     candidates, error = [], None
     for index, options in enumerate(REMESH_VARIANTS):
         with warnings.catch_warnings(record=True) as caught:
@@ -186,14 +200,12 @@ def cage_choices(surface, n_faces: int = 1000, expected: dict | None = None) -> 
                 continue
         if index > 0 and mesh.n_faces > (1 + MAX_EXTRA_FACES) * n_faces:
             continue
-        # Candidates that keep the scan's topology (no warning) first, then the closest placed surface.
-        candidates.append((len(caught) > 0, *_placed(mesh, positions, surface), index, caught))
+        candidates.append(_placed(mesh, positions, surface, index, caught))
     if not candidates:
         raise error
     # One more candidate sized by the error: a coarser cage whose worst-placed faces are split.
-    default = next((c for c in candidates if c[4] == 0), None)
+    default = next((c for c in candidates if c.index == 0), None)
     if default is not None and ADAPTIVE_SHARE > 0:
-        budget = default[2].n_vertices
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always")
             try:
@@ -202,36 +214,34 @@ def cage_choices(surface, n_faces: int = 1000, expected: dict | None = None) -> 
                 coarse = None
         if coarse is not None and cage_topology(coarse) == expected:
             placed = fit_limit_to_surface(coarse, placed, surface)
-            mesh, positions = split_worst_faces(coarse, placed, surface, budget)
+            mesh, positions = split_worst_faces(coarse, placed, surface, default.mesh.n_vertices)
             if mesh.n_vertices > coarse.n_vertices:
-                candidates.append((len(caught) > 0, *_placed(mesh, positions, surface), len(REMESH_VARIANTS), caught))
+                candidates.append(_placed(mesh, positions, surface, adaptive, caught))
     # And the mixed cage, of as many faces: quadric decimation, its triangles paired into quads. Its placement
     # error counts `MIXED_PENALTY` times: a quad cage with few extraordinary vertices is kept unless the mixed
     # cage places clearly closer.
-    mixed = len(REMESH_VARIANTS) + 1
     try:
         mesh, positions = mixed_cage(surface, n_faces, expected)
     except InputError:
         mesh = None
     if mesh is not None and mesh.n_faces <= (1 + MAX_EXTRA_FACES) * n_faces:
-        error, mesh, positions = _placed(mesh, positions, surface)
-        candidates.append((False, MIXED_PENALTY * error, mesh, positions, mixed, []))
-    # Entries: (warned, error, mesh, positions, index, warnings).
-    ranked = sorted(candidates, key=lambda c: (c[0], c[1], c[4]))
-    for warning in ranked[0][5]:
+        candidates.append(_placed(mesh, positions, surface, mixed, [], penalty=MIXED_PENALTY))
+    ranked = sorted(candidates, key=lambda c: (c.warned, c.error, c.index))
+    for warning in ranked[0].caught:
         warnings.warn(warning.message, warning.category, stacklevel=4)
-    choices = [ranked[0][2:4]]
-    if ranked[0][4] == len(REMESH_VARIANTS):
-        choices += [c[2:4] for c in ranked if c[4] != len(REMESH_VARIANTS)][:1]
+    choices = [(ranked[0].mesh, ranked[0].positions)]
+    if ranked[0].index == adaptive:
+        choices += [(c.mesh, c.positions) for c in ranked if c.index != adaptive][:1]
     return choices
 
 
-def _placed(mesh: Mesh, positions, surface) -> tuple[float, Mesh, np.ndarray]:
+def _placed(mesh: Mesh, positions, surface, index: int, caught: list, *, penalty: float = 1.0) -> _Candidate:
     """A candidate of step 5: `mesh` creased along the features of `surface` (`positions` on it), placed
-    (`fit_limit_to_surface`): `(placement_error, mesh, placed positions)`."""
+    (`fit_limit_to_surface`), its placement error times `penalty`; `caught` the warnings its remeshing gave."""
     mesh = feature_creases(mesh, positions, surface)
     positions = fit_limit_to_surface(mesh, positions, surface)
-    return placement_error(mesh, positions, surface), mesh, positions
+    error = penalty * placement_error(mesh, positions, surface)
+    return _Candidate(len(caught) > 0, error, mesh, positions, index, caught)
 
 
 def check_cage_options(n_faces, method: str = "quads", max_hole: float = 0.25) -> None:
@@ -730,16 +740,15 @@ def _qem_cage(surface, n_faces: int, expected: dict, *, quads: bool) -> tuple[Me
     from .._refinement.hierarchy import subdivide
 
     triangles = n_faces // 3 if quads else n_faces
+    all_vertices, all_faces = np.asarray(surface.vertices, np.float64), np.asarray(surface.faces, np.int32)
     problems = []
     for aggressiveness, scale in [(a, s) for a in (7, 6, 5, 4, 3) for s in (1.0, 1.03, 0.97)]:
         target = max(int(round(scale * triangles)), 4)
-        if target >= len(surface.faces):  # nothing to decimate: the surface's own triangles
-            vertices, faces = np.asarray(surface.vertices), np.asarray(surface.faces)
+        if target >= len(all_faces):  # nothing to decimate: the surface's own triangles
+            vertices, faces = all_vertices, all_faces
         else:
-            vertices, faces = fast_simplification.simplify(
-                np.asarray(surface.vertices, np.float64), np.asarray(surface.faces, np.int32), target_count=target,
-                agg=aggressiveness,
-            )
+            vertices, faces = fast_simplification.simplify(all_vertices, all_faces, target_count=target,
+                                                           agg=aggressiveness)
         if len(faces) > 1.1 * target:  # stopped short of the target: gentler collapses get no farther
             problems.append(f"{target} triangles (agg {aggressiveness}): stopped at {len(faces)}")
             break
@@ -807,9 +816,7 @@ def feature_creases(mesh: Mesh, positions, surface, *, angle: float = FEATURE_AN
         return mesh
     sharpness = np.array(mesh.edge_sharpness, dtype=np.float64)
     sharpness[edges] = np.maximum(sharpness[edges], 10.0)
-    return Mesh.from_flat(mesh.face_verts, mesh.face_sizes, mesh.n_vertices, edge_sharpness=sharpness,
-                          vertex_sharpness=mesh.vertex_sharpness, holes=mesh.holes, boundary=mesh.boundary,
-                          crease_method=mesh.crease_method, triangle_rule=mesh.triangle_rule)
+    return mesh.with_tags(edge_sharpness=sharpness)
 
 
 def mixed_cage(surface, n_faces: int, expected: dict | None = None) -> tuple[Mesh, np.ndarray]:
