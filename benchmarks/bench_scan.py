@@ -13,15 +13,19 @@ tessellated at level 3, or the decimated mesh), relative to the scan's bounding-
 - the fit's wall time (cage and fit; metrics excluded) and its compile time.
 
 `--refinements K` adds, per scan and size, the coarse-to-fine fit (`refinements=K`: a cage of `size / 4^K`
-faces, refined `K` times and refit) to compare with the direct fit. `--plot DIR` saves a picture per fit.
+faces, refined `K` times and refit) to compare with the direct fit. `--points` adds the fit of the scan's vertices
+alone, as a bare point cloud (the surface reconstructed first), measured against the scan mesh like the others,
+and prints its RMS over the mesh input's (the issue allows 1.5x). `--plot DIR` saves a picture per fit.
 
     python benchmarks/bench_scan.py                             # all scans, 500 / 1,000 / 2,000
     python benchmarks/bench_scan.py --sizes 1000 --refinements 1 --plot benchmarks/figures
+    python benchmarks/bench_scan.py --sizes 1000 --points         # and from the bare points
 
 The machine's load (`os.getloadavg`) is printed before and after: timings on a shared machine are noisy.
 """
 
 import argparse
+import dataclasses
 import os
 import pathlib
 import time
@@ -64,6 +68,7 @@ def main():
     parser.add_argument("--scans", nargs="+", default=list(SCANS), choices=list(SCANS))
     parser.add_argument("--sizes", nargs="+", type=int, default=[500, 1000, 2000])
     parser.add_argument("--refinements", type=int, default=0, help="also fit coarse to fine with this many steps")
+    parser.add_argument("--points", action="store_true", help="also fit the scan's vertices alone (no faces)")
     parser.add_argument("--plot", default=None, help="directory for a picture per fit")
     parser.add_argument("--polish", type=int, default=None, help="fit_scan's polish (default: its default)")
     parser.add_argument("--refits", type=int, default=None, help="fit_scan's refits (default: its default)")
@@ -79,17 +84,25 @@ def main():
             warnings.simplefilter("ignore")
             _, hole_fill = scan_surface(points, surface)
         for size in args.sizes:
-            variants = [0] + ([args.refinements] if args.refinements else [])
+            variants = [(0, False)] + ([(args.refinements, False)] if args.refinements else [])
+            variants += [(0, True)] if args.points else []
             n_vertices = None
-            for refinements in variants:
+            for refinements, bare in variants:
                 start = time.perf_counter()
                 with warnings.catch_warnings():
                     warnings.simplefilter("ignore")
                     options = {k: v for k, v in (("tol", args.tol), ("max_steps", args.max_steps)) if v is not None}
-                    result = ccjax.fit_scan((points, surface), size, refinements=refinements, progress=False,
-                                            polish=args.polish, refits=args.refits, **options)
+                    result = ccjax.fit_scan(points if bare else (points, surface), size, refinements=refinements,
+                                            progress=False, polish=args.polish, refits=args.refits,
+                                            metrics=not bare, **options)
                 seconds = result.timings["cage"] + result.timings["fit"]
-                kind = "fit_scan" if refinements == 0 else f"fit_scan r={refinements}"
+                kind = "points" if bare else "fit_scan" if refinements == 0 else f"fit_scan r={refinements}"
+                if bare:  # measured against the scan mesh like the mesh input, not against the points alone
+                    result = dataclasses.replace(result, surface_distance=ccjax.surface_distance(
+                        result.mesh, result.positions, points, surface, hole_fill=hole_fill))
+                    mesh_rms = next(r[4] for r in rows if r[:3] == [name, size, "fit_scan"])
+                    print(f"{name} {size} points: RMS x{100 * result.surface_distance.relative()['rms'] / mesh_rms:.2f}"
+                          " the mesh input's", flush=True)
                 n_vertices = result.mesh.n_vertices if n_vertices is None else n_vertices
                 rows.append(row(name, size, kind, result.mesh.n_vertices, result.surface_distance, seconds,
                                 result.compile_time))

@@ -221,6 +221,36 @@ def test_the_cage_is_the_closest_placed_of_the_remeshing_variants():
     assert np.array_equal(bare.face_verts, cages.quad_remesh(surface, 200, expected)[0].face_verts)
 
 
+def test_a_cage_that_bridges_a_gap_ranks_after_one_that_does_not():
+    """`_rank`: topology first, then a reach within `BRIDGE_FACTOR` of the shortest, then the placement error."""
+    from ccjax._fit import cage_from_scan as cages
+
+    def candidate(index, error, reach, warned=False):
+        return cages._Candidate(warned, error, reach, None, None, index, [])
+
+    close_but_bridging = candidate(0, 1.0, 2.5)
+    farther = candidate(1, 1.2, 1.0)
+    order = [c.index for c in cages._rank([close_but_bridging, farther])]
+    assert order == [1, 0]
+    # Within the factor the placement error decides.
+    assert [c.index for c in cages._rank([candidate(0, 1.0, 1.4), farther])] == [0, 1]
+    # A cage that lost the scan's topology comes last, and its reach does not set the bar.
+    lost = candidate(2, 0.5, 0.1, warned=True)
+    assert [c.index for c in cages._rank([lost, close_but_bridging, farther])] == [1, 0, 2]
+
+
+def test_placement_reach_is_the_farthest_limit_point_from_the_scan():
+    """`placement_reach`: a cage placed on a sphere reaches little from it; moved by 0.1, by about 0.1."""
+    from ccjax._fit import cage_from_scan as cages
+
+    scan = trimesh.creation.icosphere(subdivisions=4)
+    mesh, positions = ccjax.cage_from_scan(scan, 100)
+    on = cages.placement_reach(mesh, positions, scan)
+    moved = cages.placement_reach(mesh, positions + np.array([0.1, 0.0, 0.0]), scan)
+    assert on < 0.01
+    assert 0.09 < moved < 0.11 + on
+
+
 def test_splitting_faces_keeps_the_topology_and_closes_the_choice():
     """`split_faces`: each chosen face becomes a quad per corner; a face with two split edges is split too; a face
     with one becomes a pentagon; the topology is kept; `split_worst_faces` stays within its vertex budget."""

@@ -31,7 +31,9 @@ The pipeline (measured against the alternatives in `docs/cages.md`, `benchmarks/
    (`mixed_cage`: quadric decimation, whose vertices are dense where the scan has detail, its triangles paired
    into quads by `pair_triangles`: about three quarters of the faces are quads). The cage whose placed limit
    surface is closest to the scan (`placement_error`; the mixed cage's error counted `MIXED_PENALTY` times) among
-   those with at most 5% more faces than asked and the scan's topology (else with a warning) is returned. Which
+   those with at most 5% more faces than asked and the scan's topology (else with a warning) is returned, unless
+   it bridges a gap: a cage whose placed surface reaches more than `BRIDGE_FACTOR` times farther from the scan than
+   another's (`placement_reach`) comes after those that do not. Which
    one wins varies from scan to scan: Instant Meshes quads on smooth scans (the bunny), the mixed cage on detailed
    ones (the armadillo, Nefertiti, Demosthenes). Every candidate is first creased along the scan's sharp features
    (`feature_creases`: cage edges that follow scan edges sharper than `FEATURE_ANGLE`, in chains at least
@@ -55,9 +57,11 @@ from .._inputs import check_points
 from .._limit.masks import limit_masks
 from .._refinement.hierarchy import hierarchy
 from .._topology.mesh import Mesh
+from .metrics import point_mesh_distance
 
 __all__ = [
     "ADAPTIVE_SHARE",
+    "BRIDGE_FACTOR",
     "CAGE_METHODS",
     "FEATURE_ANGLE",
     "FEATURE_MIN_LENGTH",
@@ -79,6 +83,7 @@ __all__ = [
     "fit_limit_to_surface",
     "pair_triangles",
     "placement_error",
+    "placement_reach",
     "quad_remesh",
     "split_faces",
     "split_worst_faces",
@@ -155,6 +160,16 @@ PAIR_MAX_DIHEDRAL = 70.0
 MAX_EXTRA_FACES = 0.05
 """A remeshing variant may give at most this share more faces than `n_faces` to be a candidate."""
 
+BRIDGE_FACTOR = 1.5
+"""A candidate whose placed limit surface reaches more than this factor farther from the scan than another's
+(`placement_reach`) is ranked after it, however close its RMS: its faces bridge a gap, or cut a part, that the
+other cage resolves. On the armadillo at 2,000 faces, Instant Meshes' quads span two claws of a foot (placed
+reach 0.86-1.11% of the diagonal against the mixed cage's 0.30%; fitted, max 1.10% against 0.62%); at 1,000
+faces the adaptive cage reaches 1.76x as far as the mixed cage and fits worse (alone, with the defaults of the
+morning of 24 Dec: 0.0875% RMS against 0.0704%; `fit_scan`, which fitted both, always kept the mixed one). At
+the other benchmark scans and sizes the cage kept reaches at most 1.19x as far as the shortest-reaching one
+(`benchmarks/RESULTS.md`, section Scans)."""
+
 
 def cage_on_surface(surface, n_faces: int = 1000, *, method: str = "quads", fit_limit: bool = True):
     """Steps 3 to 5 of the module docs on a surface from `scan_surface`: `(mesh, positions (n_vertices, 3))`."""
@@ -171,11 +186,12 @@ def cage_on_surface(surface, n_faces: int = 1000, *, method: str = "quads", fit_
 
 
 class _Candidate(NamedTuple):
-    """A cage of step 5, placed: ranked by `(warned, error, index)` (the scan's topology first, then the closest
+    """A cage of step 5, placed: ranked by `_rank` (the scan's topology first, then no bridges, then the closest
     placed limit surface, then the order tried)."""
 
     warned: bool
     error: float
+    reach: float
     mesh: Mesh
     positions: np.ndarray
     index: int
@@ -226,7 +242,7 @@ def cage_choices(surface, n_faces: int = 1000, expected: dict | None = None) -> 
         mesh = None
     if mesh is not None and mesh.n_faces <= (1 + MAX_EXTRA_FACES) * n_faces:
         candidates.append(_placed(mesh, positions, surface, mixed, [], penalty=MIXED_PENALTY))
-    ranked = sorted(candidates, key=lambda c: (c.warned, c.error, c.index))
+    ranked = _rank(candidates)
     for warning in ranked[0].caught:
         warnings.warn(warning.message, warning.category, stacklevel=4)
     choices = [(ranked[0].mesh, ranked[0].positions)]
@@ -237,11 +253,21 @@ def cage_choices(surface, n_faces: int = 1000, expected: dict | None = None) -> 
 
 def _placed(mesh: Mesh, positions, surface, index: int, caught: list, *, penalty: float = 1.0) -> _Candidate:
     """A candidate of step 5: `mesh` creased along the features of `surface` (`positions` on it), placed
-    (`fit_limit_to_surface`), its placement error times `penalty`; `caught` the warnings its remeshing gave."""
+    (`fit_limit_to_surface`), its placement error times `penalty` and its reach; `caught` the warnings its
+    remeshing gave."""
     mesh = feature_creases(mesh, positions, surface)
     positions = fit_limit_to_surface(mesh, positions, surface)
     error = penalty * placement_error(mesh, positions, surface)
-    return _Candidate(len(caught) > 0, error, mesh, positions, index, caught)
+    return _Candidate(len(caught) > 0, error, placement_reach(mesh, positions, surface), mesh, positions, index,
+                      caught)
+
+
+def _rank(candidates: list[_Candidate]) -> list[_Candidate]:
+    """The candidates best first: those that kept the scan's topology (no warning) first; among them, those whose
+    reach is within `BRIDGE_FACTOR` of the smallest; then by placement error, then in the order tried."""
+    unwarned = [c.reach for c in candidates if not c.warned] or [c.reach for c in candidates]
+    shortest = min(unwarned)
+    return sorted(candidates, key=lambda c: (c.warned, c.reach > BRIDGE_FACTOR * shortest, c.error, c.index))
 
 
 def check_cage_options(n_faces, method: str = "quads", max_hole: float = 0.25) -> None:
@@ -1045,6 +1071,14 @@ def placement_error(mesh: Mesh, positions, surface, *, levels: int = 2, n_sample
     outward, _ = cKDTree(np.asarray(surface.vertices)).query(x, workers=-1)
     _, inward = _inward(levels_mesh.mesh, x, surface, n_samples, seed)
     return float(np.sqrt((np.sum(outward**2) + np.sum(inward**2)) / (len(outward) + len(inward))))
+
+
+def placement_reach(mesh: Mesh, positions, surface, *, levels: int = 2) -> float:
+    """How far the limit surface of `(mesh, positions)` reaches from `surface`: the largest exact distance of its
+    level-`levels` limit vertices to the triangles of `surface` (`point_mesh_distance`). A cage whose faces span a
+    gap between two parts of the scan (two fingers, two claws) reaches far into it, whatever its RMS."""
+    _, x = _limit_points(mesh, positions, levels)
+    return float(point_mesh_distance(surface, x).max())
 
 
 class _quiet:
