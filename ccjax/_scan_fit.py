@@ -19,8 +19,10 @@ The stages, each reported by a progress line:
    cage, pulling back the surface where the fit, which pulls it toward the scan's points only, let it drift
    where there are none; then `refits` times a short refit from there (final smoothness weight) and a polish.
    The polished result is kept only if it is no farther from the scan than the fit before it (symmetric RMS at
-   most `POLISH_RMS_SLACK` = 5% higher, symmetric max at most `POLISH_MAX_SLACK` times higher): on an open range
-   scan with a ragged edge (`bun000`) the polish raised the scan -> surface max from 1.1% to 5.2% of the diagonal.
+   most `POLISH_RMS_SLACK` = 5% higher, symmetric max at most `POLISH_MAX_SLACK` times higher; for a point cloud
+   the scan -> surface RMS and max, the only direction it measures exactly): on an open range scan with a ragged
+   edge (`bun000`) the polish raised the scan -> surface max from 1.1% to 5.2% of the diagonal, and on
+   Nefertiti's bare vertices it pulled the surface toward their Poisson reconstruction, 0.14% RMS from the scan.
 5. **Metrics** (`surface_distance`): scan -> surface, surface -> scan, and the surface over holes apart.
 """
 
@@ -207,8 +209,10 @@ def fit_scan(
 
     targets = _targets(*_kept(points, surface, filled, hole_fill), max_points, seed, mesh.n_faces)
     t0 = time.perf_counter()
+    cloud = None if surface is not None and len(getattr(surface, "faces", ())) else targets  # a point cloud's polish
     options = dict(method=method, regularization=regularization, max_steps=max_steps, tol=tol, polish=polish,
-                   refits=refits, target_rms=target_rms, refinements=refinements, progress=progress, say=say)
+                   refits=refits, target_rms=target_rms, refinements=refinements, progress=progress, say=say,
+                   cloud=cloud)
     outcomes = [_fit_cage_and_polish(mesh, positions, targets, filled, seed, **options) for mesh, positions in choices]
     if len(outcomes) > 1:  # keep the one whose (polished) limit surface is closest to the scan
         errors = [placement_error(o[0], o[3].positions, filled) for o in outcomes]
@@ -224,10 +228,13 @@ def fit_scan(
         t1 = time.perf_counter()
         distance = surface_distance(mesh, last.positions, points, surface, hole_fill=hole_fill, seed=seed)
         before = surface_distance(mesh, plain[0].positions, points, surface, hole_fill=hole_fill, seed=seed)
-        if not polish_kept(before, distance):
-            say(f"kept the fit before the polish (symmetric RMS {100 * before.rms / before.diagonal:.4f}% max "
-                f"{100 * before.max / before.diagonal:.3f}% against {100 * distance.rms / distance.diagonal:.4f}% "
-                f"/ {100 * distance.max / distance.diagonal:.3f}% polished)")
+        scan_only = surface is None or not len(getattr(surface, "faces", ()))
+        if not polish_kept(before, distance, scan_only=scan_only):
+            which = "scan -> surface" if scan_only else "symmetric"
+            pair = [(d.to_surface_rms, d.to_surface_max) if scan_only else (d.rms, d.max) for d in (before, distance)]
+            say(f"kept the fit before the polish ({which} RMS {100 * pair[0][0] / before.diagonal:.4f}% max "
+                f"{100 * pair[0][1] / before.diagonal:.3f}% against {100 * pair[1][0] / distance.diagonal:.4f}% "
+                f"/ {100 * pair[1][1] / distance.diagonal:.3f}% polished)")
             (last, fits, stages), distance = plain, before
         guard_time = time.perf_counter() - t1
     timings["fit"] = time.perf_counter() - t0
@@ -253,9 +260,18 @@ def fit_scan(
     )
 
 
-def polish_kept(before: SurfaceDistance, polished: SurfaceDistance) -> bool:
+def polish_kept(before: SurfaceDistance, polished: SurfaceDistance, *, scan_only: bool = False) -> bool:
     """Whether the polished surface replaces the fit before the polish: its symmetric RMS at most `POLISH_RMS_SLACK`
-    and its symmetric max at most `POLISH_MAX_SLACK` times the fit's."""
+    and its symmetric max at most `POLISH_MAX_SLACK` times the fit's.
+
+    `scan_only`: compare the scan -> surface distances instead, for a point cloud without a mesh. Its surface ->
+    scan distances go to the nearest point, biased up by the point spacing, which hides what the polish does: on
+    Nefertiti's vertices alone the polish (toward the reconstructed surface, 0.14% RMS from the real one where
+    the points are sparse) took the symmetric RMS measured against the scan mesh from 0.055% to 0.100%, while
+    the symmetric RMS to the points changed little; its scan -> surface RMS went from 0.060% to 0.071%."""
+    if scan_only:
+        return (polished.to_surface_rms <= POLISH_RMS_SLACK * before.to_surface_rms
+                and polished.to_surface_max <= POLISH_MAX_SLACK * before.to_surface_max)
     return polished.rms <= POLISH_RMS_SLACK * before.rms and polished.max <= POLISH_MAX_SLACK * before.max
 
 
@@ -284,10 +300,11 @@ def _targets(points, surface, max_points, seed, n_faces) -> np.ndarray:
 
 
 def _fit_cage_and_polish(mesh, positions, targets, filled, seed, *, method, regularization, max_steps, tol, polish,
-                         refits, target_rms, refinements, progress, say):
+                         refits, target_rms, refinements, progress, say, cloud):
     """Stages 3 and 4 of the module docs on one cage: `(mesh, fits, stages, last, plain)`, `last` the `FitResult`
     with the polished positions and `plain` the `(last, fits, stages)` of the fit before the polish (`None` without
-    a polish)."""
+    a polish); `cloud` the points of a point cloud (the polish places on them, `filled` being their
+    reconstruction), else `None`."""
     from ._fit.fit import fit_cage  # the device part, imported when a fit runs (this module imports without JAX)
 
     stages, fits = [], []
@@ -311,8 +328,8 @@ def _fit_cage_and_polish(mesh, positions, targets, filled, seed, *, method, regu
         final = dataclasses.replace(regularization, initial_smoothness=None)
         for round_ in range(refits + 1):
             t1 = time.perf_counter()
-            last = dataclasses.replace(last, positions=fit_limit_to_surface(mesh, last.positions, filled,
-                                                                            iterations=polish, seed=seed + round_))
+            last = dataclasses.replace(last, positions=fit_limit_to_surface(
+                mesh, last.positions, filled, iterations=polish, seed=seed + round_, points=cloud))
             say(f"polish: {polish} symmetric placement step(s) ({time.perf_counter() - t1:.1f} s)")
             if round_ == refits:
                 break

@@ -75,6 +75,25 @@ def test_limit_placement_brings_the_limit_surface_onto_the_scan():
     assert ccjax.to_trimesh(*placed).volume > 0
 
 
+def test_placement_on_points_follows_the_points_not_their_reconstruction():
+    """`fit_limit_to_surface(points=...)`: with a reconstruction 5% too large (as Poisson bulges between sparse
+    points), the limit surface lands on the points; without them, on the reconstruction."""
+    from ccjax._fit.cage_from_scan import fit_limit_to_surface
+
+    points = ccjax.sample_surface(trimesh.creation.icosphere(subdivisions=4), 4000)
+    reconstruction = trimesh.creation.icosphere(subdivisions=4, radius=1.05)
+    mesh, start = ccjax.cage_from_scan(reconstruction, 200, fit_limit=False)
+
+    def radius(positions):
+        limit = ccjax.limit_surface_mesh(mesh, positions, levels=3).vertices
+        return np.linalg.norm(limit, axis=1)
+
+    on_points = radius(fit_limit_to_surface(mesh, start, reconstruction, points=points))
+    on_reconstruction = radius(fit_limit_to_surface(mesh, start, reconstruction))
+    assert np.abs(on_points - 1.0).max() < 0.01
+    assert np.abs(on_reconstruction - 1.05).max() < 0.01
+
+
 def test_open_cylinder_keeps_or_closes_its_boundaries():
     scan = open_cylinder()
     mesh, positions = ccjax.cage_from_scan(scan, 300, close_holes=False)

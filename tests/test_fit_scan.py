@@ -169,7 +169,7 @@ def test_a_polish_that_takes_the_surface_away_from_the_scan_is_not_kept(monkeypa
 
 
 def test_the_polish_is_kept_when_it_trades_a_little_rms_for_a_lower_max():
-    """`polish_kept`: RMS up to 2% higher and max up to 1.25x are accepted, either beyond is not."""
+    """`polish_kept`: RMS up to 5% higher and max up to 1.25x are accepted, either beyond is not."""
     from ccjax._fit.metrics import SurfaceDistance
     from ccjax._scan_fit import POLISH_MAX_SLACK, POLISH_RMS_SLACK, polish_kept
 
@@ -181,3 +181,17 @@ def test_the_polish_is_kept_when_it_trades_a_little_rms_for_a_lower_max():
     assert polish_kept(fit, distance(0.0408 * POLISH_RMS_SLACK, 0.476 * POLISH_MAX_SLACK))
     assert not polish_kept(fit, distance(0.0408 * POLISH_RMS_SLACK * 1.001, 0.3))
     assert not polish_kept(fit, distance(0.03, 0.476 * POLISH_MAX_SLACK * 1.001))
+
+
+def test_for_a_point_cloud_the_polish_is_judged_by_the_scan_to_surface_distances():
+    """`polish_kept(scan_only=True)`: a point cloud's surface -> scan distances (to the nearest point, biased by the
+    spacing) hide a polish that moved the surface off the points (Nefertiti's vertices: 0.060% -> 0.071% scan ->
+    surface RMS, symmetric to the points nearly unchanged)."""
+    from ccjax._fit.metrics import SurfaceDistance
+    from ccjax._scan_fit import polish_kept
+
+    before = SurfaceDistance(0.060, 0.65, 0.30, 1.3, 100.0)
+    polished = SurfaceDistance(0.071, 0.80, 0.29, 1.2, 100.0)
+    assert polished.rms <= before.rms and polish_kept(before, polished)  # symmetric: looks no worse
+    assert not polish_kept(before, polished, scan_only=True)
+    assert polish_kept(before, SurfaceDistance(0.061, 0.70, 0.40, 2.0, 100.0), scan_only=True)

@@ -928,7 +928,7 @@ def pair_triangles(mesh: Mesh, positions, *, max_cos: float = PAIR_MAX_COS, max_
 
 def fit_limit_to_surface(
     mesh: Mesh, positions, surface, *, iterations: int = 4, levels: int = 2, damping: float = 1e-3,
-    n_samples: int = 20000, seed: int = 0,
+    n_samples: int = 20000, seed: int = 0, points: Float[np.ndarray, "m 3"] | None = None,
 ) -> Float[np.ndarray, "n_vertices 3"]:
     """Moves the cage so that its limit surface lies on `surface`: step 4 of the module docs.
 
@@ -936,16 +936,27 @@ def fit_limit_to_surface(
     `P`, with `S` the limit positions of the level-`levels` vertices as a sparse matrix of the cage, `C` their
     closest points on the scan, `Q` `s` area samples of the scan and `S_j` the rows of their nearest limit
     vertices.
+
+    `points`: `(m, 3)` the scan's points, for a scan that is a point cloud and `surface` its reconstruction: `C`
+    are then the projections onto the tangent planes of the nearest point (its normal from the nearest vertex of
+    `surface`) and `Q` `n_samples` of the points, so that the placement follows the points, not the
+    reconstruction, which lies off them where they are sparse (Nefertiti's vertices: 0.14% RMS of the diagonal).
     """
     import trimesh
 
     positions = np.asarray(positions, dtype=np.float64)
     levels_mesh = hierarchy(mesh, levels)
     limit = sp.csr_array(limit_masks(levels_mesh.mesh)[0] @ levels_mesh.composite())
-    samples, _ = trimesh.sample.sample_surface(surface, int(n_samples), seed=seed)
-    samples = np.asarray(samples, np.float64)
-    vertices = np.asarray(surface.vertices, np.float64)
     normals = np.asarray(surface.vertex_normals, np.float64)
+    if points is None:
+        samples, _ = trimesh.sample.sample_surface(surface, int(n_samples), seed=seed)
+        samples = np.asarray(samples, np.float64)
+        vertices = np.asarray(surface.vertices, np.float64)
+    else:
+        vertices = np.asarray(points, np.float64)
+        normals = normals[cKDTree(np.asarray(surface.vertices)).query(vertices, workers=-1)[1]]
+        chosen = np.random.default_rng(seed).choice(len(vertices), min(int(n_samples), len(vertices)), replace=False)
+        samples = vertices[np.sort(chosen)]
     surface_tree = cKDTree(vertices)
     n = mesh.n_vertices
     for _ in range(iterations):
