@@ -136,9 +136,11 @@ def fit_scan(
       scan points of the limit surface's vertices and the surface's points nearest to area samples of the scan,
       host sparse least squares) after the fit; default 2, `0` for none. The fit pulls the surface toward the
       scan's points only, so where the scan has no points (tips of thin parts, folds) the surface can drift
-      away from it; the polish pulls it back (max error halved on the benchmark scans). It needs the scan's
-      surface: without one (a point cloud with `cage` given) it is skipped. After it, `result.positions` is the
-      polished cage, while `result.distances` and `.correspondences` are the last fit's (before its polish).
+      away from it; the polish pulls it back (max error halved on the benchmark scans). For a point cloud it
+      places on the points (tangent planes from their reconstruction) and is kept or not by the scan -> surface
+      distances; with `cage` given a point cloud has no reconstruction, and the polish is skipped. After it,
+      `result.positions` is the polished cage, while `result.distances` and `.correspondences` are the last
+      fit's (before its polish).
     - `refits`: after the polish, fit again from the polished cage (final smoothness weight, at most 10 iterations)
       and polish again, this many times; default 1 (`result.history` holds the fit's records, then the refit's,
       whose first is the polished cage).
@@ -200,7 +202,7 @@ def fit_scan(
     else:
         choices = [cage]
         hole_fill = filled = None
-        if surface is not None and len(getattr(surface, "faces", ())):
+        if _has_mesh(surface):
             filled, hole_fill = scan_surface(points, surface, close_holes=close_holes, max_hole=max_hole)
     timings["cage"] = time.perf_counter() - t0
     mesh, positions = choices[0]
@@ -209,7 +211,7 @@ def fit_scan(
 
     targets = _targets(*_kept(points, surface, filled, hole_fill), max_points, seed, mesh.n_faces)
     t0 = time.perf_counter()
-    cloud = None if surface is not None and len(getattr(surface, "faces", ())) else targets  # a point cloud's polish
+    cloud = None if _has_mesh(surface) else targets  # a point cloud's polish places on its points
     options = dict(method=method, regularization=regularization, max_steps=max_steps, tol=tol, polish=polish,
                    refits=refits, target_rms=target_rms, refinements=refinements, progress=progress, say=say,
                    cloud=cloud)
@@ -228,7 +230,7 @@ def fit_scan(
         t1 = time.perf_counter()
         distance = surface_distance(mesh, last.positions, points, surface, hole_fill=hole_fill, seed=seed)
         before = surface_distance(mesh, plain[0].positions, points, surface, hole_fill=hole_fill, seed=seed)
-        scan_only = surface is None or not len(getattr(surface, "faces", ()))
+        scan_only = not _has_mesh(surface)
         if not polish_kept(before, distance, scan_only=scan_only):
             which = "scan -> surface" if scan_only else "symmetric"
             pair = [(d.to_surface_rms, d.to_surface_max) if scan_only else (d.rms, d.max) for d in (before, distance)]
@@ -279,7 +281,7 @@ def _targets(points, surface, max_points, seed, n_faces) -> np.ndarray:
     """The points fitted: the scan's points; `max_points` samples of a larger scan (of its mesh if any); or, for a
     scan mesh with fewer than `MIN_POINTS_PER_FACE` points per cage face (the surface would wiggle between
     them), its points and area samples of its mesh, `2 x MIN_POINTS_PER_FACE` per cage face in all."""
-    has_mesh = surface is not None and len(getattr(surface, "faces", ())) > 0
+    has_mesh = _has_mesh(surface)
     if has_mesh and len(points) < MIN_POINTS_PER_FACE * n_faces:
         import trimesh
 
@@ -365,7 +367,7 @@ def _kept(points, surface, filled, hole_fill):
     """`(points, surface)` to fit: for a scan mesh, the cleaned surface (without the patches over holes) and the
     points on it, so that the parts `scan_surface` dropped (small components, faces on non-manifold edges) are
     not fitted; otherwise the scan's own."""
-    if filled is None or surface is None or not len(getattr(surface, "faces", ())):
+    if filled is None or not _has_mesh(surface):
         return points, surface
     import trimesh
     from scipy.spatial import cKDTree
@@ -378,6 +380,11 @@ def _kept(points, surface, filled, hole_fill):
     if on.all():
         return points, surface
     return (points[on] if on.sum() >= 4 else points), cleaned
+
+
+def _has_mesh(surface) -> bool:
+    """Whether the scan's `surface` is a mesh with faces (else the scan is a point cloud)."""
+    return surface is not None and len(getattr(surface, "faces", ())) > 0
 
 
 def _reporter(progress) -> Callable[[str], None]:
