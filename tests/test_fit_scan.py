@@ -168,6 +168,27 @@ def test_a_polish_that_takes_the_surface_away_from_the_scan_is_not_kept(monkeypa
     assert result.n_iterations == sum(stage.n_iterations for stage in result.stages)
 
 
+@pytest.mark.slow  # a reconstruction and a fit (~13 s)
+def test_the_polish_of_a_point_cloud_places_on_its_points(monkeypatch):
+    """A bare point cloud: the polish gets the points (not only their reconstruction), and the guard's line names
+    the scan -> surface distances when it keeps the fit."""
+    import ccjax._scan_fit as scan_fit
+
+    polish, given = scan_fit.fit_limit_to_surface, []
+
+    def recording(mesh, positions, *args, **kwargs):
+        given.append(kwargs.get("points"))
+        return polish(mesh, positions, *args, **kwargs) * 1.05  # 5% too large: the guard must undo it
+
+    monkeypatch.setattr(scan_fit, "fit_limit_to_surface", recording)
+    points = ccjax.sample_surface(trimesh.creation.icosphere(subdivisions=4), 3000)
+    lines = []
+    result = ccjax.fit_scan(points, 60, max_steps=3, refits=0, progress=lines.append)
+    assert len(given) == 1 and given[0] is not None and np.allclose(np.sort(given[0], 0), np.sort(points, 0))
+    assert any(line.startswith("kept the fit before the polish (scan -> surface") for line in lines)
+    assert result.surface_distance.relative()["to_surface_rms"] < 0.01
+
+
 def test_the_polish_is_kept_when_it_trades_a_little_rms_for_a_lower_max():
     """`polish_kept`: RMS up to 5% higher and max up to 1.25x are accepted, either beyond is not."""
     from ccjax._fit.metrics import SurfaceDistance
