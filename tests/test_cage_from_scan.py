@@ -94,6 +94,7 @@ def test_placement_on_points_follows_the_points_not_their_reconstruction():
     assert np.abs(on_reconstruction - 1.05).max() < 0.01
 
 
+@pytest.mark.slow  # ~13 s; the open sheet below keeps a boundary in the default run
 def test_open_cylinder_keeps_or_closes_its_boundaries():
     scan = open_cylinder()
     mesh, positions = ccjax.cage_from_scan(scan, 300, close_holes=False)

@@ -15,7 +15,8 @@ def _run(name: str, out: pathlib.Path) -> dict:
     return module.main([str(out), "--smoke"])
 
 
-@pytest.mark.parametrize("name", ["optimize_shape", pytest.param("learn_cages", marks=pytest.mark.slow),
+@pytest.mark.parametrize("name", [pytest.param("optimize_shape", marks=pytest.mark.slow),  # ~11 s
+                                  pytest.param("learn_cages", marks=pytest.mark.slow),
                                   "learn_creases", "batch_fit_sharded"])
 def test_example_runs_and_writes_its_picture(name, tmp_path):
     pytest.importorskip("optax")

@@ -23,6 +23,7 @@ def test_fuzzing_host_entry_points_gives_no_escapes():
     assert all(ok > 0 and error > 0 for name, (ok, error, _, _) in counts.items() if name != "obj_equivalent")
 
 
+@pytest.mark.slow  # ~15 s; the host entry points are fuzzed in the default run
 def test_fuzzing_device_entry_points_gives_no_escapes():
     report = fuzzing.run_cases(fuzzing.DEVICE_CASES, 12, DEVICE_SEED, time_limit=60.0)
     assert not report.escapes, report.summary()

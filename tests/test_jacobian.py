@@ -19,7 +19,8 @@ def _cases():
     yield "edgecorner (boundary corners)", shape("edgecorner", boundary="edge_and_corner")
 
 
-@pytest.mark.parametrize("name", ["spot", pytest.param("pole7 (triangles, boundary)", marks=pytest.mark.slow),
+@pytest.mark.parametrize("name", [pytest.param("spot", marks=pytest.mark.slow),  # ~14 s
+                                  pytest.param("pole7 (triangles, boundary)", marks=pytest.mark.slow),
                                   "edgecorner (boundary corners)"])
 def test_probed_rows_equal_the_evaluator(x64, name):
     mesh, positions = dict(_cases())[name]

@@ -1,6 +1,7 @@
 """Property-based checks over generated meshes (hypothesis)."""
 
 import numpy as np
+import pytest
 from hypothesis import event, given, settings
 from hypothesis import strategies as st
 
@@ -142,6 +143,7 @@ def test_reverse_mode_table_is_the_transpose(case, seed):
         np.testing.assert_allclose(np.asarray(tangent), a @ positions, atol=1e-12)
 
 
+@pytest.mark.slow  # ~14 s; test_evaluator checks seam continuity on fixed cages in the default run
 @settings(max_examples=examples(3))
 @given(any_mesh(), st.integers(0, 2**16))
 def test_exact_evaluation_is_continuous_across_chart_seams_and_equivariant(case, seed):
