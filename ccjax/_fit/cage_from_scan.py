@@ -257,9 +257,8 @@ def _placed(mesh: Mesh, positions, surface, index: int, caught: list, *, penalty
     remeshing gave."""
     mesh = feature_creases(mesh, positions, surface)
     positions = fit_limit_to_surface(mesh, positions, surface)
-    error = penalty * placement_error(mesh, positions, surface)
-    return _Candidate(len(caught) > 0, error, placement_reach(mesh, positions, surface), mesh, positions, index,
-                      caught)
+    error, reach = _placement(mesh, positions, surface)
+    return _Candidate(len(caught) > 0, penalty * error, reach, mesh, positions, index, caught)
 
 
 def _rank(candidates: list[_Candidate]) -> list[_Candidate]:
@@ -1080,8 +1079,7 @@ def placement_error(mesh: Mesh, positions, surface, *, levels: int = 2, n_sample
     their nearest limit vertex (KD-trees only; for ranking cages, not a measurement)."""
     levels_mesh, x = _limit_points(mesh, positions, levels)
     outward, _ = cKDTree(np.asarray(surface.vertices)).query(x, workers=-1)
-    _, inward = _inward(levels_mesh.mesh, x, surface, n_samples, seed)
-    return float(np.sqrt((np.sum(outward**2) + np.sum(inward**2)) / (len(outward) + len(inward))))
+    return _error_at(levels_mesh.mesh, x, outward, surface, n_samples, seed)
 
 
 def placement_reach(mesh: Mesh, positions, surface, *, levels: int = 2) -> float:
@@ -1089,7 +1087,37 @@ def placement_reach(mesh: Mesh, positions, surface, *, levels: int = 2) -> float
     level-`levels` limit vertices to the triangles of `surface` (`point_mesh_distance`). A cage whose faces span a
     gap between two parts of the scan (two fingers, two claws) reaches far into it, whatever its RMS."""
     _, x = _limit_points(mesh, positions, levels)
-    return float(point_mesh_distance(surface, x).max())
+    nearest_vertex, _ = cKDTree(np.asarray(surface.vertices)).query(x, workers=-1)
+    return _reach_at(x, nearest_vertex, surface)
+
+
+def _placement(mesh: Mesh, positions, surface) -> tuple[float, float]:
+    """`(placement_error, placement_reach)` of `(mesh, positions)` at their default settings, the limit points and
+    their nearest scan vertices found once for both."""
+    levels_mesh, x = _limit_points(mesh, positions, 2)
+    nearest_vertex, _ = cKDTree(np.asarray(surface.vertices)).query(x, workers=-1)
+    return _error_at(levels_mesh.mesh, x, nearest_vertex, surface, 20000, 0), _reach_at(x, nearest_vertex, surface)
+
+
+def _error_at(fine: Mesh, x, outward, surface, n_samples: int, seed: int) -> float:
+    """`placement_error` from the limit points `x` of the mesh `fine` and their distances `outward` to the nearest
+    scan vertex."""
+    _, inward = _inward(fine, x, surface, n_samples, seed)
+    return float(np.sqrt((np.sum(outward**2) + np.sum(inward**2)) / (len(outward) + len(inward))))
+
+
+def _reach_at(x, nearest_vertex, surface) -> float:
+    """`placement_reach` from the limit points `x` and their distances to the nearest scan vertex, an upper bound
+    of the exact distance: exact distances are taken farthest first by that bound, in batches, until the bound
+    falls below the largest found (a few batches instead of every point)."""
+    order = np.argsort(nearest_vertex)[::-1]
+    farthest = 0.0
+    for begin in range(0, len(order), 1024):
+        batch = order[begin : begin + 1024]
+        if nearest_vertex[batch[0]] <= farthest:
+            break
+        farthest = max(farthest, float(point_mesh_distance(surface, x[batch]).max()))
+    return farthest
 
 
 class _quiet:
