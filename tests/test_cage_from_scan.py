@@ -269,6 +269,13 @@ def test_placement_reach_is_the_farthest_limit_point_from_the_scan():
     moved = cages.placement_reach(mesh, positions + np.array([0.1, 0.0, 0.0]), scan)
     assert on < 0.01
     assert 0.09 < moved < 0.11 + on
+    # Exact although it stops early: the largest distance of all the level-2 limit vertices.
+    from ccjax._fit.metrics import point_mesh_distance
+
+    bumped = positions.copy()
+    bumped[7] *= 1.3
+    limit = cages._limit_points(mesh, bumped, 2)[1]
+    assert cages.placement_reach(mesh, bumped, scan) == pytest.approx(point_mesh_distance(scan, limit).max())
 
 
 def test_splitting_faces_keeps_the_topology_and_closes_the_choice():
