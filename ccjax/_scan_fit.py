@@ -211,7 +211,8 @@ def fit_scan(
 
     targets = _targets(*_kept(points, surface, filled, hole_fill), max_points, seed, mesh.n_faces)
     t0 = time.perf_counter()
-    cloud = None if _has_mesh(surface) else targets  # a point cloud's polish places on its points
+    is_cloud = not _has_mesh(surface)  # then the polish places on its points and is judged by scan -> surface
+    cloud = targets if is_cloud else None
     options = dict(method=method, regularization=regularization, max_steps=max_steps, tol=tol, polish=polish,
                    refits=refits, target_rms=target_rms, refinements=refinements, progress=progress, say=say,
                    cloud=cloud)
@@ -230,13 +231,12 @@ def fit_scan(
         t1 = time.perf_counter()
         distance = surface_distance(mesh, last.positions, points, surface, hole_fill=hole_fill, seed=seed)
         before = surface_distance(mesh, plain[0].positions, points, surface, hole_fill=hole_fill, seed=seed)
-        scan_only = not _has_mesh(surface)
-        if not polish_kept(before, distance, scan_only=scan_only):
-            which = "scan -> surface" if scan_only else "symmetric"
-            pair = [(d.to_surface_rms, d.to_surface_max) if scan_only else (d.rms, d.max) for d in (before, distance)]
-            say(f"kept the fit before the polish ({which} RMS {100 * pair[0][0] / before.diagonal:.4f}% max "
-                f"{100 * pair[0][1] / before.diagonal:.3f}% against {100 * pair[1][0] / distance.diagonal:.4f}% "
-                f"/ {100 * pair[1][1] / distance.diagonal:.3f}% polished)")
+        if not polish_kept(before, distance, scan_only=is_cloud):
+            (rms, largest), (polished_rms, polished_max) = (_judged(d, is_cloud) for d in (before, distance))
+            say(f"kept the fit before the polish ({'scan -> surface' if is_cloud else 'symmetric'} RMS "
+                f"{100 * rms / before.diagonal:.4f}% max {100 * largest / before.diagonal:.3f}% against "
+                f"{100 * polished_rms / distance.diagonal:.4f}% / {100 * polished_max / distance.diagonal:.3f}% "
+                f"polished)")
             (last, fits, stages), distance = plain, before
         guard_time = time.perf_counter() - t1
     timings["fit"] = time.perf_counter() - t0
@@ -271,10 +271,13 @@ def polish_kept(before: SurfaceDistance, polished: SurfaceDistance, *, scan_only
     Nefertiti's vertices alone the polish (toward the reconstructed surface, 0.14% RMS from the real one where
     the points are sparse) took the symmetric RMS measured against the scan mesh from 0.055% to 0.100%, while
     the symmetric RMS to the points changed little; its scan -> surface RMS went from 0.060% to 0.071%."""
-    if scan_only:
-        return (polished.to_surface_rms <= POLISH_RMS_SLACK * before.to_surface_rms
-                and polished.to_surface_max <= POLISH_MAX_SLACK * before.to_surface_max)
-    return polished.rms <= POLISH_RMS_SLACK * before.rms and polished.max <= POLISH_MAX_SLACK * before.max
+    (rms, largest), (polished_rms, polished_max) = _judged(before, scan_only), _judged(polished, scan_only)
+    return polished_rms <= POLISH_RMS_SLACK * rms and polished_max <= POLISH_MAX_SLACK * largest
+
+
+def _judged(distance: SurfaceDistance, scan_only: bool) -> tuple[float, float]:
+    """`(rms, max)` that `polish_kept` compares: scan -> surface with `scan_only`, else symmetric."""
+    return (distance.to_surface_rms, distance.to_surface_max) if scan_only else (distance.rms, distance.max)
 
 
 def _targets(points, surface, max_points, seed, n_faces) -> np.ndarray:

@@ -257,8 +257,9 @@ def _placed(mesh: Mesh, positions, surface, index: int, caught: list, *, penalty
     remeshing gave."""
     mesh = feature_creases(mesh, positions, surface)
     positions = fit_limit_to_surface(mesh, positions, surface)
-    error, reach = _placement(mesh, positions, surface)
-    return _Candidate(len(caught) > 0, penalty * error, reach, mesh, positions, index, caught)
+    fine, x, nearest = _nearest_vertices(mesh, positions, surface, 2)  # once for the error and the reach
+    return _Candidate(len(caught) > 0, penalty * _error_at(fine, x, nearest, surface), _reach_at(x, nearest, surface),
+                      mesh, positions, index, caught)
 
 
 def _rank(candidates: list[_Candidate]) -> list[_Candidate]:
@@ -1077,29 +1078,26 @@ def placement_error(mesh: Mesh, positions, surface, *, levels: int = 2, n_sample
     """A quick symmetric RMS distance between the limit surface of `(mesh, positions)` and `surface`: the
     level-`levels` limit vertices to their nearest scan vertex, and area samples of the scan to the tangent plane of
     their nearest limit vertex (KD-trees only; for ranking cages, not a measurement)."""
-    levels_mesh, x = _limit_points(mesh, positions, levels)
-    outward, _ = cKDTree(np.asarray(surface.vertices)).query(x, workers=-1)
-    return _error_at(levels_mesh.mesh, x, outward, surface, n_samples, seed)
+    return _error_at(*_nearest_vertices(mesh, positions, surface, levels), surface, n_samples, seed)
 
 
 def placement_reach(mesh: Mesh, positions, surface, *, levels: int = 2) -> float:
     """How far the limit surface of `(mesh, positions)` reaches from `surface`: the largest exact distance of its
     level-`levels` limit vertices to the triangles of `surface` (`point_mesh_distance`). A cage whose faces span a
     gap between two parts of the scan (two fingers, two claws) reaches far into it, whatever its RMS."""
-    _, x = _limit_points(mesh, positions, levels)
-    nearest_vertex, _ = cKDTree(np.asarray(surface.vertices)).query(x, workers=-1)
-    return _reach_at(x, nearest_vertex, surface)
+    _, x, nearest = _nearest_vertices(mesh, positions, surface, levels)
+    return _reach_at(x, nearest, surface)
 
 
-def _placement(mesh: Mesh, positions, surface) -> tuple[float, float]:
-    """`(placement_error, placement_reach)` of `(mesh, positions)` at their default settings, the limit points and
-    their nearest scan vertices found once for both."""
-    levels_mesh, x = _limit_points(mesh, positions, 2)
-    nearest_vertex, _ = cKDTree(np.asarray(surface.vertices)).query(x, workers=-1)
-    return _error_at(levels_mesh.mesh, x, nearest_vertex, surface, 20000, 0), _reach_at(x, nearest_vertex, surface)
+def _nearest_vertices(mesh: Mesh, positions, surface, levels: int) -> tuple[Mesh, np.ndarray, np.ndarray]:
+    """`(fine, x, nearest)`: the level-`levels` mesh, its vertices pushed to the limit surface, and their distances
+    to the nearest vertex of `surface`; what `placement_error` and `placement_reach` share."""
+    levels_mesh, x = _limit_points(mesh, positions, levels)
+    nearest, _ = cKDTree(np.asarray(surface.vertices)).query(x, workers=-1)
+    return levels_mesh.mesh, x, nearest
 
 
-def _error_at(fine: Mesh, x, outward, surface, n_samples: int, seed: int) -> float:
+def _error_at(fine: Mesh, x, outward, surface, n_samples: int = 20000, seed: int = 0) -> float:
     """`placement_error` from the limit points `x` of the mesh `fine` and their distances `outward` to the nearest
     scan vertex."""
     _, inward = _inward(fine, x, surface, n_samples, seed)
