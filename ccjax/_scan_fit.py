@@ -61,11 +61,13 @@ DEFAULT_REFINEMENTS = 0
 """Coarse-to-fine refinements of `fit_scan` by default: fitting the final-size cage directly was as accurate
 and faster on the four benchmark scans (`benchmarks/RESULTS.md`, section Scans)."""
 
-DEFAULT_POLISH = 2
+DEFAULT_POLISH = 4
 """Symmetric limit-placement steps after the fit (`polish`): the fit pulls the surface to the scan's points only
-(scan -> surface), so where no point lies (tips of thin parts, folds) the surface can drift; two Gauss-Newton
-steps of `fit_limit_to_surface` (both directions) halved the max error on the four benchmark scans and lowered
-the symmetric RMS on all four (`benchmarks/RESULTS.md`, section Scans)."""
+(scan -> surface), so where no point lies (tips of thin parts, folds) the surface can drift; Gauss-Newton steps
+of `fit_limit_to_surface` (both directions) halved the max error on the four benchmark scans and lowered the
+symmetric RMS on all four. Since its scan -> surface term uses the closest points of the limit surface (not its
+nearest vertices), 4 steps gain over 2 on six scans of seven (Nefertiti from the same fit: 0.0366% / 0.569% ->
+0.0361% / 0.430%; `benchmarks/RESULTS.md`, section Scans)."""
 
 DEFAULT_REFITS = 1
 """Refits after the first polish (`refits`): the fit again from the polished cage, with the final smoothness weight
@@ -134,7 +136,7 @@ def fit_scan(
       Scans).
     - `polish`: Gauss-Newton steps of the symmetric limit placement (`ccjax.cage_from_scan`'s step 4: closest
       scan points of the limit surface's vertices and the surface's points nearest to area samples of the scan,
-      host sparse least squares) after the fit; default 2, `0` for none. The fit pulls the surface toward the
+      host sparse least squares) after the fit; default 4, `0` for none. The fit pulls the surface toward the
       scan's points only, so where the scan has no points (tips of thin parts, folds) the surface can drift
       away from it; the polish pulls it back (max error halved on the benchmark scans). For a point cloud it
       places on the points (tangent planes from their reconstruction) and is kept or not by the scan -> surface

@@ -94,6 +94,22 @@ def test_placement_on_points_follows_the_points_not_their_reconstruction():
     assert np.abs(on_reconstruction - 1.05).max() < 0.01
 
 
+def test_placement_leaves_a_surface_on_the_scan_where_it_is():
+    """`fit_limit_to_surface` from a cage whose limit surface *is* the scan has (almost) nothing to correct: each
+    area sample of the scan is matched to its closest point on the level-3 tessellation of the limit surface.
+    Matching it to the nearest level-2 limit vertex instead (the earlier rule) moved this surface by 1.2e-4 of the
+    diagonal RMS and 5.5e-4 max; the closest point on the level-2 tessellation, whose chords lie inside the
+    surface, by 1.1e-4 / 2.5e-4; on the level-3 tessellation by 2.8e-5 / 6.3e-5."""
+    from ccjax._fit.cage_from_scan import fit_limit_to_surface
+
+    mesh, positions = ccjax.cage_from_scan(trimesh.creation.icosphere(subdivisions=3), 150, fit_limit=False)
+    positions = positions * np.array([1.0, 0.8, 0.6])  # an ellipsoid-like cage, not a sphere
+    scan = ccjax.limit_surface_mesh(mesh, positions, levels=5)
+    placed = fit_limit_to_surface(mesh, positions, scan, iterations=2)
+    moved = ccjax.surface_distance(mesh, placed, np.asarray(scan.vertices), scan, levels=5, n_samples=5000)
+    assert moved.relative()["rms"] < 5e-5 and moved.relative()["max"] < 1.2e-4
+
+
 @pytest.mark.slow  # ~13 s; the open sheet below keeps a boundary in the default run
 def test_open_cylinder_keeps_or_closes_its_boundaries():
     scan = open_cylinder()

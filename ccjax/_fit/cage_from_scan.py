@@ -23,8 +23,9 @@ The pipeline (measured against the alternatives in `docs/cages.md`, `benchmarks/
 4. **Limit placement.** Catmull-Clark shrinks a cage, so cage vertices lying on the scan put the limit
    surface inside it. A few Gauss-Newton (ICP) steps move the cage so that its *limit* surface lies on the
    scan: `limit_masks(level-2 mesh) @ refinement @ P` is fitted by sparse least squares to the closest
-   points of the scan (surface -> scan) and to area samples of the scan (scan -> surface), with a small
-   damping toward the previous step.
+   points of the scan (surface -> scan) and to area samples of the scan, each matched to its closest point on
+   the limit surface (scan -> surface, on the level-3 tessellation), with a small damping toward the previous
+   step.
 5. **Choice.** For `"quads"` with the limit placement, steps 3 and 4 run for each Instant Meshes setting of
    `REMESH_VARIANTS` (its defaults, the field aligned to creases, the intrinsic field smoothing), for an adaptive
    cage (`ADAPTIVE_SHARE`: a coarser cage whose worst-placed faces are split) and for the **mixed** cage
@@ -57,7 +58,7 @@ from .._inputs import check_points
 from .._limit.masks import limit_masks
 from .._refinement.hierarchy import hierarchy
 from .._topology.mesh import Mesh
-from .metrics import point_mesh_distance
+from .metrics import closest_points, point_mesh_distance
 
 __all__ = [
     "ADAPTIVE_SHARE",
@@ -928,14 +929,18 @@ def pair_triangles(mesh: Mesh, positions, *, max_cos: float = PAIR_MAX_COS, max_
 
 def fit_limit_to_surface(
     mesh: Mesh, positions, surface, *, iterations: int = 4, levels: int = 2, damping: float = 1e-3,
-    n_samples: int = 20000, seed: int = 0, points: Float[np.ndarray, "m 3"] | None = None,
+    n_samples: int = 20000, seed: int = 0, points: Float[np.ndarray, "m 3"] | None = None, sample_levels: int = 1,
 ) -> Float[np.ndarray, "n_vertices 3"]:
     """Moves the cage so that its limit surface lies on `surface`: step 4 of the module docs.
 
-    Each iteration solves `min |S P - C|^2 / m + |S_j P - Q|^2 / s + damping |P - P_prev|^2 / n` for the cage
+    Each iteration solves `min |S P - C|^2 / m + |S_Q P - Q|^2 / s + damping |P - P_prev|^2 / n` for the cage
     `P`, with `S` the limit positions of the level-`levels` vertices as a sparse matrix of the cage, `C` their
-    closest points on the scan, `Q` `s` area samples of the scan and `S_j` the rows of their nearest limit
-    vertices.
+    closest points on the scan (on the tangent plane of the nearest scan vertex), `Q` `s` area samples of the
+    scan and `S_Q` the rows of their closest points on the limit surface (on its level-`levels` tessellation:
+    the barycentric combination of the rows of the closest triangle's corners, `closest_points`). With the
+    nearest limit *vertex* instead, each sample pulls a vertex up to half a tessellation edge along the surface
+    toward it, which on a precise fit costs more than the step gains (a genus-3 surface fitted to 0.0043% of the
+    diagonal went to 0.0106% symmetric RMS; with the closest points it stays at 0.0043%).
 
     `points`: `(m, 3)` the scan's points, for a scan that is a point cloud and `surface` its reconstruction: `C`
     are then the projections onto the tangent planes of the nearest point (its normal from the nearest vertex of
@@ -947,6 +952,9 @@ def fit_limit_to_surface(
     positions = np.asarray(positions, dtype=np.float64)
     levels_mesh = hierarchy(mesh, levels)
     limit = sp.csr_array(limit_masks(levels_mesh.mesh)[0] @ levels_mesh.composite())
+    finer = hierarchy(mesh, levels + sample_levels)
+    fine_limit = sp.csr_array(limit_masks(finer.mesh)[0] @ finer.composite())
+    triangles = np.asarray(finer.mesh.without_holes().triangles())
     normals = np.asarray(surface.vertex_normals, np.float64)
     if points is None:
         samples, _ = trimesh.sample.sample_surface(surface, int(n_samples), seed=seed)
@@ -964,8 +972,9 @@ def fit_limit_to_surface(
         _, nearest = surface_tree.query(x, workers=-1)
         offset = np.einsum("ij,ij->i", x - vertices[nearest], normals[nearest])
         closest = x - offset[:, None] * normals[nearest]
-        _, owner = cKDTree(x).query(samples, workers=-1)
-        rows = limit[owner]
+        _, triangle, barycentric = closest_points(fine_limit @ positions, triangles, samples)
+        corners = triangles[triangle]
+        rows = sum(sp.diags_array(barycentric[:, j]) @ fine_limit[corners[:, j]] for j in range(3))
         lhs = (limit.T @ limit) / len(x) + (rows.T @ rows) / len(samples) + damping * sp.identity(n) / n
         rhs = (limit.T @ closest) / len(x) + (rows.T @ samples) / len(samples) + damping * positions / n
         positions = spla.spsolve(sp.csc_matrix(lhs), rhs)

@@ -25,7 +25,8 @@ from .._limit.masks import limit_masks
 from .._refinement.hierarchy import subdivide
 from .._topology.mesh import Mesh
 
-__all__ = ["SurfaceDistance", "limit_surface_mesh", "mesh_distance", "point_mesh_distance", "surface_distance"]
+__all__ = ["SurfaceDistance", "closest_points", "limit_surface_mesh", "mesh_distance", "point_mesh_distance",
+           "surface_distance"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -103,46 +104,82 @@ def limit_surface_mesh(mesh: Mesh, positions: Float[np.ndarray, "n_vertices 3"],
 def point_mesh_distance(
     surface, points: Float[np.ndarray, "n 3"], *, k: int = 6, chunk: int = 20000
 ) -> Float[np.ndarray, " n"]:
-    """`(n,)` distance from each point to a triangle mesh: exact point-triangle distances, through gpytoolbox's
-    AABB tree when it is installed (the `points` extra), else to the triangles around the `k` nearest vertices
-    (memory bounded, unlike a bounding-box candidate search, however far the points are).
+    """`(n,)` distance from each point to a triangle mesh: exact point-triangle distances (`closest_points`).
 
-    **Arguments:** `surface` (a `trimesh.Trimesh`), `points (n, 3)`, `k` (nearest vertices searched),
-    `chunk` (points per batch).
+    **Arguments:** `surface` (a `trimesh.Trimesh`), `points (n, 3)`, `k` (nearest vertices searched without
+    gpytoolbox), `chunk` (points per batch).
     """
-    vertices = np.asarray(surface.vertices, dtype=np.float64)
-    faces = np.asarray(surface.faces)
+    return closest_points(np.asarray(surface.vertices), np.asarray(surface.faces), points, k=k, chunk=chunk)[0]
+
+
+def closest_points(
+    vertices: Float[np.ndarray, "v 3"], faces, points: Float[np.ndarray, "n 3"], *, k: int = 6, chunk: int = 20000
+) -> tuple[Float[np.ndarray, " n"], np.ndarray, Float[np.ndarray, "n 3"]]:
+    """The closest point of a triangle mesh to each point: `(distance (n,), triangle (n,), barycentric (n, 3))`,
+    the closest point being `barycentric @ vertices[faces[triangle]]`.
+
+    Exact point-triangle distances, through gpytoolbox's AABB tree when it is installed (the `points` extra,
+    about 15x faster), else to the triangles around the `k` nearest vertices (memory bounded, unlike a
+    bounding-box candidate search, however far the points are). A degenerate closest triangle (zero area) gets
+    the barycentric coordinates of its nearest corner.
+
+    **Arguments:** `vertices (v, 3)`, `faces (f, 3)` int, `points (n, 3)`, `k`, `chunk` (points per batch).
+    """
+    import trimesh
+
+    vertices = np.asarray(vertices, dtype=np.float64)
+    faces = np.asarray(faces, dtype=np.int64).reshape(-1, 3)
     points = np.asarray(points, dtype=np.float64)
-    try:  # the same exact distances through an AABB tree in C++, about 15x faster
+    distance = triangle = None
+    try:  # the same exact distances through an AABB tree in C++
         import gpytoolbox
     except ImportError:
         gpytoolbox = None
     if gpytoolbox is not None and len(faces):
-        # (its barycentric coordinates, unused here, divide by zero on degenerate triangles)
+        # (its barycentric coordinates divide by zero on degenerate triangles: recomputed below)
         with np.errstate(invalid="ignore", divide="ignore"):
-            squared, _, _ = gpytoolbox.squared_distance(points, vertices, faces.astype(np.int32), use_cpp=True)
+            squared, index, _ = gpytoolbox.squared_distance(points, vertices, faces.astype(np.int32), use_cpp=True)
         squared = np.asarray(squared, dtype=np.float64).reshape(-1)
         if np.isfinite(squared).all():
-            return np.sqrt(np.maximum(squared, 0.0))
-    import trimesh
+            distance, triangle = np.sqrt(np.maximum(squared, 0.0)), np.asarray(index, np.int64).reshape(-1)
+    if distance is None:
+        ring = _vertex_triangles(vertices, faces)
+        tree = cKDTree(vertices)
+        k = min(k, len(vertices))
+        distance, triangle = np.empty(len(points)), np.empty(len(points), dtype=np.int64)
+        for begin in range(0, len(points), chunk):
+            block = points[begin : begin + chunk]
+            _, nearest = tree.query(block, k=k, workers=-1)
+            candidates = ring[nearest.reshape(len(block), -1)].reshape(len(block), -1)  # (b, k * degree)
+            valid = candidates >= 0
+            safe = np.where(valid, candidates, 0)
+            query = np.repeat(block, safe.shape[1], axis=0)
+            near = trimesh.triangles.closest_point(vertices[faces[safe.ravel()]], query)
+            d = np.where(valid, np.linalg.norm(near - query, axis=1).reshape(safe.shape), np.inf)
+            best = d.argmin(axis=1)
+            distance[begin : begin + chunk] = d[np.arange(len(block)), best]
+            triangle[begin : begin + chunk] = safe[np.arange(len(block)), best]
+    corners = vertices[faces[triangle]]  # (n, 3, 3)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        near = trimesh.triangles.closest_point(corners, points)
+        barycentric = np.asarray(trimesh.triangles.points_to_barycentric(corners, near), dtype=np.float64)
+    bad = ~np.isfinite(barycentric).all(axis=1)
+    if bad.any():  # a degenerate triangle: its nearest corner
+        nearest_corner = np.linalg.norm(corners[bad] - points[bad, None], axis=2).argmin(axis=1)
+        barycentric[bad] = np.eye(3)[nearest_corner]
+    return distance, triangle, barycentric
 
-    ring = np.asarray(surface.vertex_faces)  # (V, max degree), -1 padded
-    tree = cKDTree(vertices)
-    k = min(k, len(vertices))
-    out = np.empty(len(points))
-    for begin in range(0, len(points), chunk):
-        block = points[begin : begin + chunk]
-        _, nearest = tree.query(block, k=k, workers=-1)
-        candidates = ring[nearest.reshape(len(block), -1)]  # (b, k * degree)
-        candidates = candidates.reshape(len(block), -1)
-        valid = candidates >= 0
-        safe = np.where(valid, candidates, 0)
-        triangles = vertices[faces[safe.ravel()]]
-        query = np.repeat(block, safe.shape[1], axis=0)
-        closest = trimesh.triangles.closest_point(triangles, query)
-        distance = np.linalg.norm(closest - query, axis=1).reshape(safe.shape)
-        out[begin : begin + chunk] = np.where(valid, distance, np.inf).min(axis=1)
-    return out
+
+def _vertex_triangles(vertices, faces) -> np.ndarray:
+    """`(v, max degree)` the triangles around each vertex, -1 padded."""
+    corner_vertex = faces.ravel()
+    order = np.argsort(corner_vertex, kind="stable")
+    counts = np.bincount(corner_vertex, minlength=len(vertices))
+    starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
+    slot = np.arange(len(order)) - np.repeat(starts, counts)
+    ring = np.full((len(vertices), max(int(counts.max(initial=0)), 1)), -1, dtype=np.int64)
+    ring[corner_vertex[order], slot] = order // 3
+    return ring
 
 
 def surface_distance(
