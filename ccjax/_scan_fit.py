@@ -51,7 +51,7 @@ from ._refinement.hierarchy import subdivide
 from ._topology.mesh import Mesh
 from .io._scan_cage import scan_points_and_surface
 
-__all__ = ["DEFAULT_POLISH", "DEFAULT_REFINEMENTS", "DEFAULT_REFITS", "MIN_POINTS_PER_FACE", "POLISH_MAX_SLACK",
+__all__ = ["DEFAULT_MAX_POINTS", "DEFAULT_POLISH", "DEFAULT_REFINEMENTS", "DEFAULT_REFITS", "MIN_POINTS_PER_FACE", "POLISH_MAX_SLACK",
            "POLISH_RMS_SLACK", "REFIT_STEPS", "fit_scan", "polish_kept"]
 
 MIN_POINTS_PER_FACE = 5
@@ -84,6 +84,12 @@ RMS 0.0408% -> 0.0411%, max 0.476% -> 0.443%; at 2,000 faces with `tol=1e-5`: 0.
 
 REFIT_STEPS = 10
 
+DEFAULT_MAX_POINTS = 50_000
+"""Points fitted by default (`max_points`): a larger scan is fitted to this many area samples of its mesh (or a
+random subset of its points). Against 100,000 on four scans of 97k-181k points (`benchmarks/RESULTS.md`, section
+Scans): symmetric RMS 0.0089% against 0.0100% (fingers), 0.0076% / 0.0077% (a machined part), 0.0036% / 0.0036%
+(genus 3), 0.0423% / 0.0428% (the bunny subdivided once), in 48-77% of the time."""
+
 
 def fit_scan(
     scan,
@@ -94,7 +100,7 @@ def fit_scan(
     target_rms: float | None = None,
     close_holes: bool = True,
     max_hole: float = 0.25,
-    max_points: int | None = 100_000,
+    max_points: int | None = DEFAULT_MAX_POINTS,
     method="lifted",
     regularization: Regularization | float | dict | None = None,
     max_steps: int = 60,
@@ -125,7 +131,8 @@ def fit_scan(
       scan's bounding-box diagonal.
     - `close_holes`, `max_hole`: as `ccjax.cage_from_scan` (`close_holes=False`: the cage's boundaries follow
       the scan's).
-    - `max_points`: fit at most this many points (area samples of a larger scan mesh; `None`: all points). A
+    - `max_points`: fit at most this many points (default 50,000: area samples of a larger scan mesh, or a random
+      subset of a larger point cloud; `None`: all points). A
       scan mesh with fewer than 5 points per cage face is fitted to its points and area samples of its triangles
       (10 per face in all): with fewer, the surface wiggles between the points.
     - `method`, `regularization`, `max_steps`, `tol`: as `ccjax.fit_cage` (`method`: `"lifted"`,
@@ -336,7 +343,7 @@ def _fit_cage_and_polish(mesh, positions, targets, filled, seed, *, method, regu
         for round_ in range(refits + 1):
             t1 = time.perf_counter()
             last = dataclasses.replace(last, positions=fit_limit_to_surface(
-                mesh, last.positions, filled, iterations=polish, seed=seed + round_, points=cloud))
+                mesh, last.positions, filled, iterations=polish, seed=seed + round_, points=cloud, closest=True))
             say(f"polish: {polish} symmetric placement step(s) ({time.perf_counter() - t1:.1f} s)")
             if round_ == refits:
                 break

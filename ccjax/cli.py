@@ -226,8 +226,8 @@ def _cmd_fit_scan(args) -> int:
     try:
         result = ccjax.fit_scan(
             (points, surface), args.faces, cage=cage, refinements=args.refinements, close_holes=not args.keep_holes,
-            max_points=None if args.points is not None else 100_000, method=_fit_method(args),
-            regularization=regularization, progress=lambda line: print(line, flush=True), **options,
+            method=_fit_method(args), regularization=regularization, progress=lambda line: print(line, flush=True),
+            **({} if args.points is None else {"max_points": None}), **options,
         )
     except ccjax.FitError as error:
         return _fail(str(error))

@@ -95,9 +95,10 @@ def test_placement_on_points_follows_the_points_not_their_reconstruction():
 
 
 def test_placement_leaves_a_surface_on_the_scan_where_it_is():
-    """`fit_limit_to_surface` from a cage whose limit surface *is* the scan has (almost) nothing to correct: each
-    area sample of the scan is matched to its closest point on the level-3 tessellation of the limit surface.
-    Matching it to the nearest level-2 limit vertex instead (the earlier rule) moved this surface by 1.2e-4 of the
+    """`fit_limit_to_surface(closest=True)` (the polish) from a cage whose limit surface *is* the scan has (almost)
+    nothing to correct: each area sample of the scan is matched to its closest point on the level-3 tessellation
+    of the limit surface.
+    Matching it to the nearest level-2 limit vertex instead (`closest=False`) moved this surface by 1.2e-4 of the
     diagonal RMS and 5.5e-4 max; the closest point on the level-2 tessellation, whose chords lie inside the
     surface, by 1.1e-4 / 2.5e-4; on the level-3 tessellation by 2.8e-5 / 6.3e-5."""
     from ccjax._fit.cage_from_scan import fit_limit_to_surface
@@ -105,7 +106,7 @@ def test_placement_leaves_a_surface_on_the_scan_where_it_is():
     mesh, positions = ccjax.cage_from_scan(trimesh.creation.icosphere(subdivisions=3), 150, fit_limit=False)
     positions = positions * np.array([1.0, 0.8, 0.6])  # an ellipsoid-like cage, not a sphere
     scan = ccjax.limit_surface_mesh(mesh, positions, levels=5)
-    placed = fit_limit_to_surface(mesh, positions, scan, iterations=2)
+    placed = fit_limit_to_surface(mesh, positions, scan, iterations=2, closest=True)
     moved = ccjax.surface_distance(mesh, placed, np.asarray(scan.vertices), scan, levels=5, n_samples=5000)
     assert moved.relative()["rms"] < 5e-5 and moved.relative()["max"] < 1.2e-4
 
@@ -439,3 +440,21 @@ def test_a_box_scan_gets_a_creased_cage_whose_limit_surface_has_its_edges():
     smooth = cages.fit_limit_to_surface(plain, positions, scan)
     creased = limit_error(mesh, positions, scan)
     assert creased["rms"] < 0.8 * limit_error(plain, smooth, scan)["rms"]
+
+
+def test_a_large_scan_is_remeshed_from_a_decimated_copy_with_its_topology():
+    """`remesh_input`: above `max_triangles` Instant Meshes reads a quadric decimation of the scan with the same
+    topology (a torus stays genus 1); a scan within the cap is read as it is."""
+    from ccjax._fit.cage_from_scan import remesh_input
+
+    scan = trimesh.creation.torus(major_radius=1.0, minor_radius=0.4, major_sections=96, minor_sections=48)
+    expected = cage_topology(ccjax.Mesh(np.asarray(scan.faces), len(scan.vertices)))
+    assert remesh_input(scan, max_triangles=len(scan.faces)) is scan
+    decimated = remesh_input(scan, max_triangles=2000)
+    assert decimated is not scan and len(decimated.faces) <= 2000
+    assert cage_topology(ccjax.Mesh(np.asarray(decimated.faces), len(decimated.vertices))) == expected
+    # Its cage has the scan's topology too.
+    from ccjax._fit.cage_from_scan import quad_remesh
+
+    mesh, _ = quad_remesh(decimated, 300, expected)
+    assert cage_topology(mesh) == expected

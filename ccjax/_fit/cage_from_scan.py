@@ -23,9 +23,8 @@ The pipeline (measured against the alternatives in `docs/cages.md`, `benchmarks/
 4. **Limit placement.** Catmull-Clark shrinks a cage, so cage vertices lying on the scan put the limit
    surface inside it. A few Gauss-Newton (ICP) steps move the cage so that its *limit* surface lies on the
    scan: `limit_masks(level-2 mesh) @ refinement @ P` is fitted by sparse least squares to the closest
-   points of the scan (surface -> scan) and to area samples of the scan, each matched to its closest point on
-   the limit surface (scan -> surface, on the level-3 tessellation), with a small damping toward the previous
-   step.
+   points of the scan (surface -> scan) and to area samples of the scan (scan -> surface: each pulls its
+   nearest limit vertex), with a small damping toward the previous step.
 5. **Choice.** For `"quads"` with the limit placement, steps 3 and 4 run for each Instant Meshes setting of
    `REMESH_VARIANTS` (its defaults, the field aligned to creases, the intrinsic field smoothing), for an adaptive
    cage (`ADAPTIVE_SHARE`: a coarser cage whose worst-placed faces are split) and for the **mixed** cage
@@ -133,6 +132,12 @@ REMESH_VARIANTS = ({}, {"creaseAngle": 60.0}, {"extrinsic": False})
 the field aligned to creases of more than 60 degrees, and the intrinsic smoothing of the field. Which one gives the
 closest placed limit surface varies from scan to scan (`benchmarks/RESULTS.md`, section Scans)."""
 
+REMESH_MAX_TRIANGLES = 100_000
+"""Instant Meshes reads a scan of more triangles than this decimated to this many (quadric decimation, when it keeps
+the scan's topology): its cost grows with the input (4.7 s a call on 362k triangles, 1.4 s on 100k), while a cage
+of a few thousand faces does not need the scan's resolution. The candidates are still placed on, and measured
+against, the full scan."""
+
 ADAPTIVE_SHARE = 0.2
 """The adaptive candidate (step 5 of the module docs) starts from a cage of `1 - ADAPTIVE_SHARE` of the faces and
 spends the rest of the vertex budget on splitting the faces where its placed limit surface is farthest from the
@@ -207,11 +212,12 @@ def cage_choices(surface, n_faces: int = 1000, expected: dict | None = None) -> 
         expected = cage_topology(Mesh(np.asarray(surface.faces), len(surface.vertices)))
     adaptive, mixed = len(REMESH_VARIANTS), len(REMESH_VARIANTS) + 1  # the indices after the Instant Meshes variants
     candidates, error = [], None
+    remesher_input = remesh_input(surface, expected)
     for index, options in enumerate(REMESH_VARIANTS):
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always")
             try:
-                mesh, positions = quad_remesh(surface, n_faces, expected, **options)
+                mesh, positions = quad_remesh(remesher_input, n_faces, expected, **options)
             except InputError as failure:
                 error = error or failure
                 continue
@@ -226,7 +232,7 @@ def cage_choices(surface, n_faces: int = 1000, expected: dict | None = None) -> 
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always")
             try:
-                coarse, placed = quad_remesh(surface, int(round((1 - ADAPTIVE_SHARE) * n_faces)), expected)
+                coarse, placed = quad_remesh(remesher_input, int(round((1 - ADAPTIVE_SHARE) * n_faces)), expected)
             except InputError:
                 coarse = None
         if coarse is not None and cage_topology(coarse) == expected:
@@ -250,6 +256,31 @@ def cage_choices(surface, n_faces: int = 1000, expected: dict | None = None) -> 
     if ranked[0].index == adaptive:
         choices += [(c.mesh, c.positions) for c in ranked if c.index != adaptive][:1]
     return choices
+
+
+def remesh_input(surface, expected: dict | None = None, max_triangles: int | None = None):
+    """What Instant Meshes reads for `surface`: `surface` itself, or, when it has more than `max_triangles`
+    (default `REMESH_MAX_TRIANGLES`) triangles, a quadric decimation of it to that many whose topology
+    (`cage_topology`) is `expected` (default that of `surface`; if the decimation changes it, `surface`)."""
+    import trimesh
+
+    max_triangles = REMESH_MAX_TRIANGLES if max_triangles is None else max_triangles
+    if len(surface.faces) <= max_triangles:
+        return surface
+    try:
+        import fast_simplification
+    except ImportError:
+        return surface
+    if expected is None:
+        expected = cage_topology(Mesh(np.asarray(surface.faces), len(surface.vertices)))
+    vertices, faces = fast_simplification.simplify(np.asarray(surface.vertices, np.float64),
+                                                   np.asarray(surface.faces, np.int32), target_count=max_triangles)
+    decimated = trimesh.Trimesh(np.asarray(vertices, np.float64), np.asarray(faces, np.int64), process=True)
+    try:
+        same = cage_topology(Mesh(np.asarray(decimated.faces), len(decimated.vertices))) == expected
+    except (TopologyError, InputError, ValueError):  # a decimation with non-manifold edges
+        same = False
+    return decimated if same else surface
 
 
 def _placed(mesh: Mesh, positions, surface, index: int, caught: list, *, penalty: float = 1.0) -> _Candidate:
@@ -929,18 +960,23 @@ def pair_triangles(mesh: Mesh, positions, *, max_cos: float = PAIR_MAX_COS, max_
 
 def fit_limit_to_surface(
     mesh: Mesh, positions, surface, *, iterations: int = 4, levels: int = 2, damping: float = 1e-3,
-    n_samples: int = 20000, seed: int = 0, points: Float[np.ndarray, "m 3"] | None = None, sample_levels: int = 1,
+    n_samples: int = 20000, seed: int = 0, points: Float[np.ndarray, "m 3"] | None = None, closest: bool = False,
 ) -> Float[np.ndarray, "n_vertices 3"]:
     """Moves the cage so that its limit surface lies on `surface`: step 4 of the module docs.
 
     Each iteration solves `min |S P - C|^2 / m + |S_Q P - Q|^2 / s + damping |P - P_prev|^2 / n` for the cage
     `P`, with `S` the limit positions of the level-`levels` vertices as a sparse matrix of the cage, `C` their
     closest points on the scan (on the tangent plane of the nearest scan vertex), `Q` `s` area samples of the
-    scan and `S_Q` the rows of their closest points on the limit surface (on its level-`levels` tessellation:
-    the barycentric combination of the rows of the closest triangle's corners, `closest_points`). With the
-    nearest limit *vertex* instead, each sample pulls a vertex up to half a tessellation edge along the surface
-    toward it, which on a precise fit costs more than the step gains (a genus-3 surface fitted to 0.0043% of the
-    diagonal went to 0.0106% symmetric RMS; with the closest points it stays at 0.0043%).
+    scan and `S_Q` the rows of the limit vertices nearest to them.
+
+    `closest`: `S_Q` are instead the rows of the samples' closest points on the limit surface (on its
+    level-`levels + 1` tessellation: the barycentric combination of the rows of the closest triangle's corners,
+    `closest_points`). For a surface already near the scan (`ccjax.fit_scan`'s polish): the nearest vertex
+    pulls a vertex up to half a tessellation edge along the surface, which on a precise fit costs more than the
+    step gains (a genus-3 surface fitted to 0.0043% of the diagonal went to 0.0106% symmetric RMS; with the
+    closest points, to 0.0037%). For a cage far from the scan (the placement of a remesher's cage, which the
+    limit surface shrinks inside) the nearest vertices are kept: there the closest points gave the bunny's
+    2,000-face cage a start whose fit bulged 2% of the diagonal below the base (`benchmarks/RESULTS.md`, Scans).
 
     `points`: `(m, 3)` the scan's points, for a scan that is a point cloud and `surface` its reconstruction: `C`
     are then the projections onto the tangent planes of the nearest point (its normal from the nearest vertex of
@@ -952,9 +988,10 @@ def fit_limit_to_surface(
     positions = np.asarray(positions, dtype=np.float64)
     levels_mesh = hierarchy(mesh, levels)
     limit = sp.csr_array(limit_masks(levels_mesh.mesh)[0] @ levels_mesh.composite())
-    finer = hierarchy(mesh, levels + sample_levels)
-    fine_limit = sp.csr_array(limit_masks(finer.mesh)[0] @ finer.composite())
-    triangles = np.asarray(finer.mesh.without_holes().triangles())
+    if closest:
+        finer = hierarchy(mesh, levels + 1)
+        fine_limit = sp.csr_array(limit_masks(finer.mesh)[0] @ finer.composite())
+        triangles = np.asarray(finer.mesh.without_holes().triangles())
     normals = np.asarray(surface.vertex_normals, np.float64)
     if points is None:
         samples, _ = trimesh.sample.sample_surface(surface, int(n_samples), seed=seed)
@@ -971,12 +1008,15 @@ def fit_limit_to_surface(
         x = limit @ positions
         _, nearest = surface_tree.query(x, workers=-1)
         offset = np.einsum("ij,ij->i", x - vertices[nearest], normals[nearest])
-        closest = x - offset[:, None] * normals[nearest]
-        _, triangle, barycentric = closest_points(fine_limit @ positions, triangles, samples)
-        corners = triangles[triangle]
-        rows = sum(sp.diags_array(barycentric[:, j]) @ fine_limit[corners[:, j]] for j in range(3))
+        on_scan = x - offset[:, None] * normals[nearest]
+        if closest:
+            _, triangle, barycentric = closest_points(fine_limit @ positions, triangles, samples)
+            corners = triangles[triangle]
+            rows = sum(sp.diags_array(barycentric[:, j]) @ fine_limit[corners[:, j]] for j in range(3))
+        else:
+            rows = limit[cKDTree(x).query(samples, workers=-1)[1]]
         lhs = (limit.T @ limit) / len(x) + (rows.T @ rows) / len(samples) + damping * sp.identity(n) / n
-        rhs = (limit.T @ closest) / len(x) + (rows.T @ samples) / len(samples) + damping * positions / n
+        rhs = (limit.T @ on_scan) / len(x) + (rows.T @ samples) / len(samples) + damping * positions / n
         positions = spla.spsolve(sp.csc_matrix(lhs), rhs)
     return positions
 
@@ -1116,14 +1156,16 @@ def _error_at(fine: Mesh, x, outward, surface, n_samples: int = 20000, seed: int
 def _reach_at(x, nearest_vertex, surface) -> float:
     """`placement_reach` from the limit points `x` and their distances to the nearest scan vertex, an upper bound
     of the exact distance: exact distances are taken farthest first by that bound, in batches, until the bound
-    falls below the largest found (a few batches instead of every point)."""
+    falls below the largest found (a few batches instead of every point). The batches grow 4x each time: every
+    call builds an AABB tree of the scan (0.3 s on 362k triangles)."""
     order = np.argsort(nearest_vertex)[::-1]
-    farthest = 0.0
-    for begin in range(0, len(order), 1024):
-        batch = order[begin : begin + 1024]
+    farthest, begin, size = 0.0, 0, 1024
+    while begin < len(order):
+        batch = order[begin : begin + size]
         if nearest_vertex[batch[0]] <= farthest:
             break
         farthest = max(farthest, float(point_mesh_distance(surface, x[batch]).max()))
+        begin, size = begin + size, 4 * size
     return farthest
 
 
