@@ -15,9 +15,10 @@ The stages, each reported by a progress line:
    of the first fit is not needed from a cage already on the scan). Refinement stops early once the RMS
    target -> surface distance is at most `target_rms` of the diagonal. The targets are the points of the
    cleaned scan (parts the cleaning dropped are not fitted; the metrics still measure them).
-4. **Polish** (`fit_limit_to_surface`, `polish` steps): the symmetric limit placement of step 2 from the fitted
-   cage, pulling back the surface where the fit, which pulls it toward the scan's points only, let it drift
-   where there are none; then `refits` times a short refit from there (final smoothness weight) and a polish.
+4. **Polish** (`fit_limit_to_surface(closest=True)`, `polish` steps): the symmetric limit placement of step 2
+   from the fitted cage, with each area sample of the scan matched to its closest point on the limit surface,
+   pulling back the surface where the fit, which pulls it toward the scan's points only, let it drift where
+   there are none; then `refits` times a short refit from there (final smoothness weight) and a polish.
    The polished result is kept only if it is no farther from the scan than the fit before it (symmetric RMS at
    most `POLISH_RMS_SLACK` = 5% higher, symmetric max at most `POLISH_MAX_SLACK` times higher; for a point cloud
    the scan -> surface RMS and max, the only direction it measures exactly): on an open range scan with a ragged
@@ -142,7 +143,7 @@ def fit_scan(
       of the RMS (Nefertiti at 500 faces: 0.0954% -> 0.0703%, 19 s -> 39 s; `benchmarks/RESULTS.md`, section
       Scans).
     - `polish`: Gauss-Newton steps of the symmetric limit placement (`ccjax.cage_from_scan`'s step 4: closest
-      scan points of the limit surface's vertices and the surface's points nearest to area samples of the scan,
+      scan points of the limit surface's vertices and the surface's closest points to area samples of the scan,
       host sparse least squares) after the fit; default 4, `0` for none. The fit pulls the surface toward the
       scan's points only, so where the scan has no points (tips of thin parts, folds) the surface can drift
       away from it; the polish pulls it back (max error halved on the benchmark scans). For a point cloud it

@@ -16,7 +16,8 @@ The pipeline (measured against the alternatives in `docs/cages.md`, `benchmarks/
 3. **Quads.** Field-aligned quad remeshing (Instant Meshes, Jakob et al. 2015, through `pynanoinstantmeshes`):
    a quad-dominant mesh of about `n_faces / 4` faces, split once into pure quads (every `k`-gon into `k`
    quads), so the cage is all quads with few extraordinary vertices; the field is aligned to the surface's
-   boundaries when it has some. Its connectivity is cleaned and checked:
+   boundaries when it has some. A surface of more than `REMESH_MAX_TRIANGLES` is read decimated
+   (`remesh_input`). Its connectivity is cleaned and checked:
    one component, manifold, consistently oriented (`Mesh` validates it), with the genus and number of
    boundary loops of the surface from step 2; otherwise the remesher is retried at other sizes, and if none
    works an `InputError` names what is wrong.
@@ -742,9 +743,12 @@ def _clean_cage(vertices: np.ndarray, faces: np.ndarray, retries: int = 3):
     try:
         mesh = Mesh.from_flat(face_verts.reshape(-1), sizes, len(used))
     except TopologyError as error:
-        if error.code != TopologyErrorCode.NON_MANIFOLD_VERTEX or retries == 0:
+        repairable = (TopologyErrorCode.NON_MANIFOLD_VERTEX, TopologyErrorCode.NON_MANIFOLD_EDGE)
+        if error.code not in repairable or retries == 0:
             return str(error)
-        # Separate fans meeting at a vertex (usually on a boundary): drop the faces there and clean again.
+        # Separate fans meeting at a vertex (usually on a boundary), or an edge of three faces (a decimation's
+        # collapse in a thin part): drop the faces at its vertices and clean again; the hole left is closed by
+        # the caller (`_close_cage_holes`) when the scan has no boundary there.
         at_bad = np.isin(face_verts.reshape(-1), error.indices)
         keep = ~np.bincount(np.repeat(np.arange(len(sizes)), sizes), weights=at_bad, minlength=len(sizes)).astype(bool)
         owner = np.repeat(np.arange(len(sizes)), sizes)
@@ -814,8 +818,12 @@ def _qem_cage(surface, n_faces: int, expected: dict, *, quads: bool) -> tuple[Me
         if isinstance(result, str):
             problems.append(f"{target} triangles (agg {aggressiveness}): {result}")
             continue
-        mesh, positions = _orient_like(result[0], result[1], surface), result[1]
+        mesh, positions = result
         found = cage_topology(mesh)
+        if found["boundary_loops"] > expected["boundary_loops"]:  # holes left by `_clean_cage`'s repairs
+            mesh, positions = _close_cage_holes(mesh, positions, surface)
+            found = cage_topology(mesh)
+        mesh = _orient_like(mesh, positions, surface)
         if found != expected:
             problems.append(f"{target} triangles (agg {aggressiveness}): {_describe(found)}")
             continue
