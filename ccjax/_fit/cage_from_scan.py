@@ -69,6 +69,7 @@ __all__ = [
     "MAX_EXTRA_FACES",
     "MIXED_PENALTY",
     "mixed_cage",
+    "REMESH_MAX_TRIANGLES",
     "REMESH_VARIANTS",
     "boundary_loops",
     "cage_choices",
@@ -89,6 +90,7 @@ __all__ = [
     "split_faces",
     "split_worst_faces",
     "reconstruct_surface",
+    "remesh_input",
     "scan_surface",
 ]
 
