@@ -553,10 +553,7 @@ def quad_remesh(surface, n_faces: int, expected: dict | None = None, **options) 
             problems.append(f"{4 * target} faces: {result}")
             continue
         mesh, positions = result
-        found = cage_topology(mesh)
-        if found["boundary_loops"] > expected["boundary_loops"]:
-            mesh, positions = _close_cage_holes(mesh, positions, surface)
-            found = cage_topology(mesh)
+        mesh, positions, found = _without_extra_holes(mesh, positions, surface, expected)
         if found == expected:
             return _orient_like(mesh, positions, surface), positions
         problems.append(f"{mesh.n_faces} faces: {_describe(found)}")
@@ -576,6 +573,16 @@ def quad_remesh(surface, n_faces: int, expected: dict | None = None, **options) 
         f"could not build a valid quad cage of about {n_faces} faces for a scan with {_describe(expected)}; "
         f"the quad remesher gave: {'; '.join(problems)}"
     )
+
+
+def _without_extra_holes(mesh: Mesh, positions: np.ndarray, surface, expected: dict) -> tuple[Mesh, np.ndarray, dict]:
+    """`(mesh, positions, cage_topology)`: the cage with its holes closed (`_close_cage_holes`) when it has more
+    boundary loops than `expected`, else as it is."""
+    found = cage_topology(mesh)
+    if found["boundary_loops"] > expected["boundary_loops"]:
+        mesh, positions = _close_cage_holes(mesh, positions, surface)
+        found = cage_topology(mesh)
+    return mesh, positions, found
 
 
 def _close_cage_holes(mesh: Mesh, positions: np.ndarray, surface) -> tuple[Mesh, np.ndarray]:
@@ -820,11 +827,7 @@ def _qem_cage(surface, n_faces: int, expected: dict, *, quads: bool) -> tuple[Me
         if isinstance(result, str):
             problems.append(f"{target} triangles (agg {aggressiveness}): {result}")
             continue
-        mesh, positions = result
-        found = cage_topology(mesh)
-        if found["boundary_loops"] > expected["boundary_loops"]:  # holes left by `_clean_cage`'s repairs
-            mesh, positions = _close_cage_holes(mesh, positions, surface)
-            found = cage_topology(mesh)
+        mesh, positions, found = _without_extra_holes(*result, surface, expected)  # holes of `_clean_cage`'s repairs
         mesh = _orient_like(mesh, positions, surface)
         if found != expected:
             problems.append(f"{target} triangles (agg {aggressiveness}): {_describe(found)}")
@@ -996,12 +999,11 @@ def fit_limit_to_surface(
     import trimesh
 
     positions = np.asarray(positions, dtype=np.float64)
-    levels_mesh = hierarchy(mesh, levels)
-    limit = sp.csr_array(limit_masks(levels_mesh.mesh)[0] @ levels_mesh.composite())
+    levels_mesh = hierarchy(mesh, levels + int(closest))  # one level finer for the closest points
+    limit = sp.csr_array(limit_masks(levels_mesh.meshes[levels])[0] @ levels_mesh.composite(levels))
     if closest:
-        finer = hierarchy(mesh, levels + 1)
-        fine_limit = sp.csr_array(limit_masks(finer.mesh)[0] @ finer.composite())
-        triangles = np.asarray(finer.mesh.without_holes().triangles())
+        fine_limit = sp.csr_array(limit_masks(levels_mesh.mesh)[0] @ levels_mesh.composite())
+        triangles = np.asarray(levels_mesh.mesh.without_holes().triangles())
     normals = np.asarray(surface.vertex_normals, np.float64)
     if points is None:
         samples, _ = trimesh.sample.sample_surface(surface, int(n_samples), seed=seed)

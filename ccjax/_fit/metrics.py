@@ -143,7 +143,7 @@ def closest_points(
         if np.isfinite(squared).all():
             distance, triangle = np.sqrt(np.maximum(squared, 0.0)), np.asarray(index, np.int64).reshape(-1)
     if distance is None:
-        ring = _vertex_triangles(vertices, faces)
+        ring = np.asarray(trimesh.Trimesh(vertices, faces, process=False).vertex_faces)  # (v, degree), -1 padded
         tree = cKDTree(vertices)
         k = min(k, len(vertices))
         distance, triangle = np.empty(len(points)), np.empty(len(points), dtype=np.int64)
@@ -168,18 +168,6 @@ def closest_points(
         nearest_corner = np.linalg.norm(corners[bad] - points[bad, None], axis=2).argmin(axis=1)
         barycentric[bad] = np.eye(3)[nearest_corner]
     return distance, triangle, barycentric
-
-
-def _vertex_triangles(vertices, faces) -> np.ndarray:
-    """`(v, max degree)` the triangles around each vertex, -1 padded."""
-    corner_vertex = faces.ravel()
-    order = np.argsort(corner_vertex, kind="stable")
-    counts = np.bincount(corner_vertex, minlength=len(vertices))
-    starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
-    slot = np.arange(len(order)) - np.repeat(starts, counts)
-    ring = np.full((len(vertices), max(int(counts.max(initial=0)), 1)), -1, dtype=np.int64)
-    ring[corner_vertex[order], slot] = order // 3
-    return ring
 
 
 def surface_distance(
