@@ -44,3 +44,25 @@ def test_closest_points_with_and_without_gpytoolbox(monkeypatch):
     monkeypatch.setattr(builtins, "__import__", without_gpytoolbox)
     searched, _, _ = closest_points(vertices, sphere.faces, points, k=8)
     np.testing.assert_allclose(searched, distance, atol=1e-12)
+
+
+def test_plot_panel_rms_is_the_metric_surface_to_scan_rms():
+    """The RMS a panel of `plot_fit` prints weights each triangle by its area, like `surface_distance`'s area samples:
+    on a cage dense at one corner (the faces there split three times; its triangles' areas vary 80-fold, and the
+    unweighted mean, 0.290, is 13% below the metric's 0.332), the two figures agree."""
+    import trimesh
+
+    from ccjax._fit.cage_from_scan import split_faces
+    from ccjax.io._plot import surface_errors
+
+    mesh, positions = ccjax.sphere_cage(1)  # the cube
+    for _ in range(3):  # the faces at vertex 0, then their children at it
+        chosen = np.zeros(mesh.n_faces, dtype=bool)
+        chosen[mesh.corner_face[mesh.face_verts == 0]] = True
+        mesh, positions = split_faces(mesh, positions, chosen)
+    target = trimesh.creation.icosphere(subdivisions=4)
+    points = np.asarray(target.vertices)
+    _, faces, distance, rms = surface_errors(mesh, positions, points, target, levels=3)
+    metric = ccjax.surface_distance(mesh, positions, points, target, levels=3, n_samples=200_000)
+    assert abs(rms / metric.to_target_rms - 1) < 0.03
+    assert rms > 0.01

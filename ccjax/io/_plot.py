@@ -6,7 +6,7 @@ from scipy.spatial import cKDTree
 
 from .._fit.metrics import limit_surface_mesh, point_mesh_distance
 
-__all__ = ["plot_fit", "require_matplotlib"]
+__all__ = ["plot_fit", "require_matplotlib", "surface_errors"]
 
 
 def require_matplotlib():
@@ -23,10 +23,21 @@ def require_matplotlib():
     return plt
 
 
-def _surface_triangles(mesh, positions, levels: int):
+def surface_errors(mesh, positions, target_points, target_surface=None, *, levels: int = 3):
+    """What a panel of `plot_fit` shows: the level-`levels` tessellation of the limit surface and each triangle's
+    distance to the target (at its centre).
 
+    **Returns:** `(vertices (v, 3), faces (f, 3), distance (f,), rms)`, `rms` the area-weighted RMS of the
+    distances (each triangle counts by its area, as the area samples of `ccjax.surface_distance` do; an
+    unweighted mean over-counts the small triangles of a cage's dense parts, which are where it is farthest: on
+    the synthetic hand of `benchmarks/make_unseen_scans.py`, 0.040% against the metric's 0.0157%).
+    """
     surface = limit_surface_mesh(mesh, positions, levels)
-    return np.asarray(surface.vertices), np.asarray(surface.faces)
+    vertices, faces = np.asarray(surface.vertices), np.asarray(surface.faces)
+    distance = _distance_to_target(vertices[faces].mean(axis=1), target_points, target_surface)
+    area = np.asarray(surface.area_faces, dtype=np.float64)
+    rms = float(np.sqrt(np.sum(area * distance**2) / max(float(area.sum()), np.finfo(float).tiny)))
+    return vertices, faces, distance, rms
 
 
 def _distance_to_target(points, target_points, target_surface):
@@ -108,13 +119,11 @@ def plot_fit(path, mesh, initial_positions, result, target_points, target_surfac
     final_mesh = result.mesh if result.mesh is not None and len(result.positions) == result.mesh.n_vertices else mesh
     panels = [("initial", initial_mesh, initial_positions), ("fitted", final_mesh, result.positions)]
     for column, (name, panel_mesh, positions) in enumerate(panels, start=1):
-        vertices, faces = _surface_triangles(panel_mesh, positions, levels)
-        centres = vertices[faces].mean(axis=1)
-        error = 100.0 * _distance_to_target(centres, targets, target_surface) / diagonal
+        vertices, faces, distance, rms = surface_errors(panel_mesh, positions, targets, target_surface, levels=levels)
+        error, rms = 100.0 * distance / diagonal, 100.0 * rms / diagonal
         vmax = max(float(np.percentile(error, 99)), 1e-6)
         ax = figure.add_subplot(grid[column])
         _shade(vertices, faces, error, vmax, axes, cmap, ax, centre, extent)
-        rms = float(np.sqrt(np.mean(error**2)))
         ax.set_title(f"{name} limit surface\nsurface-to-scan RMS {rms:.3f}% of diagonal", fontsize=10)
         bar = figure.colorbar(cm.ScalarMappable(norm=Normalize(0, vmax), cmap=cmap), ax=ax, fraction=0.04,
                               pad=0.01, orientation="horizontal")
