@@ -9,7 +9,7 @@ The stages, each reported by a progress line:
 2. **Cage** (`cage_choices`): a cage of `n_faces / 4^refinements` faces whose limit surface lies on the scan
    (Instant Meshes quads, or the mixed cage of quads and triangles on detailed scans; creased along sharp
    features), or the cage given; when the closest placed cage is the adaptive one, the next best is fitted as
-   well and the closer of the two after stage 4 kept.
+   well for `RACE_STEPS` iterations, and only the closer of the two then (`surface_distance`) is fitted on.
 3. **Fit** (`fit_cage`), then `refinements` times: one Catmull-Clark step of the fitted cage (4x the faces,
    the same limit surface) and a refit from there, with the final smoothness weight only (the continuation
    of the first fit is not needed from a cage already on the scan). Refinement stops early once the RMS
@@ -42,7 +42,6 @@ from ._fit.cage_from_scan import (
     cage_topology,
     check_cage_options,
     fit_limit_to_surface,
-    placement_error,
     scan_surface,
 )
 from ._fit.metrics import SurfaceDistance, surface_distance
@@ -53,7 +52,7 @@ from ._topology.mesh import Mesh
 from .io._scan_cage import scan_points_and_surface
 
 __all__ = ["DEFAULT_MAX_POINTS", "DEFAULT_POLISH", "DEFAULT_REFINEMENTS", "DEFAULT_REFITS", "MIN_POINTS_PER_FACE",
-           "POLISH_MAX_SLACK", "POLISH_RMS_SLACK", "REFIT_STEPS", "fit_scan", "polish_kept"]
+           "POLISH_MAX_SLACK", "POLISH_RMS_SLACK", "RACE_STEPS", "REFIT_STEPS", "fit_scan", "polish_kept"]
 
 MIN_POINTS_PER_FACE = 5
 """A scan mesh with fewer points than this per cage face is fitted to its points and area samples of its mesh."""
@@ -84,6 +83,14 @@ RMS 0.0408% -> 0.0411%, max 0.476% -> 0.443%; at 2,000 faces with `tol=1e-5`: 0.
 0.339%, a fold the fit had left); a larger RMS loss is not taken."""
 
 REFIT_STEPS = 10
+
+RACE_STEPS = 8
+"""When `cage_choices` gives two cages (the adaptive cage placed closest, and the next best), both are fitted this
+many iterations (the smoothness continuation is then at its final weight), and only the closer of the two
+(`surface_distance`: symmetric RMS; scan -> surface for a point cloud, as `polish_kept` judges) is fitted on,
+polished and refitted. Fitting both to the end and keeping the closer after
+the polish cost 89 s of fitting on the synthetic hand at 50,000 points (`benchmarks/RESULTS.md`, section
+Scans)."""
 
 DEFAULT_MAX_POINTS = 50_000
 """Points fitted by default (`max_points`): a larger scan is fitted to this many area samples of its mesh (or a
@@ -216,7 +223,8 @@ def fit_scan(
             filled, hole_fill = scan_surface(points, surface, close_holes=close_holes, max_hole=max_hole)
     timings["cage"] = time.perf_counter() - t0
     mesh, positions = choices[0]
-    also = f"; also fitting the next best cage ({choices[1][0].n_faces:,} faces)" if len(choices) > 1 else ""
+    also = (f"; racing it against the next best cage ({choices[1][0].n_faces:,} faces)" if len(choices) > 1
+            else "")
     say(f"cage: {mesh.n_faces:,} faces, {mesh.n_vertices:,} vertices ({timings['cage']:.1f} s){also}")
 
     targets = _targets(*_kept(points, surface, filled, hole_fill), max_points, seed, mesh.n_faces)
@@ -226,15 +234,21 @@ def fit_scan(
     options = dict(method=method, regularization=regularization, max_steps=max_steps, tol=tol, polish=polish,
                    refits=refits, target_rms=target_rms, refinements=refinements, progress=progress, say=say,
                    cloud=cloud)
-    outcomes = [_fit_cage_and_polish(mesh, positions, targets, filled, seed, **options) for mesh, positions in choices]
-    if len(outcomes) > 1:  # keep the one whose (polished) limit surface is closest to the scan
-        errors = [placement_error(o[0], o[3].positions, filled) for o in outcomes]
-        say(f"kept the {'first' if errors[0] <= errors[1] else 'second'} cage (placement error "
-            f"{errors[0]:.4g} against {errors[1]:.4g})")
+    head, raced_compile = None, 0.0
+    if len(choices) > 1:  # a race: both fitted `RACE_STEPS` iterations, the closer then fitted on
+        heads = [_fit_cage(mesh, positions, targets, method, regularization, RACE_STEPS, tol, progress, say,
+                           "race")
+                 for mesh, positions in choices]
+        distances = [surface_distance(mesh, fit.positions, points, surface, hole_fill=hole_fill, seed=seed)
+                     for (mesh, _), fit in zip(choices, heads)]
+        errors = [_judged(d, is_cloud)[0] / d.diagonal for d in distances]
         index = int(np.argmin(errors))
-        choices, outcomes = [choices[index]], [outcomes[index]]
+        say(f"kept the {'first' if index == 0 else 'second'} cage ({'scan -> surface' if is_cloud else 'symmetric'} "
+            f"RMS after {RACE_STEPS} iterations {100 * errors[0]:.4f}% against {100 * errors[1]:.4f}%)")
+        choices, head = [choices[index]], heads[index]
+        raced_compile = heads[1 - index].compile_time
     initial_mesh, initial_positions = choices[0][0], np.asarray(choices[0][1], dtype=np.float64)
-    mesh, fits, stages, last, plain = outcomes[0]
+    mesh, fits, stages, last, plain = _fit_cage_and_polish(*choices[0], targets, filled, seed, head=head, **options)
     distance = None
     guard_time = 0.0
     if plain is not None:  # the polish must not take the surface farther from the scan
@@ -265,7 +279,7 @@ def fit_scan(
         mesh=mesh,
         initial_mesh=initial_mesh,
         initial_positions=initial_positions,
-        compile_time=sum(fit.compile_time for fit in fits),
+        compile_time=raced_compile + sum(fit.compile_time for fit in fits),
         stages=tuple(stages),
         surface_distance=distance,
         timings=timings,
@@ -314,12 +328,38 @@ def _targets(points, surface, max_points, seed, n_faces) -> np.ndarray:
     return points[np.sort(rng.choice(len(points), int(max_points), replace=False))]
 
 
+def _fit_cage(mesh, positions, targets, method, regularization, max_steps, tol, progress, say, name):
+    """`fit_cage` with its progress line, `name` ("fit 1/2", "race", ...) leading it."""
+    from ._fit.fit import fit_cage  # the device part, imported when a fit runs (this module imports without JAX)
+
+    fit = fit_cage(mesh, positions, targets, method, regularization=regularization, max_steps=max_steps, tol=tol,
+                   progress=progress is True)
+    compiled = f", {fit.compile_time:.1f} s compiling" if fit.compile_time >= 0.05 else ""
+    say(f"{name}: {mesh.n_vertices:,} vertices, {fit.n_iterations} iterations, RMS "
+        f"{100 * fit.rms / fit.diagonal:.4f}% max {100 * fit.max_distance / fit.diagonal:.3f}% of the diagonal "
+        f"({fit.stages[0].seconds:.1f} s{compiled}): {fit.message}")
+    return fit
+
+
+def _continued(head, fit):
+    """One `FitResult` of a raced fit `head` and its continuation `fit`: the iterations, times and records of both
+    (one stage)."""
+    done, more = head.stages[0], fit.stages[0]
+    stage = dataclasses.replace(
+        done, rms=more.rms, max=more.max, n_iterations=done.n_iterations + more.n_iterations,
+        seconds=done.seconds + more.seconds, compile_time=done.compile_time + more.compile_time, result=more.result)
+    return dataclasses.replace(fit, history=_joined(head.history, fit.history),
+                               n_iterations=head.n_iterations + fit.n_iterations,
+                               compile_time=head.compile_time + fit.compile_time, stages=(stage,))
+
+
 def _fit_cage_and_polish(mesh, positions, targets, filled, seed, *, method, regularization, max_steps, tol, polish,
-                         refits, target_rms, refinements, progress, say, cloud):
+                         refits, target_rms, refinements, progress, say, cloud, head=None):
     """Stages 3 and 4 of the module docs on one cage: `(mesh, fits, stages, last, plain)`, `last` the `FitResult`
     with the polished positions and `plain` the `(last, fits, stages)` of the fit before the polish (`None` without
     a polish); `cloud` the points of a point cloud (the polish places on them, `filled` being their
-    reconstruction), else `None`."""
+    reconstruction), else `None`; `head` the first `RACE_STEPS` iterations of the first fit, already run (its
+    continuation starts from its cage, with the final smoothness weight and the iterations left)."""
     from ._fit.fit import fit_cage  # the device part, imported when a fit runs (this module imports without JAX)
 
     stages, fits = [], []
@@ -327,14 +367,17 @@ def _fit_cage_and_polish(mesh, positions, targets, filled, seed, *, method, regu
         if stage > 0:
             mesh, positions = subdivide(mesh, fits[-1].positions, 1)
         weights = regularization if stage == 0 else dataclasses.replace(regularization, initial_smoothness=None)
-        fit = fit_cage(mesh, positions, targets, method, regularization=weights, max_steps=max_steps, tol=tol,
-                       progress=progress is True)
+        name = f"fit {stage + 1}/{refinements + 1}"
+        if stage == 0 and head is not None:
+            fit = head
+            if head.successful and head.n_iterations >= RACE_STEPS and max_steps > head.n_iterations:
+                final = dataclasses.replace(regularization, initial_smoothness=None)
+                fit = _continued(head, _fit_cage(mesh, head.positions, targets, method, final,
+                                                 max_steps - head.n_iterations, tol, progress, say, name))
+        else:
+            fit = _fit_cage(mesh, positions, targets, method, weights, max_steps, tol, progress, say, name)
         fits.append(fit)
         stages.extend(fit.stages)
-        compiled = f", {fit.compile_time:.1f} s compiling" if fit.compile_time >= 0.05 else ""
-        say(f"fit {stage + 1}/{refinements + 1}: {mesh.n_vertices:,} vertices, {fit.n_iterations} iterations, RMS "
-            f"{100 * fit.rms / fit.diagonal:.4f}% max {100 * fit.max_distance / fit.diagonal:.3f}% of the diagonal "
-            f"({fit.stages[0].seconds:.1f} s{compiled}): {fit.message}")
         if not fit.successful or (target_rms is not None and fit.rms <= target_rms * fit.diagonal):
             break
     last, plain = fits[-1], None

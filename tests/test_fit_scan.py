@@ -216,3 +216,24 @@ def test_for_a_point_cloud_the_polish_is_judged_by_the_scan_to_surface_distances
     assert polished.rms <= before.rms and polish_kept(before, polished)  # symmetric: looks no worse
     assert not polish_kept(before, polished, scan_only=True)
     assert polish_kept(before, SurfaceDistance(0.061, 0.70, 0.40, 2.0, 100.0), scan_only=True)
+
+
+@pytest.mark.slow  # three short fits (~20 s)
+def test_two_cages_race_and_only_the_closer_is_fitted_on(monkeypatch):
+    """When `cage_choices` gives two cages, both are fitted `RACE_STEPS` iterations and the closer one (here the
+    second: a cube cannot follow a sphere as a 96-face cage can) is fitted on from where it got to; the result
+    counts its iterations and compile time in one stage."""
+    import ccjax._scan_fit as scan_fit
+
+    cube, finer = ccjax.sphere_cage(1), ccjax.sphere_cage(4)
+    monkeypatch.setattr(scan_fit, "cage_choices", lambda surface, n_faces, *a, **k: [cube, finer])
+    lines = []
+    result = ccjax.fit_scan(holed_sphere(), 96, max_steps=scan_fit.RACE_STEPS + 3, polish=0, progress=lines.append)
+    names = [line.split(":")[0] for line in lines]
+    assert names[:4] == ["surface", "cage", "race", "race"] and names[5:] == ["fit 1/1", "metrics"]
+    assert lines[4].startswith(f"kept the second cage (symmetric RMS after {scan_fit.RACE_STEPS} iterations")
+    assert result.mesh is finer[0] and len(result.stages) == 1
+    stage = result.stages[0]
+    assert scan_fit.RACE_STEPS < stage.n_iterations <= scan_fit.RACE_STEPS + 3
+    assert result.n_iterations == stage.n_iterations == len(result.history.rms) - 2  # two starts recorded
+    assert result.surface_distance.relative()["rms"] < 0.01

@@ -209,8 +209,8 @@ class _Candidate(NamedTuple):
 
 def cage_choices(surface, n_faces: int = 1000, expected: dict | None = None) -> list[tuple[Mesh, np.ndarray]]:
     """Step 5 of the module docs: the placed cage kept, first; then, when that is the adaptive cage, the next best
-    candidate as well (its closest placed surface does not always fit best: `ccjax.fit_scan` fits both and keeps
-    the closer). Warnings of the cage kept are re-emitted."""
+    candidate as well (its closest placed surface does not always fit best: `ccjax.fit_scan` fits both a few
+    iterations and goes on with the closer). Warnings of the cage kept are re-emitted."""
     if expected is None:
         expected = cage_topology(Mesh(np.asarray(surface.faces), len(surface.vertices)))
     adaptive, mixed = len(REMESH_VARIANTS), len(REMESH_VARIANTS) + 1  # the indices after the Instant Meshes variants

@@ -1,8 +1,10 @@
 """Accuracy of a fit: symmetric distances between a cage's limit surface and a target scan.
 
 The limit surface is tessellated finely (level-`L` vertices pushed to their exact limit positions with the
-limit masks, `L` chosen so the tessellation has a few hundred thousand triangles: its chord error is far
-below the accuracies measured). Distances are point-to-triangle (trimesh), independent of the fitting code:
+limit masks, `L` chosen so the tessellation has a few hundred thousand triangles, at least level 3). Its chord
+error is below the accuracies measured on the benchmark scans (Demosthenes' fit at 1,000 faces: symmetric RMS
+0.0810% at level 3, 0.0808% at level 4), but not far below them on a fit to 0.01% of the diagonal (the synthetic
+hand of `benchmarks/make_unseen_scans.py`: 0.0132% at level 3, 0.0121% at levels 4 and 5): pass `levels=4` there. Distances are point-to-triangle (trimesh), independent of the fitting code:
 
 - target -> surface: every target point to the tessellated limit surface;
 - surface -> target: area-uniform samples of the limit surface to the target's triangles when the target is a
