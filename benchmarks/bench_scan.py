@@ -56,11 +56,11 @@ def qem(surface, n_vertices: int):
     return decimated
 
 
-def row(name, size, kind, n_vertices, distance, seconds=float("nan"), compiling=float("nan")):
+def row(name, size, kind, n_vertices, distance, seconds=float("nan"), compiling=float("nan"), total=float("nan")):
     r = distance.relative()
     return [name, size, kind, n_vertices, 100 * r["rms"], 100 * r["max"], 100 * r["to_surface_rms"],
             100 * r["to_surface_max"], 100 * r["to_target_rms"], 100 * r["to_target_max"],
-            100 * distance.over_holes_area, seconds, compiling]
+            100 * distance.over_holes_area, seconds, compiling, total]
 
 
 def main():
@@ -105,7 +105,7 @@ def main():
                           " the mesh input's", flush=True)
                 n_vertices = result.mesh.n_vertices if n_vertices is None else n_vertices
                 rows.append(row(name, size, kind, result.mesh.n_vertices, result.surface_distance, seconds,
-                                result.compile_time))
+                                result.compile_time, result.timings["total"]))
                 print(f"{name} {size} {kind}: {result.surface_distance} ({seconds:.1f} s, "
                       f"{result.compile_time:.1f} s compiling, {time.perf_counter() - start:.1f} s with metrics)",
                       flush=True)
@@ -118,12 +118,13 @@ def main():
             decimated = qem(surface, n_vertices)
             seconds = time.perf_counter() - start
             distance = mesh_distance(decimated, points, surface, hole_fill=hole_fill)
-            rows.append(row(name, size, "QEM", len(decimated.vertices), distance, seconds, 0.0))
+            rows.append(row(name, size, "QEM", len(decimated.vertices), distance, seconds, 0.0, seconds))
             print(f"{name} {size} QEM: {distance}", flush=True)
     print_table(
-        "fit_scan vs QEM decimation (distances in % of the bounding-box diagonal; time = cage + fit, s)",
+        "fit_scan vs QEM decimation (distances in % of the bounding-box diagonal; time = cage + fit, s; total = "
+        "fit_scan's whole call, load and metrics included)",
         ["scan", "size", "surface", "vertices", "sym RMS", "sym max", "scan>surf RMS", "scan>surf max",
-         "surf>scan RMS", "surf>scan max", "over holes %", "time", "compile"],
+         "surf>scan RMS", "surf>scan max", "over holes %", "time", "compile", "total"],
         rows,
     )
     print("\nratios QEM / fit_scan (symmetric RMS, max)")

@@ -86,7 +86,7 @@ REFIT_STEPS = 10
 
 RACE_STEPS = 8
 """When `cage_choices` gives two cages (the adaptive cage placed closest, and the next best), both are fitted this
-many iterations (the smoothness continuation is then at its final weight), and only the closer of the two
+many iterations (by then the default smoothness continuation is at its final weight), and only the closer of the two
 (`surface_distance`: symmetric RMS; scan -> surface for a point cloud, as `polish_kept` judges) is fitted on,
 polished and refitted. Fitting both to the end and keeping the closer after
 the polish cost 89 s of fitting on the synthetic hand at 50,000 points (`benchmarks/RESULTS.md`, section
@@ -236,15 +236,15 @@ def fit_scan(
                    cloud=cloud)
     head, raced_compile = None, 0.0
     if len(choices) > 1:  # a race: both fitted `RACE_STEPS` iterations, the closer then fitted on
-        heads = [_fit_cage(mesh, positions, targets, method, regularization, RACE_STEPS, tol, progress, say,
-                           "race")
+        race_steps = min(RACE_STEPS, max_steps)
+        heads = [_fit_cage(mesh, positions, targets, method, regularization, race_steps, tol, progress, say, "race")
                  for mesh, positions in choices]
         distances = [surface_distance(mesh, fit.positions, points, surface, hole_fill=hole_fill, seed=seed)
                      for (mesh, _), fit in zip(choices, heads)]
         errors = [_judged(d, is_cloud)[0] / d.diagonal for d in distances]
         index = int(np.argmin(errors))
         say(f"kept the {'first' if index == 0 else 'second'} cage ({'scan -> surface' if is_cloud else 'symmetric'} "
-            f"RMS after {RACE_STEPS} iterations {100 * errors[0]:.4f}% against {100 * errors[1]:.4f}%)")
+            f"RMS after {race_steps} iterations {100 * errors[0]:.4f}% against {100 * errors[1]:.4f}%)")
         choices, head = [choices[index]], heads[index]
         raced_compile = heads[1 - index].compile_time
     initial_mesh, initial_positions = choices[0][0], np.asarray(choices[0][1], dtype=np.float64)
@@ -263,7 +263,8 @@ def fit_scan(
                 f"polished)")
             (last, fits, stages), distance = plain, before
         guard_time = time.perf_counter() - t1
-    timings["fit"] = time.perf_counter() - t0
+    # The guard's two measurements are metrics (one of them is the result's): they count there, not twice.
+    timings["fit"] = time.perf_counter() - t0 - (guard_time if metrics else 0.0)
     if metrics:
         t0 = time.perf_counter()
         if distance is None:
@@ -282,6 +283,7 @@ def fit_scan(
         compile_time=raced_compile + sum(fit.compile_time for fit in fits),
         stages=tuple(stages),
         surface_distance=distance,
+        hole_fill=hole_fill,
         timings=timings,
     )
 
@@ -359,7 +361,7 @@ def _fit_cage_and_polish(mesh, positions, targets, filled, seed, *, method, regu
     with the polished positions and `plain` the `(last, fits, stages)` of the fit before the polish (`None` without
     a polish); `cloud` the points of a point cloud (the polish places on them, `filled` being their
     reconstruction), else `None`; `head` the first `RACE_STEPS` iterations of the first fit, already run (its
-    continuation starts from its cage, with the final smoothness weight and the iterations left)."""
+    continuation starts from its cage, with the smoothness weight and the iterations left)."""
     from ._fit.fit import fit_cage  # the device part, imported when a fit runs (this module imports without JAX)
 
     stages, fits = [], []
@@ -369,10 +371,12 @@ def _fit_cage_and_polish(mesh, positions, targets, filled, seed, *, method, regu
         weights = regularization if stage == 0 else dataclasses.replace(regularization, initial_smoothness=None)
         name = f"fit {stage + 1}/{refinements + 1}"
         if stage == 0 and head is not None:
-            fit = head
-            if head.successful and head.n_iterations >= RACE_STEPS and max_steps > head.n_iterations:
-                final = dataclasses.replace(regularization, initial_smoothness=None)
-                fit = _continued(head, _fit_cage(mesh, head.positions, targets, method, final,
+            fit = head  # go on unless it stopped before its last iteration, or met the target already
+            reached = target_rms is not None and head.rms <= target_rms * head.diagonal
+            if head.successful and not reached and RACE_STEPS <= head.n_iterations < max_steps:
+                carried = dataclasses.replace(  # the smoothness continuation goes on where the race left it
+                    regularization, initial_smoothness=regularization.smoothness_at(head.n_iterations))
+                fit = _continued(head, _fit_cage(mesh, head.positions, targets, method, carried,
                                                  max_steps - head.n_iterations, tol, progress, say, name))
         else:
             fit = _fit_cage(mesh, positions, targets, method, weights, max_steps, tol, progress, say, name)

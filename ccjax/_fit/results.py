@@ -144,6 +144,8 @@ class FitResult:
     - `surface_distance`: for `fit_scan`, the `SurfaceDistance` of the fitted limit surface to the scan
       (surface over the scan's holes reported apart); `None` for `fit_cage`.
     - `timings`: for `fit_scan`, seconds per stage (`"load"`, `"cage"`, `"fit"`, `"metrics"`, `"total"`).
+    - `hole_fill`: for `fit_scan`, a `trimesh.Trimesh` of the patches that closed the scan's holes (`None` when
+      none were closed): `ccjax.plot_fit` leaves the surface over them out of its RMS, as the metrics do.
     """
 
     positions: Float[np.ndarray, "n_vertices 3"]
@@ -163,6 +165,7 @@ class FitResult:
     stages: tuple["FitStage", ...] = ()
     surface_distance: SurfaceDistance | None = None
     timings: dict = dataclasses.field(default_factory=dict)
+    hole_fill: object | None = None
 
     @property
     def successful(self) -> bool:

@@ -23,21 +23,30 @@ def require_matplotlib():
     return plt
 
 
-def surface_errors(mesh, positions, target_points, target_surface=None, *, levels: int = 3):
+def surface_errors(mesh, positions, target_points, target_surface=None, *, hole_fill=None, levels: int = 3):
     """What a panel of `plot_fit` shows: the level-`levels` tessellation of the limit surface and each triangle's
     distance to the target (at its centre).
 
-    **Returns:** `(vertices (v, 3), faces (f, 3), distance (f,), rms)`, `rms` the area-weighted RMS of the
-    distances (each triangle counts by its area, as the area samples of `ccjax.surface_distance` do; an
+    **Returns:** `(vertices (v, 3), faces (f, 3), distance (f,), rms, over_holes)`: `rms` the area-weighted RMS of
+    the distances (each triangle counts by its area, as the area samples of `ccjax.surface_distance` do; an
     unweighted mean over-counts the small triangles of a cage's dense parts, which are where it is farthest: on
-    the synthetic hand of `benchmarks/make_unseen_scans.py`, 0.040% against the metric's 0.0157%).
+    the synthetic hand of `benchmarks/make_unseen_scans.py`, 0.040% against the metric's 0.0157%), leaving out the
+    triangles nearer to `hole_fill` (the patches that closed the target's holes) than to the target, whose share
+    of the area is `over_holes` (a fit of the bunny, whose base is closed: 2.2% of the area over holes, RMS 0.045%
+    without it, 0.164% with it; the metric's 0.043%).
     """
     surface = limit_surface_mesh(mesh, positions, levels)
     vertices, faces = np.asarray(surface.vertices), np.asarray(surface.faces)
-    distance = _distance_to_target(vertices[faces].mean(axis=1), target_points, target_surface)
+    centres = vertices[faces].mean(axis=1)
+    distance = _distance_to_target(centres, target_points, target_surface)
     area = np.asarray(surface.area_faces, dtype=np.float64)
-    rms = float(np.sqrt(np.sum(area * distance**2) / max(float(area.sum()), np.finfo(float).tiny)))
-    return vertices, faces, distance, rms
+    over = np.zeros(len(faces), dtype=bool)
+    if hole_fill is not None and len(getattr(hole_fill, "faces", [])):
+        over = point_mesh_distance(hole_fill, centres) < distance
+    total = max(float(area.sum()), np.finfo(float).tiny)
+    kept = np.where(over, 0.0, area)
+    rms = float(np.sqrt(np.sum(kept * distance**2) / max(float(kept.sum()), np.finfo(float).tiny)))
+    return vertices, faces, distance, rms, float(area[over].sum()) / total
 
 
 def _distance_to_target(points, target_points, target_surface):
@@ -88,7 +97,9 @@ def plot_fit(path, mesh, initial_positions, result, target_points, target_surfac
     (% of the target's diagonal), and the convergence curve (RMS and max distance vs time).
 
     **Arguments:** output `path`, the cage `mesh`, `initial_positions`, a `FitResult`, the target points and
-    optionally its triangle mesh (for exact distances), the tessellation `levels`.
+    optionally its triangle mesh (for exact distances), the tessellation `levels`. The panels' RMS is
+    `surface_errors`' (area-weighted, and without the surface over the scan's holes when `result.hole_fill`, as
+    `ccjax.fit_scan` gives it, says where they are).
     """
     plt = require_matplotlib()
     from matplotlib import cm
@@ -119,12 +130,15 @@ def plot_fit(path, mesh, initial_positions, result, target_points, target_surfac
     final_mesh = result.mesh if result.mesh is not None and len(result.positions) == result.mesh.n_vertices else mesh
     panels = [("initial", initial_mesh, initial_positions), ("fitted", final_mesh, result.positions)]
     for column, (name, panel_mesh, positions) in enumerate(panels, start=1):
-        vertices, faces, distance, rms = surface_errors(panel_mesh, positions, targets, target_surface, levels=levels)
+        vertices, faces, distance, rms, over_holes = surface_errors(
+            panel_mesh, positions, targets, target_surface, hole_fill=getattr(result, "hole_fill", None),
+            levels=levels)
         error, rms = 100.0 * distance / diagonal, 100.0 * rms / diagonal
+        holes = f"\n({100 * over_holes:.1f}% of the area, over holes, left out)" if over_holes > 0 else ""
         vmax = max(float(np.percentile(error, 99)), 1e-6)
         ax = figure.add_subplot(grid[column])
         _shade(vertices, faces, error, vmax, axes, cmap, ax, centre, extent)
-        ax.set_title(f"{name} limit surface\nsurface-to-scan RMS {rms:.3f}% of diagonal", fontsize=10)
+        ax.set_title(f"{name} limit surface\nsurface-to-scan RMS {rms:.3f}% of diagonal{holes}", fontsize=10)
         bar = figure.colorbar(cm.ScalarMappable(norm=Normalize(0, vmax), cmap=cmap), ax=ax, fraction=0.04,
                               pad=0.01, orientation="horizontal")
         bar.set_label("distance to scan (% of diagonal)")
