@@ -241,7 +241,8 @@ def fit_scan(
                  for mesh, positions in choices]
         distances = [surface_distance(mesh, fit.positions, points, surface, hole_fill=hole_fill, seed=seed)
                      for (mesh, _), fit in zip(choices, heads)]
-        errors = [_judged(d, is_cloud)[0] / d.diagonal for d in distances]
+        errors = [_judged(d, is_cloud)[0] / d.diagonal if fit.successful else np.inf  # a failed fit loses
+                  for d, fit in zip(distances, heads)]
         index = int(np.argmin(errors))
         say(f"kept the {'first' if index == 0 else 'second'} cage ({'scan -> surface' if is_cloud else 'symmetric'} "
             f"RMS after {race_steps} iterations {100 * errors[0]:.4f}% against {100 * errors[1]:.4f}%)")
@@ -343,16 +344,20 @@ def _fit_cage(mesh, positions, targets, method, regularization, max_steps, tol, 
     return fit
 
 
+def _merged(done, more):
+    """One `FitStage` of a fit `done` and the fit `more` that went on from it on the same cage."""
+    return dataclasses.replace(
+        done, rms=more.rms, max=more.max, n_iterations=done.n_iterations + more.n_iterations,
+        seconds=done.seconds + more.seconds, compile_time=done.compile_time + more.compile_time, result=more.result)
+
+
 def _continued(head, fit):
     """One `FitResult` of a raced fit `head` and its continuation `fit`: the iterations, times and records of both
     (one stage)."""
-    done, more = head.stages[0], fit.stages[0]
-    stage = dataclasses.replace(
-        done, rms=more.rms, max=more.max, n_iterations=done.n_iterations + more.n_iterations,
-        seconds=done.seconds + more.seconds, compile_time=done.compile_time + more.compile_time, result=more.result)
     return dataclasses.replace(fit, history=_joined(head.history, fit.history),
                                n_iterations=head.n_iterations + fit.n_iterations,
-                               compile_time=head.compile_time + fit.compile_time, stages=(stage,))
+                               compile_time=head.compile_time + fit.compile_time,
+                               stages=(_merged(head.stages[0], fit.stages[0]),))
 
 
 def _fit_cage_and_polish(mesh, positions, targets, filled, seed, *, method, regularization, max_steps, tol, polish,
@@ -399,11 +404,7 @@ def _fit_cage_and_polish(mesh, positions, targets, filled, seed, *, method, regu
                            max_steps=min(max_steps, REFIT_STEPS), tol=tol, progress=progress is True)
             fits.append(fit)
             # The refit is part of the last cage's stage (`stages` has one entry per cage).
-            done, more = stages[-1], fit.stages[0]
-            stages[-1] = dataclasses.replace(
-                done, rms=more.rms, max=more.max, n_iterations=done.n_iterations + more.n_iterations,
-                seconds=done.seconds + more.seconds, compile_time=done.compile_time + more.compile_time,
-                result=more.result)
+            stages[-1] = _merged(stages[-1], fit.stages[0])
             say(f"refit {round_ + 1}/{refits}: {fit.n_iterations} iterations, RMS {100 * fit.rms / fit.diagonal:.4f}% "
                 f"max {100 * fit.max_distance / fit.diagonal:.3f}% of the diagonal ({fit.stages[0].seconds:.1f} s): "
                 f"{fit.message}")

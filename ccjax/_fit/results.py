@@ -165,7 +165,7 @@ class FitResult:
     stages: tuple["FitStage", ...] = ()
     surface_distance: SurfaceDistance | None = None
     timings: dict = dataclasses.field(default_factory=dict)
-    hole_fill: object | None = None
+    hole_fill: "trimesh.Trimesh | None" = None
 
     @property
     def successful(self) -> bool:
