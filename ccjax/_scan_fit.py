@@ -168,8 +168,9 @@ def fit_scan(
     - `seed`: seeds the samples (of the metrics, and of `max_points`).
 
     **Returns:** a `FitResult`: `.mesh` and `.positions` are the fitted cage (save them with `ccjax.save_obj`),
-    `.initial_mesh` / `.initial_positions` the cage built, `.stages` a `FitStage` per fit, `.compile_time`,
-    `.surface_distance` and `.timings` (seconds: `"load"`, `"cage"`, `"fit"`, `"metrics"`, `"total"`).
+    `.initial_mesh` / `.initial_positions` the cage built, `.stages` a `FitStage` per fit, `.compile_time` (of
+    every fit, a raced cage's that lost included), `.surface_distance`, `.timings` (seconds: `"load"`, `"cage"`, `"fit"`, `"metrics"`, `"total"`) and `.hole_fill`
+    (the patches that closed the scan's holes, or `None`: `ccjax.plot_fit` reads it).
 
     **Behaviour on bad input:** as `ccjax.cage_from_scan` (`InputError` for no points, NaN or Inf coordinates,
     a point cloud too small or collinear, `n_faces` too small for the scan's genus; components under 2% of the
