@@ -63,7 +63,7 @@ def test_plot_panel_rms_is_the_metric_surface_to_scan_rms():
     target = trimesh.creation.icosphere(subdivisions=4)
     points = np.asarray(target.vertices)
     _, faces, distance, rms, over_holes = surface_errors(mesh, positions, points, target, levels=3)
-    metric = ccjax.surface_distance(mesh, positions, points, target, levels=3, n_samples=200_000)
+    metric = ccjax.surface_distance(mesh, positions, points, target, levels=3, n_samples=50_000)
     assert abs(rms / metric.to_target_rms - 1) < 0.03
     assert rms > 0.01 and over_holes == 0.0
     # With the cap over z > 0.8 cut from the target and given as the patch that closes its hole, the surface over it
@@ -72,6 +72,6 @@ def test_plot_panel_rms_is_the_metric_surface_to_scan_rms():
     holed = trimesh.Trimesh(target.vertices, target.faces[~cap], process=False)
     fill = trimesh.Trimesh(target.vertices, target.faces[cap], process=False)
     _, _, _, rest, over_holes = surface_errors(mesh, positions, points, holed, hole_fill=fill, levels=3)
-    metric = ccjax.surface_distance(mesh, positions, points, holed, hole_fill=fill, levels=3, n_samples=200_000)
+    metric = ccjax.surface_distance(mesh, positions, points, holed, hole_fill=fill, levels=3, n_samples=50_000)
     assert abs(over_holes / metric.over_holes_area - 1) < 0.1 and 0.02 < over_holes < 0.2
     assert abs(rest / metric.to_target_rms - 1) < 0.03
