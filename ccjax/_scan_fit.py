@@ -169,8 +169,9 @@ def fit_scan(
 
     **Returns:** a `FitResult`: `.mesh` and `.positions` are the fitted cage (save them with `ccjax.save_obj`),
     `.initial_mesh` / `.initial_positions` the cage built, `.stages` a `FitStage` per fit, `.compile_time` (of
-    every fit, a raced cage's that lost included), `.surface_distance`, `.timings` (seconds: `"load"`, `"cage"`, `"fit"`, `"metrics"`, `"total"`) and `.hole_fill`
-    (the patches that closed the scan's holes, or `None`: `ccjax.plot_fit` reads it).
+    every fit, a raced cage's that lost included), `.surface_distance`, `.timings` (seconds: `"load"`, `"cage"`,
+    `"fit"`, `"metrics"`, `"total"`) and `.hole_fill` (the patches that closed the scan's holes, or `None`:
+    `ccjax.plot_fit` reads it).
 
     **Behaviour on bad input:** as `ccjax.cage_from_scan` (`InputError` for no points, NaN or Inf coordinates,
     a point cloud too small or collinear, `n_faces` too small for the scan's genus; components under 2% of the
@@ -368,8 +369,6 @@ def _fit_cage_and_polish(mesh, positions, targets, filled, seed, *, method, regu
     a polish); `cloud` the points of a point cloud (the polish places on them, `filled` being their
     reconstruction), else `None`; `head` the first `RACE_STEPS` iterations of the first fit, already run (its
     continuation starts from its cage, with the smoothness weight and the iterations left)."""
-    from ._fit.fit import fit_cage  # the device part, imported when a fit runs (this module imports without JAX)
-
     stages, fits = [], []
     for stage in range(refinements + 1):
         if stage > 0:
@@ -401,14 +400,11 @@ def _fit_cage_and_polish(mesh, positions, targets, filled, seed, *, method, regu
             say(f"polish: {polish} symmetric placement step(s) ({time.perf_counter() - t1:.1f} s)")
             if round_ == refits:
                 break
-            fit = fit_cage(mesh, last.positions, targets, method, regularization=final,
-                           max_steps=min(max_steps, REFIT_STEPS), tol=tol, progress=progress is True)
+            fit = _fit_cage(mesh, last.positions, targets, method, final, min(max_steps, REFIT_STEPS), tol, progress,
+                            say, f"refit {round_ + 1}/{refits}")
             fits.append(fit)
             # The refit is part of the last cage's stage (`stages` has one entry per cage).
             stages[-1] = _merged(stages[-1], fit.stages[0])
-            say(f"refit {round_ + 1}/{refits}: {fit.n_iterations} iterations, RMS {100 * fit.rms / fit.diagonal:.4f}% "
-                f"max {100 * fit.max_distance / fit.diagonal:.3f}% of the diagonal ({fit.stages[0].seconds:.1f} s): "
-                f"{fit.message}")
             last = dataclasses.replace(fit, history=_joined(last.history, fit.history))
             if not fit.successful:
                 break

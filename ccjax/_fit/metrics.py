@@ -4,7 +4,8 @@ The limit surface is tessellated finely (level-`L` vertices pushed to their exac
 limit masks, `L` chosen so the tessellation has a few hundred thousand triangles, at least level 3). Its chord
 error is below the accuracies measured on the benchmark scans (Demosthenes' fit at 1,000 faces: symmetric RMS
 0.0810% at level 3, 0.0808% at level 4), but not far below them on a fit to 0.01% of the diagonal (the synthetic
-hand of `benchmarks/make_unseen_scans.py`: 0.0132% at level 3, 0.0121% at levels 4 and 5): pass `levels=4` there. Distances are point-to-triangle (trimesh), independent of the fitting code:
+hand of `benchmarks/make_unseen_scans.py`: 0.0132% at level 3, 0.0121% at levels 4 and 5): pass `levels=4` there.
+Distances are point-to-triangle (trimesh), independent of the fitting code:
 
 - target -> surface: every target point to the tessellated limit surface;
 - surface -> target: area-uniform samples of the limit surface to the target's triangles when the target is a
@@ -111,7 +112,10 @@ def point_mesh_distance(
     **Arguments:** `surface` (a `trimesh.Trimesh`), `points (n, 3)`, `k` (nearest vertices searched without
     gpytoolbox), `chunk` (points per batch).
     """
-    return closest_points(np.asarray(surface.vertices), np.asarray(surface.faces), points, k=k, chunk=chunk)[0]
+    vertices = np.asarray(surface.vertices, dtype=np.float64)
+    faces = np.asarray(surface.faces, dtype=np.int64).reshape(-1, 3)
+    return _nearest_triangles(vertices, faces, np.asarray(points, dtype=np.float64), k, chunk,
+                              lambda: np.asarray(surface.vertex_faces))[0]
 
 
 def closest_points(
@@ -132,20 +136,39 @@ def closest_points(
     vertices = np.asarray(vertices, dtype=np.float64)
     faces = np.asarray(faces, dtype=np.int64).reshape(-1, 3)
     points = np.asarray(points, dtype=np.float64)
+    rings = lambda: np.asarray(trimesh.Trimesh(vertices, faces, process=False).vertex_faces)  # noqa: E731
+    distance, triangle = _nearest_triangles(vertices, faces, points, k, chunk, rings)
+    corners = vertices[faces[triangle]]  # (n, 3, 3)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        near = trimesh.triangles.closest_point(corners, points)
+        barycentric = np.asarray(trimesh.triangles.points_to_barycentric(corners, near), dtype=np.float64)
+    bad = ~np.isfinite(barycentric).all(axis=1)
+    if bad.any():  # a degenerate triangle: its nearest corner
+        nearest_corner = np.linalg.norm(corners[bad] - points[bad, None], axis=2).argmin(axis=1)
+        barycentric[bad] = np.eye(3)[nearest_corner]
+    return distance, triangle, barycentric
+
+
+def _nearest_triangles(vertices, faces, points, k: int, chunk: int, rings) -> tuple[np.ndarray, np.ndarray]:
+    """`(distance (n,), triangle (n,))` of `closest_points` without the barycentric coordinates (all that
+    `point_mesh_distance` needs); `rings()` gives the `(v, degree)` faces around each vertex, -1 padded, for the
+    search without gpytoolbox (a trimesh's cached `vertex_faces`)."""
+    import trimesh
+
     distance = triangle = None
     try:  # the same exact distances through an AABB tree in C++
         import gpytoolbox
     except ImportError:
         gpytoolbox = None
     if gpytoolbox is not None and len(faces):
-        # (its barycentric coordinates divide by zero on degenerate triangles: recomputed below)
+        # (its barycentric coordinates divide by zero on degenerate triangles: `closest_points` computes its own)
         with np.errstate(invalid="ignore", divide="ignore"):
             squared, index, _ = gpytoolbox.squared_distance(points, vertices, faces.astype(np.int32), use_cpp=True)
         squared = np.asarray(squared, dtype=np.float64).reshape(-1)
         if np.isfinite(squared).all():
             distance, triangle = np.sqrt(np.maximum(squared, 0.0)), np.asarray(index, np.int64).reshape(-1)
     if distance is None:
-        ring = np.asarray(trimesh.Trimesh(vertices, faces, process=False).vertex_faces)  # (v, degree), -1 padded
+        ring = rings()
         tree = cKDTree(vertices)
         k = min(k, len(vertices))
         distance, triangle = np.empty(len(points)), np.empty(len(points), dtype=np.int64)
@@ -161,15 +184,7 @@ def closest_points(
             best = d.argmin(axis=1)
             distance[begin : begin + chunk] = d[np.arange(len(block)), best]
             triangle[begin : begin + chunk] = safe[np.arange(len(block)), best]
-    corners = vertices[faces[triangle]]  # (n, 3, 3)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        near = trimesh.triangles.closest_point(corners, points)
-        barycentric = np.asarray(trimesh.triangles.points_to_barycentric(corners, near), dtype=np.float64)
-    bad = ~np.isfinite(barycentric).all(axis=1)
-    if bad.any():  # a degenerate triangle: its nearest corner
-        nearest_corner = np.linalg.norm(corners[bad] - points[bad, None], axis=2).argmin(axis=1)
-        barycentric[bad] = np.eye(3)[nearest_corner]
-    return distance, triangle, barycentric
+    return distance, triangle
 
 
 def surface_distance(
