@@ -32,11 +32,10 @@ def test_probed_rows_equal_the_evaluator(x64, name):
     uv = rng.uniform(-0.2, 1.2, (n, 2))  # also outside the chart: the tangent-plane extension
     points = jnp.asarray(positions)
     tangent = jnp.asarray(rng.normal(size=positions.shape))
-    supports = probes.supports[chart]
     tangent_uv = jnp.asarray(rng.normal(size=uv.shape))
 
     def probed(p, t):
-        return probed_surface_points(evaluator, probes.probes, supports, p, jnp.asarray(chart), t)[0]
+        return probed_surface_points(evaluator, probes.probes, probes.supports, p, jnp.asarray(chart), t)[0]
 
     def reference(p, t):
         return surface_points(evaluator, p, jnp.asarray(chart), t)
@@ -67,11 +66,15 @@ def test_colours_separate_every_support():
 
 def test_sparse_rows_apply_and_transpose():
     rng = np.random.default_rng(1)
-    weights, index = jnp.asarray(rng.normal(size=(5, 3))), jnp.asarray(rng.integers(0, 4, (5, 3)))
-    x = jnp.asarray(rng.normal(size=(4, 2)), weights.dtype)
-    dense = np.zeros((5, 4))
-    np.add.at(dense, (np.repeat(np.arange(5), 3), np.asarray(index).ravel()), np.asarray(weights).ravel())
-    np.testing.assert_allclose(sparse_rows_apply(weights, index, x), dense @ np.asarray(x), rtol=1e-6)
-    y = jnp.asarray(rng.normal(size=(5, 2)), weights.dtype)
-    transposed = jax.linear_transpose(lambda v: sparse_rows_apply(weights, index, v), x)(y)[0]
+    n, k, n_charts, n_vertices = 7, 3, 4, 5
+    weights = jnp.asarray(rng.normal(size=(n, k)))
+    chart = jnp.asarray(rng.integers(0, n_charts, n))
+    supports = jnp.asarray(rng.integers(0, n_vertices, (k, n_charts)))  # the vertex of colour k of each chart
+    x = jnp.asarray(rng.normal(size=(n_vertices, 2)), weights.dtype)
+    dense = np.zeros((n, n_vertices))
+    index = np.asarray(supports)[:, np.asarray(chart)].T  # (n, k): the vertex of each point's colours
+    np.add.at(dense, (np.repeat(np.arange(n), k), index.ravel()), np.asarray(weights).ravel())
+    np.testing.assert_allclose(sparse_rows_apply(weights, chart, supports, x), dense @ np.asarray(x), rtol=1e-6)
+    y = jnp.asarray(rng.normal(size=(n, 2)), weights.dtype)
+    transposed = jax.linear_transpose(lambda v: sparse_rows_apply(weights, chart, supports, v), x)(y)[0]
     np.testing.assert_allclose(transposed, dense.T @ np.asarray(y), rtol=1e-5, atol=1e-6)

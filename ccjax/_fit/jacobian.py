@@ -5,11 +5,15 @@ The limit surface over a cage face depends only on the vertices of the faces tha
 vertices so that no support holds two vertices of one colour (`K` colours, about 16-30); then evaluating
 the surface of the `K` indicator vectors of the colours (one evaluation of `(V, K)` control points) gives,
 for every point, the weight of the one vertex of each colour in its support: the point's row of the
-Jacobian, `K` weights at the indices `supports[chart]`.
+Jacobian, `K` weights at the indices `supports[:, chart]`.
 
-Applied as one gather (`J dP`) and transposed as one scatter-add (`J^T r`), those rows replace the
-evaluator's own forward and transposed linearisation inside the compiled solves: the solve then holds one
-copy of the evaluator instead of three, which is most of its compile time.
+Those rows replace the evaluator's own forward and transposed linearisation inside the compiled solves: the
+solve then holds one copy of the evaluator instead of three, which is most of its compile time. They are applied
+colour by colour (`sparse_rows_apply`): the vertex of colour `k` of every chart (`(n_charts, d)`, a small gather),
+then per point the row of its chart, scaled by its weight. On Nefertiti's cage (35,002 points, 832 vertices, 32
+colours) that takes 1.5 ms forward and 2.5 ms transposed, against 6.5 and 5.0 ms for one `(n, K, d)` gather
+contracted with an `einsum` (a batch of `n` tiny dots, slow on XLA:CPU) and its scatter-add of `n K` rows; a
+fit's round took 1.06-1.20 s instead of 1.46-1.67 s (the same process, colours in a `scan`).
 """
 
 import equinox as eqx
@@ -67,12 +71,12 @@ class ChartProbes(eqx.Module):
 
     **Arguments:** `mesh` (the cage), `dtype`.
 
-    **Attributes:** `probes (V, K)` (the indicator vectors of the colours), `supports (n_charts, K)` int32
+    **Attributes:** `probes (V, K)` (the indicator vectors of the colours), `supports (K, n_charts)` int32
     (the vertex of each colour in the support of the chart's face, 0 where none: its weight is 0).
     """
 
     probes: Float[Array, "V K"]
-    supports: Int[Array, "n_charts K"]
+    supports: Int[Array, "K n_charts"]
 
     def __init__(self, mesh: Mesh, dtype):
         support = face_supports(mesh)
@@ -83,7 +87,7 @@ class ChartProbes(eqx.Module):
         by_face[face, colour[support.indices]] = support.indices
         chart_face, _ = mesh.ptex_faces()
         self.probes = jax.device_put(np.eye(k, dtype=dtype)[colour])
-        self.supports = jax.device_put(np.ascontiguousarray(by_face[chart_face]))
+        self.supports = jax.device_put(np.ascontiguousarray(by_face[chart_face].T))
 
     @property
     def n_colours(self) -> int:
@@ -91,16 +95,25 @@ class ChartProbes(eqx.Module):
 
 
 def sparse_rows_apply(
-    weights: Float[Array, "n K"], index: Int[Array, "n K"], x: Float[Array, "V d"]
+    weights: Float[Array, "n K"], chart: Int[Array, " n"], supports: Int[Array, "K n_charts"], x: Float[Array, "V d"]
 ) -> Float[Array, "n d"]:
-    """`out[i] = sum_k weights[i, k] x[index[i, k]]` (its transpose, derived by JAX, is one scatter-add)."""
-    return jnp.einsum("nk,nkd->nd", weights, x.at[index].get(mode="promise_in_bounds"))
+    """`out[i] = sum_k weights[i, k] x[supports[k, chart[i]]]`, colour by colour in a `scan` (module docs: as
+    fast as the colours unrolled, and it compiles 2-3 s faster); its transpose, derived by JAX, scatter-adds
+    into `(n_charts, d)` per colour, then into `x`'s rows."""
+
+    def colour(out, weight_and_vertex):
+        weight, vertex = weight_and_vertex  # (n,), (n_charts,)
+        rows = x.at[vertex].get(mode="promise_in_bounds").at[chart].get(mode="promise_in_bounds")
+        return out + weight[:, None] * rows, None
+
+    out, _ = jax.lax.scan(colour, jnp.zeros((chart.shape[0], x.shape[1]), x.dtype), (weights.T, supports))
+    return out
 
 
 def probed_surface_points(
     evaluator,
     probes: Float[Array, "V K"],
-    supports: Int[Array, "n K"],
+    supports: Int[Array, "K n_charts"],
     points: Float[Array, "V 3"],
     chart: Int[Array, " n"],
     uv: Float[Array, "n 2"],
@@ -108,7 +121,7 @@ def probed_surface_points(
     """`residuals.surface_points(..., tangents=True)` with its derivative in `points` as explicit sparse rows.
 
     The values are the evaluator's (positions and tangents at the clamped `uv`, extended to first order
-    outside the chart); the derivative in `points` is `sum_k W[i, k] dP[supports[i, k]]`, `W` the surface of
+    outside the chart); the derivative in `points` is `sum_k W[i, k] dP[supports[k, chart[i]]]`, `W` the surface of
     the `probes` (module docs) evaluated in the same call, so that forward mode and its transpose never
     trace the evaluator.
 
@@ -119,5 +132,5 @@ def probed_surface_points(
     position, du, dv = evaluator.evaluate(fixed, chart, anchor[:, 0], anchor[:, 1], derivatives=1)
     weights = evaluator(probes.astype(fixed.dtype), chart, anchor[:, 0], anchor[:, 1])
     offset = uv - anchor
-    position = position + sparse_rows_apply(weights, supports, points - fixed)
+    position = position + sparse_rows_apply(weights, chart, supports, points - fixed)
     return position + du * offset[:, :1] + dv * offset[:, 1:], du, dv

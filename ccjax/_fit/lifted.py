@@ -108,8 +108,6 @@ def _lifted_solve(
 ) -> tuple[Float[Array, "V 3"], Float[Array, "n 2"], Int[Array, ""], Float[Array, ""]]:
     """`max_steps` Levenberg-Marquardt steps over `(cage, uv)` from `data`; returns the cage, the `uv`, the
     accepted steps and the final trust-region step size."""
-    supports = probes.supports[data.chart]  # (n, K): the vertex of each colour in every point's support
-
     def unscale(z):
         zP, zuv = z
         P = data.positions + data.scales[:, None] * zP
@@ -118,7 +116,8 @@ def _lifted_solve(
 
     def residuals(z, _):
         P, uv = unscale(z)
-        points, du, dv = probed_surface_points(constants.evaluator, probes.probes, supports, P, data.chart, uv)
+        points, du, dv = probed_surface_points(constants.evaluator, probes.probes, probes.supports, P, data.chart,
+                                                 uv)
         # The data rows' derivatives in each point's scaled (u, v), in closed form: SchurCG needs no probes.
         w = data.sqrt_weight[:, None]
         blocks = tuple(w * (du * uv_scales[:, 0, j, None] + dv * uv_scales[:, 1, j, None]) for j in range(2))
