@@ -109,7 +109,6 @@ def vertex_limit_masks(
         return tuple(sp.csr_array(m @ stencils) for m in vertex_limit_masks(child, vertices))
     classes = classify_corners(mesh)
     stationary = classes.stationary[vertices]
-    out = [sp.lil_array((len(vertices), mesh.n_vertices)) for _ in range(3)]
     direct = np.flatnonzero(stationary)
     masks = _stationary_masks(mesh, classes, vertices[direct])
     deferred = np.flatnonzero(~stationary)
