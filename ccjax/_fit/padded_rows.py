@@ -1,11 +1,13 @@
-"""`PaddedRows`: a small sparse matrix on the device as one padded gather (compiles to a handful of ops).
+"""`PaddedRows`: a small sparse matrix on the device as padded rows, applied slot by slot in a `scan`.
 
 The fit's cage-only linear terms (the smoothness residual map, at most a few tens of entries per row) are
-applied inside every compiled solve, several times per solver step. Stored as `(rows, width)` column indices
-and weights (rows padded with zero weights), `A @ x` is one gather of `(rows, width, d)` and one weighted sum,
-and its transpose, derived by JAX, is one scatter-add: a constant number of HLO ops whatever the widths, where
-the width-bucketed stencil tables of `StencilOperator` unroll one gather per column (fast at run time for the
-wide refinement operators, but hundreds of ops to compile for a composite of several levels).
+applied inside every compiled solve, several times per solver step. Stored as `(width, rows)` column indices
+and weights (rows padded with zero weights), `A @ x` is a `scan` over the `width` slots, each one contiguous
+row gather scaled by its weights, and its transpose, derived by JAX, one scatter-add per slot: a constant number
+of HLO ops whatever the widths, where the width-bucketed stencil tables of `StencilOperator` unroll one gather
+per column (fast at run time for the wide refinement operators, but hundreds of ops to compile for a composite
+of several levels). One gather of `(rows, width, d)` contracted by an `einsum` (a batch of tiny dots) was 3x
+slower forward on XLA:CPU (`jacobian.sparse_rows_apply`, the same pattern).
 """
 
 import equinox as eqx
@@ -19,14 +21,14 @@ __all__ = ["PaddedRows"]
 
 
 class PaddedRows(eqx.Module):
-    """A sparse `(n_out, n_in)` matrix as padded rows: `out[i] = sum_k weights[i, k] x[cols[i, k]]`.
+    """A sparse `(n_out, n_in)` matrix as padded rows: `out[i] = sum_k weights[k, i] x[cols[k, i]]`.
 
     Build with `PaddedRows.from_scipy(matrix, dtype)`; apply as `op(x)` for `x (n_in, d)`. Linear, so `jvp`,
-    `vjp` and transposition come from JAX (the transpose is a scatter-add).
+    `vjp` and transposition come from JAX (the transpose is a scatter-add per slot).
     """
 
-    cols: Int[Array, "n_out width"]
-    weights: Float[Array, "n_out width"]
+    cols: Int[Array, "width n_out"]
+    weights: Float[Array, "width n_out"]
     n_in: int = eqx.field(static=True)
 
     @classmethod
@@ -42,12 +44,18 @@ class PaddedRows(eqx.Module):
         weights = np.zeros((csr.shape[0], width), np.float64)
         cols[row, slot] = csr.indices
         weights[row, slot] = csr.data
-        return cls(jax.device_put(cols), jax.device_put(weights.astype(dtype)), int(csr.shape[1]))
+        cols, weights = np.ascontiguousarray(cols.T), np.ascontiguousarray(weights.T.astype(dtype))
+        return cls(jax.device_put(cols), jax.device_put(weights), int(csr.shape[1]))
 
     @property
     def shape(self) -> tuple[int, int]:
-        return (self.cols.shape[0], self.n_in)
+        return (self.cols.shape[1], self.n_in)
 
     def __call__(self, x: Float[Array, "n_in d"]) -> Float[Array, "n_out d"]:
-        gathered = x.at[self.cols].get(mode="promise_in_bounds")  # (n_out, width, d)
-        return jnp.einsum("rk,rkd->rd", self.weights.astype(x.dtype), gathered)
+        def slot(out, weight_and_col):
+            weight, col = weight_and_col  # (n_out,) each
+            return out + weight[:, None] * x.at[col].get(mode="promise_in_bounds"), None
+
+        zero = jnp.zeros((self.cols.shape[1],) + x.shape[1:], x.dtype)
+        out, _ = jax.lax.scan(slot, zero, (self.weights.astype(x.dtype), self.cols))
+        return out
