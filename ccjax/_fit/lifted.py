@@ -116,8 +116,8 @@ def _lifted_solve(
 
     def residuals(z, _):
         P, uv = unscale(z)
-        points, du, dv = probed_surface_points(constants.evaluator, probes.probes, probes.supports, P, data.chart,
-                                                 uv)
+        evaluator = constants.evaluator
+        points, du, dv = probed_surface_points(evaluator, probes.probes, probes.supports, P, data.chart, uv)
         # The data rows' derivatives in each point's scaled (u, v), in closed form: SchurCG needs no probes.
         w = data.sqrt_weight[:, None]
         blocks = tuple(w * (du * uv_scales[:, 0, j, None] + dv * uv_scales[:, 1, j, None]) for j in range(2))
