@@ -28,8 +28,8 @@ from .._limit.masks import limit_masks
 from .._refinement.hierarchy import subdivide
 from .._topology.mesh import Mesh
 
-__all__ = ["SurfaceDistance", "closest_points", "limit_surface_mesh", "mesh_distance", "point_mesh_distance",
-           "surface_distance"]
+__all__ = ["SurfaceDistance", "closest_points", "limit_surface_mesh", "mesh_distance", "over_holes",
+           "point_mesh_distance", "surface_distance"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -187,6 +187,14 @@ def _nearest_triangles(vertices, faces, points, k: int, chunk: int, rings) -> tu
     return distance, triangle
 
 
+def over_holes(hole_fill, points: Float[np.ndarray, "n 3"], to_target: Float[np.ndarray, " n"]) -> np.ndarray:
+    """`(n,)` bool: the `points` of a surface nearer to `hole_fill` (the patches that closed the target's holes; `None`
+    or empty for none) than their distance `to_target` to the target, i.e. the surface over the target's holes."""
+    if hole_fill is None or not len(getattr(hole_fill, "faces", [])):
+        return np.zeros(len(points), dtype=bool)
+    return point_mesh_distance(hole_fill, points) < to_target
+
+
 def surface_distance(
     mesh: Mesh, positions: Float[np.ndarray, "n_vertices 3"], target_points: Float[np.ndarray, "n 3"],
     target_surface=None, *, hole_fill=None, levels: int | None = None, n_samples: int = 50_000, seed: int = 0,
@@ -228,9 +236,7 @@ def mesh_distance(
         to_target = point_mesh_distance(target_surface, samples)
     else:
         to_target, _ = cKDTree(targets).query(samples, workers=-1)
-    over = np.zeros(len(samples), dtype=bool)
-    if hole_fill is not None and len(getattr(hole_fill, "faces", [])):
-        over = point_mesh_distance(hole_fill, samples) < to_target
+    over = over_holes(hole_fill, samples, to_target)
     area = float(over.mean())  # the samples are area-uniform: their share is the share of the area
     kept = to_target[~over] if (~over).any() else np.zeros(1)
     holes = to_target[over] if over.any() else np.zeros(1)

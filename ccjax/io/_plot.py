@@ -4,7 +4,7 @@ error colour map, and the convergence curve."""
 import numpy as np
 from scipy.spatial import cKDTree
 
-from .._fit.metrics import limit_surface_mesh, point_mesh_distance
+from .._fit.metrics import limit_surface_mesh, over_holes, point_mesh_distance
 
 __all__ = ["plot_fit", "require_matplotlib", "surface_errors"]
 
@@ -40,9 +40,7 @@ def surface_errors(mesh, positions, target_points, target_surface=None, *, hole_
     centres = vertices[faces].mean(axis=1)
     distance = _distance_to_target(centres, target_points, target_surface)
     area = np.asarray(surface.area_faces, dtype=np.float64)
-    over = np.zeros(len(faces), dtype=bool)
-    if hole_fill is not None and len(getattr(hole_fill, "faces", [])):
-        over = point_mesh_distance(hole_fill, centres) < distance
+    over = over_holes(hole_fill, centres, distance)
     total = max(float(area.sum()), np.finfo(float).tiny)
     kept = np.where(over, 0.0, area)
     rms = float(np.sqrt(np.sum(kept * distance**2) / max(float(kept.sum()), np.finfo(float).tiny)))
@@ -131,7 +129,7 @@ def plot_fit(path, mesh, initial_positions, result, target_points, target_surfac
     panels = [("initial", initial_mesh, initial_positions), ("fitted", final_mesh, result.positions)]
     for column, (name, panel_mesh, positions) in enumerate(panels, start=1):
         vertices, faces, distance, rms, over_holes = surface_errors(
-            panel_mesh, positions, targets, target_surface, hole_fill=getattr(result, "hole_fill", None),
+            panel_mesh, positions, targets, target_surface, hole_fill=result.hole_fill,
             levels=levels)
         error, rms = 100.0 * distance / diagonal, 100.0 * rms / diagonal
         holes = f"\n({100 * over_holes:.1f}% of the area, over holes, left out)" if over_holes > 0 else ""
