@@ -88,6 +88,7 @@ def test_fit_without_matplotlib_says_how_to_install(tmp_path, capsys, monkeypatc
     assert code == 2 and "pip install 'ccjax[plot]'" in stderr
 
 
+@pytest.mark.slow  # ~29 s; fit_scan itself runs in tests/test_fit_scan.py by default
 def test_fit_a_scan_builds_its_own_cage(tmp_path, capsys):
     """`ccjax fit SCAN -o CAGE.obj --faces N --plot fit.png`: the README's first command on a tiny budget."""
     out, picture = tmp_path / "cage.obj", tmp_path / "fit.png"
