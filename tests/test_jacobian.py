@@ -78,3 +78,29 @@ def test_sparse_rows_apply_and_transpose():
     y = jnp.asarray(rng.normal(size=(n, 2)), weights.dtype)
     transposed = jax.linear_transpose(lambda v: sparse_rows_apply(weights, chart, supports, v), x)(y)[0]
     np.testing.assert_allclose(transposed, dense.T @ np.asarray(y), rtol=1e-5, atol=1e-6)
+
+
+def test_extension_past_an_extraordinary_corner_stays_near_the_surface():
+    """At a chart corner on a valence-7 vertex the tangents in the chart's `(u, v)` are unbounded; the fit's
+    surface model extends the surface from `TANGENT_INSET` inside the chart, so a point just past the corner stays
+    about as near the corner as it is far in `(u, v)`, not thousands of times farther (`residuals.TANGENT_INSET`)."""
+    mesh, positions = pole(7)
+    evaluator = ccjax.LimitEvaluator(mesh)
+    n_charts = evaluator.n_charts
+    corners = np.array([[0.0, 0.0], [1.0, 0.0], [0.0, 1.0], [1.0, 1.0]])
+    chart = np.repeat(np.arange(n_charts), 4)
+    uv = np.tile(corners, (n_charts, 1))
+    exact = evaluator.evaluate(jnp.asarray(positions), jnp.asarray(chart), jnp.asarray(uv[:, 0]),
+                               jnp.asarray(uv[:, 1]), derivatives=1)
+    speed = np.linalg.norm(np.asarray(exact.du), axis=1)
+    worst = int(np.argmax(speed))
+    assert speed[worst] > 20 * np.median(speed)  # the singular corner is there
+    outward = np.where(uv[worst] == 0.0, -1.0, 1.0) * 0.01
+    probes = ChartProbes(mesh, np.float32)
+    point = probed_surface_points(evaluator, probes.probes, probes.supports, jnp.asarray(positions, jnp.float32),
+                                  jnp.asarray(chart[worst:worst + 1]), jnp.asarray([uv[worst] + outward], jnp.float32))[0]
+    reference = surface_points(evaluator, jnp.asarray(positions, jnp.float32), jnp.asarray(chart[worst:worst + 1]),
+                               jnp.asarray([uv[worst] + outward], jnp.float32))
+    distance = np.linalg.norm(np.asarray(point)[0] - np.asarray(exact.position)[worst])
+    assert distance < 5 * 0.02 * np.median(speed)  # |offset| + inset ~ 0.015 chart, at ordinary speed
+    np.testing.assert_allclose(np.asarray(point), np.asarray(reference), atol=1e-5)

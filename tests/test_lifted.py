@@ -7,7 +7,7 @@ import pytest
 from helpers import diagonal
 
 import ccjax
-from ccjax._fit.lifted import _uv_scales
+from ccjax._fit.lifted import _UV_BLOCK_FLOOR, _uv_scales
 from ccjax._fit.linear import Truncated
 
 
@@ -81,7 +81,7 @@ def test_options_live_on_the_method():
 
 def test_uv_scales_whiten_the_uv_blocks():
     """`S H S^T = I` for each point's block `H = w [du dv]^T [du dv]` (up to the regularisation of 0.1% of the
-    trace, small for well-conditioned blocks)."""
+    trace and 0.1% of the median trace, small for well-conditioned blocks of ordinary size)."""
     rng = np.random.default_rng(0)
     du, dv = rng.standard_normal((50, 3)), rng.standard_normal((50, 3))
     dv -= 0.7 * np.sum(du * dv, axis=1, keepdims=True) / np.sum(du * du, axis=1, keepdims=True) * du
@@ -91,5 +91,21 @@ def test_uv_scales_whiten_the_uv_blocks():
     J = np.stack([du, dv], axis=2)  # (n, 3, 2)
     H = weights[:, None, None] * np.einsum("nki,nkj->nij", J, J)
     whitened = np.einsum("nij,njk,nlk->nil", S, H, S)
-    assert np.abs(whitened - np.eye(2)).max() < 1e-2
+    trace = np.trace(H, axis1=1, axis2=2)
+    ordinary = trace >= 0.5 * np.median(trace)
+    assert ordinary.sum() > 25
+    assert np.abs(whitened[ordinary] - np.eye(2)).max() < 1e-2
     assert np.abs(S - np.swapaxes(S, 1, 2)).max() < 1e-12  # symmetric
+
+
+def test_uv_scales_are_bounded_for_vanishing_tangents():
+    """A target whose tangents nearly vanish (projected onto a chart corner at an extraordinary vertex) gets a
+    `(u, v)` scale of about `1 / sqrt(_UV_BLOCK_FLOOR x the median block's trace)`, not `1 / |du|`."""
+    rng = np.random.default_rng(1)
+    du, dv = rng.standard_normal((50, 3)), rng.standard_normal((50, 3))
+    du[0], dv[0] = 1e-6 * du[0], 1e-6 * dv[0]
+    S = _uv_scales(du, dv, np.ones(50))
+    trace = np.sum(du * du, axis=1) + np.sum(dv * dv, axis=1)
+    expected = 1.0 / np.sqrt(_UV_BLOCK_FLOOR * np.median(trace))
+    assert 0.9 * expected <= np.linalg.norm(S[0], ord=2) <= 1.1 * expected
+    assert np.linalg.norm(S[0], ord=2) < 1e-3 / np.sqrt(trace[0])  # far below the tangents' own scale

@@ -41,6 +41,14 @@ _UV_WEIGHT_FLOOR = 1e-2
 `1 / sqrt(weight)`: for a gross outlier down-weighted to 1e-4 its `(u, v)` would leap across charts, the
 Levenberg-Marquardt model would fail to predict the reduction, and the shrunken trust region would slow the
 whole fit to a crawl (5% outliers: 2-3x the clean fit's error at the convergence test; with the floor, 1.0x)."""
+_UV_BLOCK_FLOOR = 1e-3
+"""Least 2x2 `(u, v)` block the preconditioner assumes, relative to the median block's trace: no target's `(u, v)`
+scale exceeds about 30 times the median. A target projected onto a chart corner at an extraordinary vertex has
+tangents there far shorter (or longer) than the solve's model sees them (it evaluates them inset,
+`residuals.TANGENT_INSET`): on the bunny, one such target got a scale 260 times the median, every step moved it
+across many charts and was rejected, and the trust region collapsed. With the floor (instead of `1e-6`) the fits
+at 1,000 faces took 25-44 s instead of 37-54 s, with equal or lower RMS on the four benchmark scans
+(`benchmarks/RESULTS.md`, section Scans)."""
 
 
 class Lifted(AbstractFitMethod):
@@ -141,7 +149,7 @@ def _uv_scales(
     b = weights * np.sum(du * dv, axis=1)
     c = weights * np.sum(dv * dv, axis=1)
     trace = a + c
-    shift = 1e-6 * max(float(np.median(trace)), 1e-30) + 1e-3 * trace
+    shift = _UV_BLOCK_FLOOR * max(float(np.median(trace)), 1e-30) + 1e-3 * trace
     a, c = a + shift, c + shift
     s = np.sqrt(np.maximum(a * c - b * b, 0.0))
     t = np.sqrt(a + c + 2.0 * s)

@@ -89,6 +89,19 @@ class Round(NamedTuple):
     coverage: Coverage | None
 
 
+TANGENT_INSET = 1e-3
+"""The fit's surface model evaluates the limit surface at `(u, v)` clamped at least this far inside the chart and
+extends it to first order from there (`surface_points`, `jacobian.probed_surface_points`). At a chart corner on an
+extraordinary vertex of valence 5 or more, Catmull-Clark's derivatives in the chart's `(u, v)` are unbounded (they
+grow like `(2 lambda)^level`, `lambda > 1/2` the subdominant eigenvalue): on the bunny a step that left a chart by
+0.017 past such a corner was extended along a tangent 2,000 times too long, raised the objective 70,000-fold and
+was rejected, and each rejection shrank the trust region. Inset by 1e-3, the tangents stay within a few times
+their size elsewhere, and the model moves from the surface by about `1e-3` of a face where it is smooth (more,
+but over a patch of `1e-6` of a face's area, at such a corner). The bunny's fit at 500 faces (`fit_cage` from the
+same cage) took 18 rounds instead of 37, to 0.109% RMS instead of 0.124% (`benchmarks/RESULTS.md`, section
+Scans)."""
+
+
 def surface_points(
     evaluator: LimitEvaluator,
     points: Float[Array, "V 3"],
@@ -103,11 +116,12 @@ def surface_points(
     `uv (n, 2)` (may leave `[0, 1]^2`); `tangents`: also return the tangents `(du, dv)` at the clamped
     point, the exact derivatives of the positions in `uv` (constants: no gradient flows through them).
 
-    The derivative in `points` is exact inside the chart (outside it omits the change of the tangents, a
+    `uv` is clamped to `[TANGENT_INSET, 1 - TANGENT_INSET]^2` and the surface extended to first order from there.
+    The derivative in `points` is exact at the clamped point (away from it, it omits the change of the tangents, a
     Gauss-Newton-sized approximation); the derivative in `uv` is the exact tangent frame at the clamped point.
     Only the position is differentiated through the evaluator, which keeps compiled solves small.
     """
-    anchor = jax.lax.stop_gradient(jnp.clip(uv, 0.0, 1.0))
+    anchor = jax.lax.stop_gradient(jnp.clip(uv, TANGENT_INSET, 1.0 - TANGENT_INSET))
     position = evaluator(points, chart, anchor[:, 0], anchor[:, 1])
     _, du, dv = evaluator.evaluate(jax.lax.stop_gradient(points), chart, anchor[:, 0], anchor[:, 1], derivatives=1)
     offset = uv - anchor
