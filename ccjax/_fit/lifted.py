@@ -44,11 +44,12 @@ whole fit to a crawl (5% outliers: 2-3x the clean fit's error at the convergence
 _UV_BLOCK_FLOOR = 1e-3
 """Least 2x2 `(u, v)` block the preconditioner assumes, relative to the median block's trace: no target's `(u, v)`
 scale exceeds about 30 times the median. A target projected onto a chart corner at an extraordinary vertex has
-tangents there far shorter (or longer) than the solve's model sees them (it evaluates them inset,
-`residuals.TANGENT_INSET`): on the bunny, one such target got a scale 260 times the median, every step moved it
-across many charts and was rejected, and the trust region collapsed. With the floor (instead of `1e-6`) the fits
-at 1,000 faces took 25-44 s instead of 37-54 s, with equal or lower RMS on the four benchmark scans
-(`benchmarks/RESULTS.md`, section Scans)."""
+tangents there far shorter than the solve's model sees them (it evaluates them inset, `residuals.TANGENT_INSET`):
+on the bunny one such target, at `(u, v) = (8e-5, 3e-5)`, got a scale 260 times the median; every step then moved
+it across many charts and was rejected, and the trust region collapsed. With this floor instead of `1e-6`
+(`fit_scan` at 1,000 faces, with the inset both times): bunny 0.0446% instead of 0.0478% RMS, 37 s instead of 47;
+armadillo 0.0641% / 0.0645%, 25 / 29 s; Nefertiti 0.0343% / 0.0352%, 44 / 39 s; Demosthenes 0.0769% / 0.0766%,
+34 / 38 s (`benchmarks/RESULTS.md`, section Scans)."""
 
 
 class Lifted(AbstractFitMethod):
