@@ -122,9 +122,9 @@ def probed_surface_points(
     """`residuals.surface_points(..., tangents=True)` with its derivative in `points` as explicit sparse rows.
 
     The values are the evaluator's (positions and tangents at `uv` clamped to `[TANGENT_INSET, 1 -
-    TANGENT_INSET]^2`, extended to first order from there); the derivative in `points` is `sum_k W[i, k] dP[supports[k, chart[i]]]`, `W` the surface of
-    the `probes` (module docs) evaluated in the same call, so that forward mode and its transpose never
-    trace the evaluator.
+    TANGENT_INSET]^2`, extended to first order from there, as `residuals.surface_points`); the derivative in
+    `points` is `sum_k W[i, k] dP[supports[k, chart[i]]]`, `W` the surface of the `probes` (module docs) evaluated
+    in the same call, so that forward mode and its transpose never trace the evaluator.
 
     **Returns:** `(position, du, dv)`, `(n, 3)` each; `du`, `dv` carry no gradient.
     """

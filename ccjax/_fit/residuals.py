@@ -1,10 +1,11 @@
 """Residuals of cage fits (device) and robust (IRLS) weights (host).
 
-Surface points are evaluated with the exact limit evaluator at `uv` clamped to the chart, extended to the
-first order outside it: `S(uv) ~ S(uv0) + S_u(uv0) (u - u0) + S_v(uv0) (v - v0)`, `uv0 = clamp(uv)` held
-constant. Inside the chart that is the exact value with exact first derivatives in `(u, v)`; outside it is
-the tangent-plane extension, defined everywhere (the solver may step past a chart edge before the points
-are walked into the neighbouring chart). Holding `uv0` constant (a stop-gradient) keeps forward mode first
+Surface points are evaluated with the exact limit evaluator at `uv` clamped to the chart, `TANGENT_INSET` inside
+its sides, extended to first order from there: `S(uv) ~ S(uv0) + S_u(uv0) (u - u0) + S_v(uv0) (v - v0)`,
+`uv0 = clamp(uv)` held constant. Inside the chart (but for a band of `TANGENT_INSET` along its sides) that is the
+exact value with exact first derivatives in `(u, v)`; beyond, it is the tangent-plane extension, defined everywhere
+(the solver may step past a chart edge before the points are walked into the neighbouring chart), along tangents
+that stay bounded at extraordinary corners. Holding `uv0` constant (a stop-gradient) keeps forward mode first
 order: no second derivatives of the evaluator are traced.
 
 Both methods share the cage-only residuals of one outer iteration (`cage_residuals`): the smoothness term, the
@@ -26,6 +27,7 @@ from .padded_rows import PaddedRows
 
 __all__ = [
     "ROBUST_LOSSES",
+    "TANGENT_INSET",
     "TANGENT_WEIGHT",
     "Coverage",
     "FitConstants",
@@ -94,10 +96,10 @@ TANGENT_INSET = 1e-3
 extends it to first order from there (`surface_points`, `jacobian.probed_surface_points`). At a chart corner on an
 extraordinary vertex of valence 5 or more, Catmull-Clark's derivatives in the chart's `(u, v)` are unbounded (they
 grow like `(2 lambda)^level`, `lambda > 1/2` the subdominant eigenvalue): on the bunny a step that left a chart by
-0.017 past such a corner was extended along a tangent 2,000 times too long, raised the objective 70,000-fold and
-was rejected, and each rejection shrank the trust region. Inset by 1e-3, the tangents stay within a few times
-their size elsewhere, and the model moves from the surface by about `1e-3` of a face where it is smooth (more,
-but over a patch of `1e-6` of a face's area, at such a corner). The bunny's fit at 500 faces (`fit_cage` from the
+0.017 past such a corner was extended along a tangent 25,000 times longer than at its start, raised the objective
+70,000-fold and was rejected, and each rejection shrank the trust region. Inset by 1e-3, the tangents stay within a
+few times their size elsewhere, and the model leaves the surface by about `1e-3` of a face's size where it is
+smooth (more at such a corner, but over `1e-6` of a face's area). The bunny's fit at 500 faces (`fit_cage` from the
 same cage) took 18 rounds instead of 37, to 0.109% RMS instead of 0.124% (`benchmarks/RESULTS.md`, section
 Scans)."""
 
