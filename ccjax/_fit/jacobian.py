@@ -24,7 +24,7 @@ import scipy.sparse as sp
 from jaxtyping import Array, Float, Int
 
 from .._topology.mesh import Mesh
-from .residuals import TANGENT_INSET
+from .residuals import inset_anchor
 
 __all__ = ["ChartProbes", "face_supports", "probed_surface_points", "sparse_rows_apply", "vertex_colours"]
 
@@ -121,14 +121,14 @@ def probed_surface_points(
 ) -> tuple[Float[Array, "n 3"], Float[Array, "n 3"], Float[Array, "n 3"]]:
     """`residuals.surface_points(..., tangents=True)` with its derivative in `points` as explicit sparse rows.
 
-    The values are the evaluator's (positions and tangents at `uv` clamped to `[TANGENT_INSET, 1 -
-    TANGENT_INSET]^2`, extended to first order from there, as `residuals.surface_points`); the derivative in
+    The values are the evaluator's (positions and tangents at `residuals.inset_anchor(uv)` (`TANGENT_INSET`
+    inside the chart), extended to first order from there, as `residuals.surface_points`); the derivative in
     `points` is `sum_k W[i, k] dP[supports[k, chart[i]]]`, `W` the surface of the `probes` (module docs) evaluated
     in the same call, so that forward mode and its transpose never trace the evaluator.
 
     **Returns:** `(position, du, dv)`, `(n, 3)` each; `du`, `dv` carry no gradient.
     """
-    anchor = jax.lax.stop_gradient(jnp.clip(uv, TANGENT_INSET, 1.0 - TANGENT_INSET))
+    anchor = inset_anchor(uv)
     fixed = jax.lax.stop_gradient(points)
     position, du, dv = evaluator.evaluate(fixed, chart, anchor[:, 0], anchor[:, 1], derivatives=1)
     weights = evaluator(probes.astype(fixed.dtype), chart, anchor[:, 0], anchor[:, 1])

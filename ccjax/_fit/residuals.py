@@ -33,6 +33,7 @@ __all__ = [
     "FitConstants",
     "Round",
     "cage_residuals",
+    "inset_anchor",
     "plane",
     "robust_objective",
     "robust_scale",
@@ -104,6 +105,13 @@ same cage) took 18 rounds instead of 37, to 0.109% RMS instead of 0.124% (`bench
 Scans)."""
 
 
+def inset_anchor(uv: Float[Array, "n 2"]) -> Float[Array, "n 2"]:
+    """`uv` clamped to `[TANGENT_INSET, 1 - TANGENT_INSET]^2`, without gradient: where the fit's surface model
+    evaluates the surface and its tangents, and extends them to first order from (`surface_points`,
+    `jacobian.probed_surface_points`)."""
+    return jax.lax.stop_gradient(jnp.clip(uv, TANGENT_INSET, 1.0 - TANGENT_INSET))
+
+
 def surface_points(
     evaluator: LimitEvaluator,
     points: Float[Array, "V 3"],
@@ -123,7 +131,7 @@ def surface_points(
     Gauss-Newton-sized approximation); the derivative in `uv` is the exact tangent frame at the clamped point.
     Only the position is differentiated through the evaluator, which keeps compiled solves small.
     """
-    anchor = jax.lax.stop_gradient(jnp.clip(uv, TANGENT_INSET, 1.0 - TANGENT_INSET))
+    anchor = inset_anchor(uv)
     position = evaluator(points, chart, anchor[:, 0], anchor[:, 1])
     _, du, dv = evaluator.evaluate(jax.lax.stop_gradient(points), chart, anchor[:, 0], anchor[:, 1], derivatives=1)
     offset = uv - anchor

@@ -27,12 +27,12 @@ def surface_errors(mesh, positions, target_points, target_surface=None, *, hole_
     """What a panel of `plot_fit` shows: the level-`levels` tessellation of the limit surface and each triangle's
     distance to the target (at its centre).
 
-    **Returns:** `(vertices (v, 3), faces (f, 3), distance (f,), rms, over_holes)`: `rms` the area-weighted RMS of
+    **Returns:** `(vertices (v, 3), faces (f, 3), distance (f,), rms, hole_share)`: `rms` the area-weighted RMS of
     the distances (each triangle counts by its area, as the area samples of `ccjax.surface_distance` do; an
     unweighted mean over-counts the small triangles of a cage's dense parts, which are where it is farthest: on
     the synthetic hand of `benchmarks/make_unseen_scans.py`, 0.040% against the metric's 0.0157%), leaving out the
     triangles nearer to `hole_fill` (the patches that closed the target's holes) than to the target, whose share
-    of the area is `over_holes` (a fit of the bunny, whose base is closed: 2.2% of the area over holes, RMS 0.045%
+    of the area is `hole_share` (a fit of the bunny, whose base is closed: 2.2% of the area over holes, RMS 0.045%
     without it, 0.164% with it; the metric's 0.043%).
     """
     surface = limit_surface_mesh(mesh, positions, levels)
@@ -128,11 +128,11 @@ def plot_fit(path, mesh, initial_positions, result, target_points, target_surfac
     final_mesh = result.mesh if result.mesh is not None and len(result.positions) == result.mesh.n_vertices else mesh
     panels = [("initial", initial_mesh, initial_positions), ("fitted", final_mesh, result.positions)]
     for column, (name, panel_mesh, positions) in enumerate(panels, start=1):
-        vertices, faces, distance, rms, over_holes = surface_errors(
+        vertices, faces, distance, rms, hole_share = surface_errors(
             panel_mesh, positions, targets, target_surface, hole_fill=result.hole_fill,
             levels=levels)
         error, rms = 100.0 * distance / diagonal, 100.0 * rms / diagonal
-        holes = f"\n({100 * over_holes:.1f}% of the area, over holes, left out)" if over_holes > 0 else ""
+        holes = f"\n({100 * hole_share:.1f}% of the area, over holes, left out)" if hole_share > 0 else ""
         vmax = max(float(np.percentile(error, 99)), 1e-6)
         ax = figure.add_subplot(grid[column])
         _shade(vertices, faces, error, vmax, axes, cmap, ax, centre, extent)
