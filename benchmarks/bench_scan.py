@@ -73,6 +73,8 @@ def main():
     parser.add_argument("--polish", type=int, default=None, help="fit_scan's polish (default: its default)")
     parser.add_argument("--refits", type=int, default=None, help="fit_scan's refits (default: its default)")
     parser.add_argument("--tol", type=float, default=None, help="fit_scan's tol (default: its default)")
+    parser.add_argument("--coverage", type=float, default=None,
+                        help="fit_scan's method is ccjax.Lifted(coverage=...) (default: fit_scan's default)")
     parser.add_argument("--max-steps", type=int, default=None, help="fit_scan's max_steps (default: its default)")
     args = parser.parse_args()
     print(machine_line())
@@ -92,6 +94,8 @@ def main():
                 with warnings.catch_warnings():
                     warnings.simplefilter("ignore")
                     options = {k: v for k, v in (("tol", args.tol), ("max_steps", args.max_steps)) if v is not None}
+                    if args.coverage is not None:
+                        options["method"] = ccjax.Lifted(coverage=args.coverage)
                     result = ccjax.fit_scan(points if bare else (points, surface), size, refinements=refinements,
                                             progress=False, polish=args.polish, refits=args.refits,
                                             metrics=not bare, **options)

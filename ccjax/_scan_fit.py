@@ -51,7 +51,7 @@ from ._refinement.hierarchy import subdivide
 from ._topology.mesh import Mesh
 from .io._scan_cage import scan_points_and_surface
 
-__all__ = ["DEFAULT_MAX_POINTS", "DEFAULT_POLISH", "DEFAULT_REFINEMENTS", "DEFAULT_REFITS", "MIN_POINTS_PER_FACE",
+__all__ = ["CLOUD_COVERAGE", "DEFAULT_MAX_POINTS", "DEFAULT_POLISH", "DEFAULT_REFINEMENTS", "DEFAULT_REFITS", "MIN_POINTS_PER_FACE",
            "POLISH_MAX_SLACK", "POLISH_RMS_SLACK", "RACE_STEPS", "REFIT_STEPS", "fit_scan", "polish_kept"]
 
 MIN_POINTS_PER_FACE = 5
@@ -72,6 +72,17 @@ nearest vertices), 4 steps gain over 2 on six scans of seven (Nefertiti from the
 DEFAULT_REFITS = 1
 """Refits after the first polish (`refits`): the fit again from the polished cage, with the final smoothness weight
 and at most `REFIT_STEPS` iterations, then a polish again."""
+
+CLOUD_COVERAGE = 0.1
+"""The weight of the surface -> scan term (`ccjax.Lifted(coverage=...)`) in the fit of a point cloud, when
+`method` is given by name. For a point cloud the polish places on the points alone and is judged by scan -> surface,
+so nothing else holds the surface where the points leave it free, and it drifts there. From the vertices alone of
+the four benchmark scans at 1,000 faces, measured against their meshes, symmetric RMS / max without and with it:
+bunny 0.0661% / 1.91% -> 0.0447% / 0.53%, armadillo 0.0686% / 1.00% -> 0.0682% / 0.96%, Nefertiti 0.0358% /
+0.46% -> 0.0348% / 0.38%, Demosthenes 0.104% / 2.59% -> 0.0867% / 1.86%: 1.00-1.13x the RMS of the fits of their
+meshes, instead of 1.04-1.48x. For a mesh it is 0: there the polish pulls the surface back, and the term, whose
+sites sit at fixed `(u, v)`, lets the cage slide along the surface (`ccjax.Lifted`; `benchmarks/RESULTS.md`,
+section Scans)."""
 
 POLISH_MAX_SLACK = 1.25
 """The polished result may have a symmetric max distance up to this factor above the fit before the polish (and
@@ -144,7 +155,8 @@ def fit_scan(
       scan mesh with fewer than 5 points per cage face is fitted to its points and area samples of its triangles
       (10 per face in all): with fewer, the surface wiggles between the points.
     - `method`, `regularization`, `max_steps`, `tol`: as `ccjax.fit_cage` (`method`: `"lifted"`,
-      `"closest_point"` or a `ccjax.Lifted(...)` / `ccjax.ClosestPoint(...)`), for every stage (stages after the
+      `"closest_point"` or a `ccjax.Lifted(...)` / `ccjax.ClosestPoint(...)`; for a point cloud a method named
+      by a string gets the surface -> scan term, `coverage=CLOUD_COVERAGE`), for every stage (stages after the
       first use the final smoothness weight throughout). `tol` defaults to 1e-5 here, a tenth of `fit_cage`'s,
       and `max_steps` to 60 (`fit_cage`: 40): at 1e-4 the fits stopped while each iteration still gained up to 1%
       of the RMS (Nefertiti at 500 faces: 0.0954% -> 0.0703%, 19 s -> 39 s; `benchmarks/RESULTS.md`, section
@@ -233,6 +245,8 @@ def fit_scan(
     t0 = time.perf_counter()
     is_cloud = not _has_mesh(surface)  # then the polish places on its points and is judged by scan -> surface
     cloud = targets if is_cloud else None
+    if is_cloud:
+        method = _cloud_method(method)
     options = dict(method=method, regularization=regularization, max_steps=max_steps, tol=tol, polish=polish,
                    refits=refits, target_rms=target_rms, refinements=refinements, progress=progress, say=say,
                    cloud=cloud)
@@ -331,6 +345,16 @@ def _targets(points, surface, max_points, seed, n_faces) -> np.ndarray:
         return np.asarray(samples, dtype=np.float64)
     rng = np.random.default_rng(seed)
     return points[np.sort(rng.choice(len(points), int(max_points), replace=False))]
+
+
+def _cloud_method(method):
+    """The fitting method for a point cloud: a method named by a string gets the surface -> scan term of weight
+    `CLOUD_COVERAGE`; a method given as such is kept as it is."""
+    from ._fit.fit import METHODS  # the device part (this module imports without JAX)
+
+    if isinstance(method, str) and method in METHODS:
+        return METHODS[method](coverage=CLOUD_COVERAGE)
+    return method  # checked by fit_cage
 
 
 def _fit_cage(mesh, positions, targets, method, regularization, max_steps, tol, progress, say, name):

@@ -170,8 +170,11 @@ def _fit_options(args) -> dict:
 def _fit_method(args):
     import ccjax
 
+    if args.robust == "none" and args.coverage is None:
+        return args.method  # by name: the fit's defaults (`fit_scan` adds the surface -> scan term for a point cloud)
     robust = None if args.robust == "none" else args.robust
-    return (ccjax.Lifted if args.method == "lifted" else ccjax.ClosestPoint)(robust=robust, coverage=args.coverage)
+    coverage = {} if args.coverage is None else {"coverage": args.coverage}
+    return (ccjax.Lifted if args.method == "lifted" else ccjax.ClosestPoint)(robust=robust, **coverage)
 
 
 class _Failure(Exception):
@@ -354,8 +357,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--robust", choices=["none", "huber", "cauchy"], default="none", help="robust loss for outliers")
     p.add_argument("--smoothness", type=float, default=None,
                    help="constant smoothness weight (default: 0.1 decaying to 0.001)")
-    p.add_argument("--coverage", type=float, default=0.0,
-                   help="weight of a surface -> scan term (helps starts whose surface spans gaps); default 0")
+    p.add_argument("--coverage", type=float, default=None,
+                   help="weight of the fit's surface -> scan term (helps starts whose surface spans gaps); default 0, "
+                        "0.1 for a point cloud in the SCAN form")
     p.add_argument("--points", type=int, default=None,
                    help="sample this many points on a mesh scan (or subsample a point cloud)")
     p.add_argument("--refined", default=None, help="also write the fitted limit surface, triangulated (OBJ/PLY)")

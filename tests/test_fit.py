@@ -100,3 +100,19 @@ def test_fits_of_equal_topology_meshes_built_separately_compile_the_solve_once(x
     with CompileCounter() as compiles:
         ccjax.fit_cage(_rebuilt(mesh), flat, points, "closest_point", max_steps=1, progress=False)
     assert compiles.count == 0
+
+
+@pytest.mark.parametrize(
+    "method", [ccjax.Lifted(coverage=0.3), pytest.param(ccjax.ClosestPoint(coverage=0.3), marks=pytest.mark.slow)]
+)
+def test_the_coverage_term_fits_in_both_methods(spot, spot_scan, spot_start, method):
+    """With the surface -> scan term (its sites' sparse rows inside the solves) both methods run, bring the
+    surface to the scan and count the term in their objective."""
+    mesh, _ = spot
+    points, surface = spot_scan
+    fit = ccjax.fit_cage(mesh, spot_start, points, method, max_steps=3, progress=False)
+    before = ccjax.surface_distance(mesh, spot_start, points, surface, levels=2, n_samples=2000)
+    after = ccjax.surface_distance(mesh, fit.positions, points, surface, levels=2, n_samples=2000)
+    assert fit.n_iterations == 3 and np.all(np.isfinite(fit.positions))
+    assert after.relative()["to_target_rms"] < 0.2 * before.relative()["to_target_rms"]
+    assert after.relative()["rms"] < 0.2 * before.relative()["rms"]

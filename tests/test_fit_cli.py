@@ -115,3 +115,19 @@ def test_fit_a_scan_builds_its_own_cage(tmp_path, capsys):
 def test_fit_scan_form_errors(tmp_path, capsys, argv, message):
     code, _, stderr = run(capsys, *argv, "-o", str(tmp_path / "o.obj"))
     assert code == 2 and message in stderr
+
+
+@pytest.mark.parametrize(
+    "argv, expected",
+    [
+        ([], "lifted"),  # by name: fit_scan gives a point cloud the surface -> scan term
+        (["--method", "closest_point"], "closest_point"),
+        (["--coverage", "0.3"], ccjax.Lifted(coverage=0.3)),
+        (["--robust", "cauchy"], ccjax.Lifted(robust="cauchy")),
+    ],
+)
+def test_fit_options_name_the_method_unless_they_change_it(argv, expected):
+    args = cli.build_parser().parse_args(["fit", "scan.ply", "-o", "out.obj", *argv])
+    method = cli._fit_method(args)
+    assert method == expected if isinstance(expected, str) else (
+        type(method) is type(expected) and (method.robust, method.coverage) == (expected.robust, expected.coverage))

@@ -170,8 +170,8 @@ def test_a_polish_that_takes_the_surface_away_from_the_scan_is_not_kept(monkeypa
 
 @pytest.mark.slow  # a reconstruction and a fit (~13 s)
 def test_the_polish_of_a_point_cloud_places_on_its_points(monkeypatch):
-    """A bare point cloud: the polish gets the points (not only their reconstruction), and the guard's line names
-    the scan -> surface distances when it keeps the fit."""
+    """A bare point cloud: the fit has the surface -> scan term, the polish gets the points (not only their
+    reconstruction), and the guard's line names the scan -> surface distances when it keeps the fit."""
     import ccjax._scan_fit as scan_fit
 
     polish, given = scan_fit.fit_limit_to_surface, []
@@ -180,11 +180,20 @@ def test_the_polish_of_a_point_cloud_places_on_its_points(monkeypatch):
         given.append(kwargs.get("points"))
         return polish(mesh, positions, *args, **kwargs) * 1.05  # 5% too large: the guard must undo it
 
+    fit_cage, methods = scan_fit._fit_cage, []
+
+    def recording_fit(mesh, positions, targets, method, *args):
+        methods.append(method)
+        return fit_cage(mesh, positions, targets, method, *args)
+
     monkeypatch.setattr(scan_fit, "fit_limit_to_surface", recording)
+    monkeypatch.setattr(scan_fit, "_fit_cage", recording_fit)
     points = ccjax.sample_surface(trimesh.creation.icosphere(subdivisions=4), 3000)
     lines = []
     result = ccjax.fit_scan(points, 60, max_steps=3, refits=0, progress=lines.append)
     assert len(given) == 1 and given[0] is not None and np.allclose(np.sort(given[0], 0), np.sort(points, 0))
+    # A point cloud's fit, the method named, gets the surface -> scan term (a mesh's does not: nothing to hold).
+    assert methods and all(isinstance(m, ccjax.Lifted) and m.coverage == scan_fit.CLOUD_COVERAGE for m in methods)
     assert any(line.startswith("kept the fit before the polish (scan -> surface") for line in lines)
     assert result.surface_distance.relative()["to_surface_rms"] < 0.01
 

@@ -3,6 +3,7 @@ preconditioner scales, the coverage term, NaN detection."""
 
 import numpy as np
 import pytest
+from scipy.spatial import cKDTree
 
 import ccjax
 from ccjax._fit.problem import FitProblem, NonFiniteError, finite
@@ -125,7 +126,7 @@ def test_vertex_scales_and_coverage(problem):
     weights = np.ones(problem.n_points)
     coverage = problem.coverage(problem.cage, 0.5)
     n_sites = len(problem.coverage_sites)
-    assert n_sites == problem.refined_mesh.n_faces
+    assert n_sites == problem.mesh.face_sizes.sum()  # one site per level-1 quad (COVERAGE_LEVEL)
     assert coverage.weights.shape == (n_sites,) and np.all(coverage.weights >= 0)
     assert coverage.weights.max() <= 0.5 * problem.n_points / n_sites * (1 + 1e-12)
     assert coverage.energy >= 0 and coverage.data.nearest.shape == (n_sites, 3)
@@ -133,6 +134,68 @@ def test_vertex_scales_and_coverage(problem):
     more = problem.vertex_scales(feet.chart, feet.uv, weights, 1.0, 0.0, coverage)
     assert plain.shape == (problem.mesh.n_vertices,) and np.all(np.isfinite(plain)) and np.all(plain > 0)
     assert np.all(more <= plain * (1 + 1e-12))  # more data rows: larger diagonal, smaller scales
+
+
+def test_coverage_rows_are_the_limit_surface(problem):
+    """The coverage term's sparse rows (host stencils, and their device copy the solves apply) give the limit
+    surface and its tangents at the sites, as the evaluator does, for any cage (the surface at a fixed site is
+    linear in the cage)."""
+    sites = problem.coverage_sites
+    cage = problem.cage + 0.01 * np.random.default_rng(1).standard_normal(problem.cage.shape)
+    position, du, dv = problem.evaluate(cage, sites.chart, sites.uv)
+    (rows, du_rows, dv_rows, *_), device_rows = problem.coverage_stencils()
+    scale = np.abs(position).max()
+    np.testing.assert_allclose(rows @ cage, position, atol=1e-5 * scale)
+    np.testing.assert_allclose(np.asarray(device_rows(problem.device(cage))), position, atol=1e-5 * scale)
+    for stencil, tangent in ((du_rows, du), (dv_rows, dv)):
+        np.testing.assert_allclose(stencil @ cage, tangent, atol=1e-4 * np.abs(tangent).max())
+
+
+def test_coverage_energy_is_its_residuals(problem):
+    """The coverage term's energy on the host is half the squared norm of its residuals in the solves
+    (`residuals.cage_residuals`), and they are point-to-plane and linear in the cage: a change of the cage
+    changes each by `sqrt_weight n . (rows @ change)`."""
+    import jax.numpy as jnp
+
+    from ccjax._fit.residuals import Round, cage_residuals
+
+    cage = problem.cage + 0.002 * np.random.default_rng(2).standard_normal(problem.cage.shape)
+    terms = problem.coverage(cage, 0.3)
+    n = problem.n_points
+    data = Round(problem.device(cage), jnp.zeros(n, jnp.int32), problem.device(np.zeros((n, 2))),
+                 problem.device(np.ones(n)), problem.device(0.0), problem.device(0.0),
+                 problem.device(np.ones(problem.mesh.n_vertices)), terms.data)
+    _, _, residual = cage_residuals(problem.constants, data, problem.device(cage))
+    residual = np.asarray(residual, np.float64)
+    assert residual.shape == (len(problem.coverage_sites),)
+    np.testing.assert_allclose(0.5 * np.sum(residual**2), terms.energy, rtol=1e-3)
+    step = 1e-3 * np.random.default_rng(3).standard_normal(cage.shape)
+    _, _, moved = cage_residuals(problem.constants, data, problem.device(cage + step))
+    (rows, *_), _ = problem.coverage_stencils()
+    expected = np.sqrt(terms.weights) * np.sum(np.asarray(terms.data.normal) * (rows @ step), axis=1)
+    np.testing.assert_allclose(np.asarray(moved, np.float64) - residual, expected, atol=1e-4 * np.abs(expected).max())
+
+
+def test_coverage_corrects_for_curvature(spot):
+    """On a surface through every target, the plain plane residual of a site to its nearest target is the
+    surface's height over its tangent plane there, about `kappa t^2 / 2`; against the osculating paraboloid
+    (`FitProblem.coverage`) it is far smaller."""
+    mesh, positions = spot
+    exact = FitProblem(mesh, positions, positions)
+    rng = np.random.default_rng(0)
+    chart = rng.integers(0, exact.evaluator.n_charts, 2000)
+    points = exact.to_data(exact.evaluate(exact.cage, chart, rng.random((2000, 2)))[0])
+    problem = FitProblem(mesh, positions, points)
+    terms = problem.coverage(problem.cage, 0.1)
+    (rows, *_), _ = problem.coverage_stencils()
+    sites = rows @ problem.cage
+    normal = np.asarray(terms.data.normal, np.float64)
+    corrected = np.sum((sites - np.asarray(terms.data.nearest, np.float64)) * normal, axis=1)
+    _, nearest = cKDTree(problem.targets).query(sites)
+    plain = np.sum((sites - problem.targets[nearest]) * normal, axis=1)
+    rms = lambda r: np.sqrt(np.mean(r**2))  # noqa: E731
+    assert rms(corrected) < 0.4 * rms(plain)
+    assert np.all(np.abs(corrected) <= np.abs(plain) + 1e-6)
 
 
 def test_nan_is_detected(problem):

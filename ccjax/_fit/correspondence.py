@@ -3,7 +3,8 @@
 The sites (`per_side^2` cell centres of every level-`k` quad, as chart points) serve the fit twice: the
 KD-tree over their surface positions gives every target a start `(chart, u, v)` within about half a level-`k`
 quad of its closest point, from which `ccjax.project` finds the foot point on the exact limit surface
-(`FitProblem.closest_points`, `FitProblem.nearest_samples`); and one site per quad carries the coverage term.
+(`FitProblem.closest_points`, `FitProblem.nearest_samples`); and the centres of the level-1 quads carry the
+coverage term (`problem.COVERAGE_LEVEL`).
 """
 
 import numpy as np

@@ -62,10 +62,14 @@ class Lifted(AbstractFitMethod):
     - `robust_scale`: the robust loss's scale in data units; default `2.5 x 1.4826 x` the median of
       `|distance - neighbours' median distance|` (re-estimated every iteration, at least 0.05% of the
       diagonal).
-    - `coverage`: weight of an optional surface -> scan term (one site per level-`k` quad pulled toward its
-      nearest target point, point-to-plane, Cauchy-reweighted so that sites over holes drop out); `0` (the
-      default) fits scan -> surface only. It helps poor starts where the surface spans gaps between parts of
-      the scan; on clean scans it adds a small bias from point spacing.
+    - `coverage`: weight of the surface -> scan term (one site per level-1 quad pulled toward its nearest target
+      point, point-to-plane, Cauchy-reweighted so that sites over holes drop out), relative to the data term;
+      `0` (the default) fits scan -> surface only. It helps poor starts where the surface spans gaps between
+      parts of the scan. It is not the default: its sites sit at fixed `(u, v)` and are pulled along their
+      normals toward their nearest target, which leaves a force along the surface wherever the target is off
+      to one side, and the cage slides (from Spot's own cage with 1,500 points on its surface, 0.1 moved a
+      cage vertex by 5.5% of the diagonal and raised the symmetric RMS from 0.033% to 0.046%; on the four
+      benchmark scans it lowered it by 1-3%, `benchmarks/RESULTS.md`, section Scans).
     - `solver_steps`: Levenberg-Marquardt steps per round.
     - `newton_steps`: the most Newton steps of each foot-point projection (`ccjax.project`'s `steps`): at the
       start, between rounds and when re-seeded.

@@ -27,7 +27,9 @@ from scipy.spatial import cKDTree
 from .._errors import InputError
 from .._inputs import check_integer, check_points, check_positions
 from .._limit.evaluator import LimitEvaluator
+from .._limit.patch_tables import patch_tables
 from .._limit.project import project_with_tangents
+from .._limit.stencils import limit_stencils
 from .._operators.stencil import default_dtype
 from .._ptex import PtexCharts
 from .._refinement.hierarchy import compose, hierarchy
@@ -38,8 +40,13 @@ from .padded_rows import PaddedRows
 from .regularizers import Regularization, thin_plate_factors
 from .residuals import Coverage, FitConstants, robust_scale, robust_weights
 
-__all__ = ["CoverageTerms", "Feet", "FitProblem", "NonFiniteError", "finite"]
+__all__ = ["COVERAGE_LEVEL", "CoverageTerms", "Feet", "FitProblem", "NonFiniteError", "finite"]
 
+COVERAGE_LEVEL = 1
+"""The coverage term's sites are the centres of the level-1 quads (4 per quad face): against one per level-2 quad,
+Nefertiti's fit at 1,000 faces (`fit_cage`, `Lifted(coverage=0.1)`) reached 0.0336% symmetric RMS against 0.0332%,
+in rounds of 1.00 s against 1.24-1.43 s (0.99 s without the term): each solver step applies the sites' rows and
+their transpose some 25 times, and the transpose is a scatter-add per row slot."""
 _SCALE_FLOOR = 0.1  # least diagonal of a cage vertex, relative to the typical data diagonal
 _MAX_CHUNK = 65536  # points per evaluation call outside the solves
 
@@ -94,7 +101,7 @@ class FitProblem:
     **Attributes:** `mesh`, `levels`, `dtype`, `centre (3,)` and `diagonal` (the normalisation),
     `targets (n, 3)` and `cage (V, 3)` (normalised, float64), `n_points`, `refined_mesh` (level `k`),
     `evaluator`, `constants` (`FitConstants`), `thin_plate` (scipy `(n_refined, V)`), `samples`,
-    `coverage_sites` (`SurfaceSamples`).
+    `coverage_sites` (`SurfaceSamples` at `COVERAGE_LEVEL`).
 
     Raises `InputError` for bad shapes, NaN/Inf, empty or flat targets, `TypeError` for a non-`Mesh`,
     `ValueError` for bad `levels` or `samples_per_side`.
@@ -136,10 +143,12 @@ class FitProblem:
         self.refined_mesh = meshes[-1]
         subdivision = compose(matrices, mesh.n_vertices)
         self._target_tree = cKDTree(self.targets)
-        self.evaluator = LimitEvaluator(mesh, dtype=self.dtype) if evaluator is None else evaluator
+        # The patch tables are shared by the evaluator and the coverage term's host stencils.
+        self._tables = patch_tables(mesh) if evaluator is None else None
+        self.evaluator = LimitEvaluator(mesh, dtype=self.dtype, tables=self._tables) if evaluator is None else evaluator
         holes = np.asarray(self.evaluator.chart_hole)  # hole faces have no surface: no samples there
         self.samples = SurfaceSamples(self._charts, self.levels, int(samples_per_side), holes)
-        self.coverage_sites = SurfaceSamples(self._charts, self.levels, 1, holes)
+        self.coverage_sites = SurfaceSamples(self._charts, COVERAGE_LEVEL, 1, holes)
         factors = thin_plate_factors(self.refined_mesh, matrices)
         self.thin_plate = compose(factors, mesh.n_vertices)
         thin_plate_op = PaddedRows.from_scipy(self.thin_plate, self.dtype)  # one gather per use when compiled
@@ -148,6 +157,7 @@ class FitProblem:
         self.constants = FitConstants(self.evaluator, thin_plate_op, self.device(self.targets), self.device(self.cage))
         self.probes = ChartProbes(mesh, self.dtype)
         self._chunk = min(_bucket(self.n_points), _MAX_CHUNK)
+        self._coverage_stencils: tuple[tuple[sp.csr_array, ...], PaddedRows] | None = None
 
     # ---------------------------------------------------------------------------------------- conversions
 
@@ -243,20 +253,56 @@ class FitProblem:
 
     # ------------------------------------------------------------------------------------ the terms
 
+    def coverage_stencils(self) -> tuple[tuple[sp.csr_array, ...], PaddedRows]:
+        """The limit position and its first and second derivatives at the coverage sites as sparse rows over the
+        cage (`(position, du, dv, duu, duv, dvv)`, `(m, V)` scipy CSR each, from the host twin of the evaluator,
+        `limit_stencils`), and the positions' rows on the device (`PaddedRows`). Built on first use (0.05 s for
+        3,700 sites) and kept."""
+        if self._coverage_stencils is None:
+            sites = self.coverage_sites
+            tables = patch_tables(self.mesh) if self._tables is None else self._tables
+            stencils = limit_stencils(tables, sites.chart, sites.uv[:, 0], sites.uv[:, 1], derivatives=2)
+            self._coverage_stencils = (tuple(stencils), PaddedRows.from_scipy(stencils[0], self.dtype))
+        return self._coverage_stencils
+
     def coverage(self, positions: Float[np.ndarray, "V 3"], weight: float) -> CoverageTerms:
-        """The surface -> scan term of weight `weight` at `positions`: one site per level-`k` quad, its
-        nearest target point, its normal and its weight (`weight x n / n_sites`, Cauchy-reweighted so that
-        sites over holes in the scan drop out)."""
+        """The surface -> scan term of weight `weight` at `positions`: at each site (one per level-1 quad,
+        `COVERAGE_LEVEL`), its nearest target point, moved along the site's normal by the height the surface's
+        osculating paraboloid at the site has under it, the normal, and the site's weight (`weight x n /
+        n_sites`, Cauchy-reweighted so that sites over holes in the scan drop out).
+
+        The plane residual `n . (S - x)` of a site `S` and its nearest target `x` is biased: on a surface
+        that passes through every target it is `-n . (x - S)`, the surface's height over its tangent plane at
+        the target's tangential offset `t`, about `kappa t^2 / 2` (on Spot's surface with 1,500 sampled points,
+        it raised the fit's symmetric RMS from 0.038% to 0.068%). Measured against the paraboloid
+        `S + a S_u + b S_v + (a^2 S_uu + 2 a b S_uv + b^2 S_vv) / 2` (`(a, b)` the target's tangential coordinates)
+        instead, it is of third order in `t`. The paraboloid's height is clamped between 0 and the target's height
+        over the tangent plane, so that the corrected residual is never larger than the plain one (on a wrinkled
+        start the curvature is far from the scan's)."""
         sites = self.coverage_sites
-        position, du, dv = self.evaluate(positions, sites.chart, sites.uv)
+        (position_rows, *derivative_rows), device_rows = self.coverage_stencils()
+        position = position_rows @ positions
+        du, dv, duu, duv, dvv = (rows @ positions for rows in derivative_rows)
+        if not all(np.isfinite(a).all() for a in (position, du, dv, duu, duv, dvv)):
+            raise NonFiniteError("the limit surface evaluated to NaN or Inf")
         distance, nearest = self._target_tree.query(position, workers=-1)
         normal = np.cross(du, dv)
         normal /= np.maximum(np.linalg.norm(normal, axis=1, keepdims=True), 1e-30)
+        offset = self.targets[nearest] - position
+        g11, g12, g22 = (np.sum(x * y, axis=1) for x, y in ((du, du), (du, dv), (dv, dv)))
+        r1, r2 = np.sum(du * offset, axis=1), np.sum(dv * offset, axis=1)
+        det = np.maximum(g11 * g22 - g12**2, 1e-30)
+        a, b = (g22 * r1 - g12 * r2) / det, (g11 * r2 - g12 * r1) / det
+        height = 0.5 * np.sum(normal * (a[:, None] ** 2 * duu + 2 * (a * b)[:, None] * duv + b[:, None] ** 2 * dvv),
+                              axis=1)
+        above = np.sum(normal * offset, axis=1)  # the target's height over the tangent plane
+        height = np.clip(height, np.minimum(above, 0.0), np.maximum(above, 0.0))
+        anchor = self.targets[nearest] - height[:, None] * normal
+        residual = np.sum(normal * (position - anchor), axis=1)
         scale = robust_scale(distance, 2e-3)
         weights = weight * self.n_points / len(sites) * robust_weights(distance, "cauchy", scale)
-        data = Coverage(jax.device_put(sites.chart.astype(np.int32)), self.device(sites.uv), self.device(self.targets[nearest]),
-                        self.device(normal), self.device(np.sqrt(weights)))
-        return CoverageTerms(data, 0.5 * float(np.sum(weights * distance**2)), weights)
+        data = Coverage(device_rows, self.device(anchor), self.device(normal), self.device(np.sqrt(weights)))
+        return CoverageTerms(data, 0.5 * float(np.sum(weights * residual**2)), weights)
 
     def vertex_scales(
         self,

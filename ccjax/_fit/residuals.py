@@ -63,11 +63,13 @@ class FitConstants(eqx.Module):
 
 
 class Coverage(NamedTuple):
-    """Surface -> scan residual data at fixed sites: `m` sites `(chart, uv)`, the nearest target of each,
-    the surface normal there and the square root of each site's weight."""
+    """Surface -> scan residual data at `m` fixed sites: `rows`, the sites' limit positions as sparse rows
+    over the cage (`(m, V)`: the surface at a fixed `(chart, uv)` is linear in the cage, so the term needs no
+    evaluator inside the solves), the point each site is pulled to along its normal (its nearest target, corrected
+    for the surface's curvature: `FitProblem.coverage`), the surface normal there and the square root of each
+    site's weight. The residual is point-to-plane: `sqrt_weight (normal . (S - nearest))`, `(m,)`."""
 
-    chart: Int[Array, " m"]
-    uv: Float[Array, "m 2"]
+    rows: PaddedRows
     nearest: Float[Array, "m 3"]
     normal: Float[Array, "m 3"]
     sqrt_weight: Float[Array, " m"]
@@ -149,17 +151,16 @@ def plane(
 
 def cage_residuals(
     constants: FitConstants, data: Round, positions: Float[Array, "V 3"]
-) -> tuple[Float[Array, "n_refined 3"], Float[Array, "V 3"], Float[Array, "m 3"] | None]:
-    """The cage-only residuals `(smoothness, pull, coverage)` of `positions` (`coverage` is `None` when the
-    round has none), each weighted by the square root of its weight."""
+) -> tuple[Float[Array, "n_refined 3"], Float[Array, "V 3"], Float[Array, " m"] | None]:
+    """The cage-only residuals `(smoothness, pull, coverage)` of `positions` (`coverage`, `(m,)`, is `None`
+    when the round has none), each weighted by the square root of its weight."""
     smooth = data.sqrt_smoothness * constants.thin_plate(positions)
     pull = data.sqrt_pull * (positions - constants.cage)
     coverage = data.coverage
     if coverage is None:
         return smooth, pull, None
-    d = constants.evaluator(positions, coverage.chart, coverage.uv[:, 0], coverage.uv[:, 1]) - coverage.nearest
-    sqrt_tangent = jnp.sqrt(jnp.asarray(TANGENT_WEIGHT, d.dtype))
-    return smooth, pull, coverage.sqrt_weight[:, None] * plane(d, coverage.normal, sqrt_tangent)
+    along = jnp.sum((coverage.rows(positions) - coverage.nearest) * coverage.normal, axis=1)
+    return smooth, pull, coverage.sqrt_weight * along
 
 
 def robust_weights(distances: Float[np.ndarray, " n"], loss: str | None, scale: float) -> Float[np.ndarray, " n"]:

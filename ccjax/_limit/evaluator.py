@@ -27,7 +27,7 @@ from .._ptex import PtexCharts
 from .._topology.mesh import Mesh
 from .patch_kernel import patch_eval
 from .patch_math import CHANNELS
-from .patch_tables import ISOLATION, patch_tables
+from .patch_tables import ISOLATION, PatchTables, patch_tables
 from .walk import ChartWalk
 
 __all__ = ["LimitEvaluator", "LimitFirstDerivatives", "LimitPosition", "LimitSecondDerivatives"]
@@ -182,15 +182,17 @@ class LimitEvaluator(eqx.Module):
     nested: bool = eqx.field(static=True)
     phantoms: bool = eqx.field(static=True)
 
-    def __init__(self, mesh: Mesh, *, dtype=None, isolation: int = ISOLATION):
+    def __init__(self, mesh: Mesh, *, dtype=None, isolation: int = ISOLATION, tables: PatchTables | None = None):
         """**Arguments:**
 
         - `mesh`: the control cage (anything `ccjax.refine` accepts).
         - `dtype`: floating dtype of the device tables (default: JAX's default float).
         - `isolation`: extra levels of refinement around irregular patches (speed against memory).
+        - `tables`: `patch_tables(mesh, isolation)` where the caller has built them already (the host twin
+          `limit_stencils` reads the same tables); built here otherwise.
         """
         dtype = np.dtype(dtype or default_dtype())
-        tables = patch_tables(mesh, isolation)
+        tables = patch_tables(mesh, isolation) if tables is None else tables
         forward = list(tables.t0_forward)
         self.t0_op = StencilOperator.from_factors(forward, [m.T for m in reversed(forward)], dtype=dtype)
         self.regular_rows = to_device(tables.regular_rows, np.int32)
