@@ -51,8 +51,9 @@ from ._refinement.hierarchy import subdivide
 from ._topology.mesh import Mesh
 from .io._scan_cage import scan_points_and_surface
 
-__all__ = ["CLOUD_COVERAGE", "DEFAULT_MAX_POINTS", "DEFAULT_POLISH", "DEFAULT_REFINEMENTS", "DEFAULT_REFITS", "MIN_POINTS_PER_FACE",
-           "POLISH_MAX_SLACK", "POLISH_RMS_SLACK", "RACE_STEPS", "REFIT_STEPS", "fit_scan", "polish_kept"]
+__all__ = ["CLOUD_COVERAGE", "DEFAULT_MAX_POINTS", "DEFAULT_POLISH", "DEFAULT_REFINEMENTS", "DEFAULT_REFITS",
+           "MIN_POINTS_PER_FACE", "POLISH_MAX_SLACK", "POLISH_RMS_SLACK", "RACE_STEPS", "REFIT_STEPS", "fit_scan",
+           "polish_kept"]
 
 MIN_POINTS_PER_FACE = 5
 """A scan mesh with fewer points than this per cage face is fitted to its points and area samples of its mesh."""

@@ -359,7 +359,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="constant smoothness weight (default: 0.1 decaying to 0.001)")
     p.add_argument("--coverage", type=float, default=None,
                    help="weight of the fit's surface -> scan term (helps starts whose surface spans gaps); default 0, "
-                        "0.1 for a point cloud in the SCAN form")
+                        "and 0.1 for a point cloud in the SCAN form without --robust")
     p.add_argument("--points", type=int, default=None,
                    help="sample this many points on a mesh scan (or subsample a point cloud)")
     p.add_argument("--refined", default=None, help="also write the fitted limit surface, triangulated (OBJ/PLY)")

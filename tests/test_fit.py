@@ -102,9 +102,8 @@ def test_fits_of_equal_topology_meshes_built_separately_compile_the_solve_once(x
     assert compiles.count == 0
 
 
-@pytest.mark.parametrize(
-    "method", [ccjax.Lifted(coverage=0.3), pytest.param(ccjax.ClosestPoint(coverage=0.3), marks=pytest.mark.slow)]
-)
+@pytest.mark.slow  # ~9 s each; the default run fits a point cloud with the term (`test_fit_scan.py`)
+@pytest.mark.parametrize("method", [ccjax.Lifted(coverage=0.3), ccjax.ClosestPoint(coverage=0.3)])
 def test_the_coverage_term_fits_in_both_methods(spot, spot_scan, spot_start, method):
     """With the surface -> scan term (its sites' sparse rows inside the solves) both methods run, bring the
     surface to the scan and count the term in their objective."""

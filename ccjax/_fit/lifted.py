@@ -68,8 +68,10 @@ class Lifted(AbstractFitMethod):
       parts of the scan. It is not the default: its sites sit at fixed `(u, v)` and are pulled along their
       normals toward their nearest target, which leaves a force along the surface wherever the target is off
       to one side, and the cage slides (from Spot's own cage with 1,500 points on its surface, 0.1 moved a
-      cage vertex by 5.5% of the diagonal and raised the symmetric RMS from 0.033% to 0.046%; on the four
-      benchmark scans it lowered it by 1-3%, `benchmarks/RESULTS.md`, section Scans).
+      cage vertex by 5.5% of the diagonal and raised the symmetric RMS from 0.033% to 0.046%; on the meshes of
+      the four benchmark scans it changed it by 0-1%). On a point cloud, where nothing else holds the surface
+      where the points leave it free, `fit_scan` turns it on (`CLOUD_COVERAGE`; `benchmarks/RESULTS.md`,
+      section Scans).
     - `solver_steps`: Levenberg-Marquardt steps per round.
     - `newton_steps`: the most Newton steps of each foot-point projection (`ccjax.project`'s `steps`): at the
       start, between rounds and when re-seeded.
