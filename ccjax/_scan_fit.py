@@ -81,9 +81,10 @@ so nothing else holds the surface where the points leave it free, and it drifts 
 the four benchmark scans at 1,000 faces, measured against their meshes, symmetric RMS / max without and with it:
 bunny 0.0661% / 1.91% -> 0.0447% / 0.53%, armadillo 0.0686% / 1.00% -> 0.0682% / 0.96%, Nefertiti 0.0358% /
 0.46% -> 0.0348% / 0.38%, Demosthenes 0.104% / 2.59% -> 0.0867% / 1.86%: 1.00-1.13x the RMS of the fits of their
-meshes, instead of 1.04-1.48x. For a mesh it is 0: there the polish pulls the surface back, and the term, whose
-sites sit at fixed `(u, v)`, lets the cage slide along the surface (`ccjax.Lifted`; `benchmarks/RESULTS.md`,
-section Scans)."""
+meshes, instead of 1.04-1.48x. For a mesh it is 0: there the polish pulls the surface back, and with the term
+the fits ran up to 1.5x longer (the bunny at 500 faces 59.2 s against 38.5 s, 31 iterations against 14) for an RMS
+0-5% lower; its one clear gain, Nefertiti's max at 500 faces (0.886% -> 0.592%), is left to
+`method=ccjax.Lifted(coverage=0.1)` (`ccjax.Lifted`; `benchmarks/RESULTS.md`, section Scans)."""
 
 POLISH_MAX_SLACK = 1.25
 """The polished result may have a symmetric max distance up to this factor above the fit before the polish (and
