@@ -288,15 +288,7 @@ class FitProblem:
         distance, nearest = self._target_tree.query(position, workers=-1)
         normal = np.cross(du, dv)
         normal /= np.maximum(np.linalg.norm(normal, axis=1, keepdims=True), 1e-30)
-        offset = self.targets[nearest] - position
-        g11, g12, g22 = (np.sum(x * y, axis=1) for x, y in ((du, du), (du, dv), (dv, dv)))
-        r1, r2 = np.sum(du * offset, axis=1), np.sum(dv * offset, axis=1)
-        det = np.maximum(g11 * g22 - g12**2, 1e-30)
-        a, b = (g22 * r1 - g12 * r2) / det, (g11 * r2 - g12 * r1) / det
-        height = 0.5 * np.sum(normal * (a[:, None] ** 2 * duu + 2 * (a * b)[:, None] * duv + b[:, None] ** 2 * dvv),
-                              axis=1)
-        above = np.sum(normal * offset, axis=1)  # the target's height over the tangent plane
-        height = np.clip(height, np.minimum(above, 0.0), np.maximum(above, 0.0))
+        height = _paraboloid_height(self.targets[nearest] - position, normal, du, dv, duu, duv, dvv)
         anchor = self.targets[nearest] - height[:, None] * normal
         residual = np.sum(normal * (position - anchor), axis=1)
         scale = robust_scale(distance, 2e-3)
@@ -328,6 +320,28 @@ class FitProblem:
         with_data = data[data > 0]
         typical = float(np.median(with_data)) if with_data.size else max(float(diag.max()), 1e-30)
         return 1.0 / np.sqrt(np.maximum(diag, _SCALE_FLOOR * typical))
+
+
+def _paraboloid_height(
+    offset: Float[np.ndarray, "m 3"],
+    normal: Float[np.ndarray, "m 3"],
+    du: Float[np.ndarray, "m 3"],
+    dv: Float[np.ndarray, "m 3"],
+    duu: Float[np.ndarray, "m 3"],
+    duv: Float[np.ndarray, "m 3"],
+    dvv: Float[np.ndarray, "m 3"],
+) -> Float[np.ndarray, " m"]:
+    """`(m,)` heights over the tangent plane of the osculating paraboloid of the surface at `m` sites (tangents
+    `du`, `dv`, second derivatives `duu`, `duv`, `dvv`, unit `normal`), under points at `offset` from them: with
+    `(a, b)` the offset's tangential coordinates, `n . (a^2 S_uu + 2 a b S_uv + b^2 S_vv) / 2`, clamped between 0
+    and the offset's own height `n . offset` (`FitProblem.coverage`)."""
+    g11, g12, g22 = (np.sum(x * y, axis=1) for x, y in ((du, du), (du, dv), (dv, dv)))
+    r1, r2 = np.sum(du * offset, axis=1), np.sum(dv * offset, axis=1)
+    det = np.maximum(g11 * g22 - g12**2, 1e-30)
+    a, b = (g22 * r1 - g12 * r2) / det, (g11 * r2 - g12 * r1) / det
+    height = 0.5 * np.sum(normal * (a[:, None] ** 2 * duu + 2 * (a * b)[:, None] * duv + b[:, None] ** 2 * dvv), axis=1)
+    above = np.sum(normal * offset, axis=1)
+    return np.clip(height, np.minimum(above, 0.0), np.maximum(above, 0.0))
 
 
 def _bucket(n: int) -> int:
