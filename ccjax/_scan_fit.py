@@ -51,9 +51,9 @@ from ._refinement.hierarchy import subdivide
 from ._topology.mesh import Mesh
 from .io._scan_cage import scan_points_and_surface
 
-__all__ = ["CLOUD_COVERAGE", "DEFAULT_MAX_POINTS", "DEFAULT_POLISH", "DEFAULT_REFINEMENTS", "DEFAULT_REFITS",
-           "MIN_POINTS_PER_FACE", "POLISH_MAX_SLACK", "POLISH_RMS_SLACK", "RACE_STEPS", "REFIT_STEPS", "fit_scan",
-           "polish_kept"]
+__all__ = ["DEFAULT_MAX_POINTS", "DEFAULT_POLISH", "DEFAULT_REFINEMENTS", "DEFAULT_REFITS",
+           "MIN_POINTS_PER_FACE", "POLISH_MAX_SLACK", "POLISH_RMS_SLACK", "RACE_STEPS", "REFIT_STEPS",
+           "CLOUD_COVERAGE", "MESH_COVERAGE", "fit_scan", "polish_kept"]
 
 MIN_POINTS_PER_FACE = 5
 """A scan mesh with fewer points than this per cage face is fitted to its points and area samples of its mesh."""
@@ -74,17 +74,25 @@ DEFAULT_REFITS = 1
 """Refits after the first polish (`refits`): the fit again from the polished cage, with the final smoothness weight
 and at most `REFIT_STEPS` iterations, then a polish again."""
 
+MESH_COVERAGE = 0.05
+"""The weight of the surface -> scan term (`ccjax.Lifted(coverage=...)`) in `fit_scan`'s fits of a scan mesh when
+`method` is given by name. The fit proper pulls the surface toward the scan's points only (scan -> surface), so
+where they leave it free (tips of thin parts, folds, gaps) it drifts; the term pulls one site per level-1 quad onto
+the scan: to its closest point on the scan's triangles, along that triangle's normal (`ccjax.fit_cage(...,
+surface=)`; sites whose closest point is on the scan's boundary, or on a triangle facing away, drop out). On the 12
+benchmark rows (`benchmarks/RESULTS.md`, section Scans, 25 Dec 07:08) the max is then no worse than QEM's in all
+12 (before: 11; Nefertiti at 500 faces 0.886% -> 0.605%) and the symmetric RMS ratio to QEM's is higher in 9 rows
+(Demosthenes 1.48x -> 1.54x at 1,000 faces, 1.29x -> 1.37x at 2,000), lower by at most 1% in three. With 0.1 the
+RMS is up to 7% lower still, but the fits take up to 1.5x the iterations (the bunny at 1,000 faces 31 against 21;
+at 0.05 21, as without the term)."""
+
 CLOUD_COVERAGE = 0.1
-"""The weight of the surface -> scan term (`ccjax.Lifted(coverage=...)`) in the fit of a point cloud, when
-`method` is given by name. For a point cloud the polish places on the points alone and is judged by scan -> surface,
-so nothing else holds the surface where the points leave it free, and it drifts there. From the vertices alone of
-the four benchmark scans at 1,000 faces, measured against their meshes, symmetric RMS / max without and with it:
-bunny 0.0661% / 1.91% -> 0.0447% / 0.53%, armadillo 0.0686% / 1.00% -> 0.0682% / 0.96%, Nefertiti 0.0358% /
-0.46% -> 0.0348% / 0.38%, Demosthenes 0.104% / 2.59% -> 0.0867% / 1.86%: 1.00-1.13x the RMS of the fits of their
-meshes, instead of 1.04-1.48x. For a mesh it is 0: there the polish pulls the surface back, and with the term
-the fits ran up to 1.5x longer (the bunny at 500 faces 59.2 s against 38.5 s, 31 iterations against 14) for an RMS
-0-5% lower; its one clear gain, Nefertiti's max at 500 faces (0.886% -> 0.592%), is left to
-`method=ccjax.Lifted(coverage=0.1)` (`ccjax.Lifted`; `benchmarks/RESULTS.md`, section Scans)."""
+"""The weight of the surface -> scan term in `fit_scan`'s fits of a bare point cloud when `method` is given by
+name. There are no triangles: each site is pulled toward its nearest point, corrected for the surface's curvature,
+and the polish places on the points alone, so nothing else holds the surface where the points leave it free. From
+the vertices alone of the four benchmark scans at 1,000 faces, measured against their meshes, symmetric RMS / max
+without and with it: bunny 0.0661% / 1.91% -> 0.0447% / 0.53%, armadillo 0.0686% / 1.00% -> 0.0682% / 0.96%,
+Nefertiti 0.0358% / 0.46% -> 0.0348% / 0.38%, Demosthenes 0.104% / 2.59% -> 0.0867% / 1.86%."""
 
 POLISH_MAX_SLACK = 1.25
 """The polished result may have a symmetric max distance up to this factor above the fit before the polish (and
@@ -157,12 +165,13 @@ def fit_scan(
       scan mesh with fewer than 5 points per cage face is fitted to its points and area samples of its triangles
       (10 per face in all): with fewer, the surface wiggles between the points.
     - `method`, `regularization`, `max_steps`, `tol`: as `ccjax.fit_cage` (`method`: `"lifted"`,
-      `"closest_point"` or a `ccjax.Lifted(...)` / `ccjax.ClosestPoint(...)`; for a point cloud a method named
-      by a string gets the surface -> scan term, `coverage=CLOUD_COVERAGE`), for every stage (stages after the
-      first use the final smoothness weight throughout). `tol` defaults to 1e-5 here, a tenth of `fit_cage`'s,
-      and `max_steps` to 60 (`fit_cage`: 40): at 1e-4 the fits stopped while each iteration still gained up to 1%
-      of the RMS (Nefertiti at 500 faces: 0.0954% -> 0.0703%, 19 s -> 39 s; `benchmarks/RESULTS.md`, section
-      Scans).
+      `"closest_point"` or a `ccjax.Lifted(...)` / `ccjax.ClosestPoint(...)`; a method named by a string gets
+      the surface -> scan term: onto the scan's triangles for a mesh, `coverage=MESH_COVERAGE`, toward the points
+      for a point cloud, `CLOUD_COVERAGE`), for every stage
+      (stages after the first use the final smoothness weight throughout). `tol` defaults to 1e-5 here, a tenth
+      of `fit_cage`'s, and `max_steps` to 60 (`fit_cage`: 40): at 1e-4 the fits stopped while each iteration still
+      gained up to 1% of the RMS (Nefertiti at 500 faces: 0.0954% -> 0.0703%, 19 s -> 39 s;
+      `benchmarks/RESULTS.md`, section Scans).
     - `polish`: Gauss-Newton steps of the symmetric limit placement (`ccjax.cage_from_scan`'s step 4: closest
       scan points of the limit surface's vertices and the surface's closest points to area samples of the scan,
       host sparse least squares) after the fit; default 4, `0` for none. The fit pulls the surface toward the
@@ -247,15 +256,15 @@ def fit_scan(
     t0 = time.perf_counter()
     is_cloud = not _has_mesh(surface)  # then the polish places on its points and is judged by scan -> surface
     cloud = targets if is_cloud else None
-    if is_cloud:
-        method = _cloud_method(method)
+    method = _named_method(method, CLOUD_COVERAGE if is_cloud else MESH_COVERAGE)
     options = dict(method=method, regularization=regularization, max_steps=max_steps, tol=tol, polish=polish,
                    refits=refits, target_rms=target_rms, refinements=refinements, progress=progress, say=say,
-                   cloud=cloud)
+                   cloud=cloud, scan=None if is_cloud else surface)
     head, raced_compile = None, 0.0
     if len(choices) > 1:  # a race: both fitted `RACE_STEPS` iterations, the closer then fitted on
         race_steps = min(RACE_STEPS, max_steps)
-        heads = [_fit_cage(mesh, positions, targets, method, regularization, race_steps, tol, progress, say, "race")
+        heads = [_fit_cage(mesh, positions, targets, method, regularization, race_steps, tol, progress, say, "race",
+                           options["scan"])
                  for mesh, positions in choices]
         distances = [surface_distance(mesh, fit.positions, points, surface, hole_fill=hole_fill, seed=seed)
                      for (mesh, _), fit in zip(choices, heads)]
@@ -349,22 +358,23 @@ def _targets(points, surface, max_points, seed, n_faces) -> np.ndarray:
     return points[np.sort(rng.choice(len(points), int(max_points), replace=False))]
 
 
-def _cloud_method(method):
-    """The fitting method for a point cloud: a method named by a string gets the surface -> scan term of weight
-    `CLOUD_COVERAGE`; a method given as such is kept as it is."""
+def _named_method(method, coverage: float):
+    """The fitting method: a method named by a string gets the surface -> scan term of weight `coverage`; a method
+    given as such is kept as it is."""
     from ._fit.fit import METHODS  # the device part (this module imports without JAX)
 
     if isinstance(method, str) and method in METHODS:
-        return METHODS[method](coverage=CLOUD_COVERAGE)
+        return METHODS[method](coverage=coverage)
     return method  # checked by fit_cage
 
 
-def _fit_cage(mesh, positions, targets, method, regularization, max_steps, tol, progress, say, name):
-    """`fit_cage` with its progress line, `name` ("fit 1/2", "race", ...) leading it."""
+def _fit_cage(mesh, positions, targets, method, regularization, max_steps, tol, progress, say, name, scan):
+    """`fit_cage` with its progress line, `name` ("fit 1/2", "race", ...) leading it; `scan` the scan's triangles
+    for the surface -> scan term (`None` for a point cloud)."""
     from ._fit.fit import fit_cage  # the device part, imported when a fit runs (this module imports without JAX)
 
     fit = fit_cage(mesh, positions, targets, method, regularization=regularization, max_steps=max_steps, tol=tol,
-                   progress=progress is True)
+                   progress=progress is True, surface=scan)
     compiled = f", {fit.compile_time:.1f} s compiling" if fit.compile_time >= 0.05 else ""
     say(f"{name}: {mesh.n_vertices:,} vertices, {fit.n_iterations} iterations, RMS "
         f"{100 * fit.rms / fit.diagonal:.4f}% max {100 * fit.max_distance / fit.diagonal:.3f}% of the diagonal "
@@ -389,7 +399,7 @@ def _continued(head, fit):
 
 
 def _fit_cage_and_polish(mesh, positions, targets, filled, seed, *, method, regularization, max_steps, tol, polish,
-                         refits, target_rms, refinements, progress, say, cloud, head=None):
+                         refits, target_rms, refinements, progress, say, cloud, scan, head=None):
     """Stages 3 and 4 of the module docs on one cage: `(mesh, fits, stages, last, plain)`, `last` the `FitResult`
     with the polished positions and `plain` the `(last, fits, stages)` of the fit before the polish (`None` without
     a polish); `cloud` the points of a point cloud (the polish places on them, `filled` being their
@@ -408,9 +418,9 @@ def _fit_cage_and_polish(mesh, positions, targets, filled, seed, *, method, regu
                 carried = dataclasses.replace(  # the smoothness continuation goes on where the race left it
                     regularization, initial_smoothness=regularization.smoothness_at(head.n_iterations))
                 fit = _continued(head, _fit_cage(mesh, head.positions, targets, method, carried,
-                                                 max_steps - head.n_iterations, tol, progress, say, name))
+                                                 max_steps - head.n_iterations, tol, progress, say, name, scan))
         else:
-            fit = _fit_cage(mesh, positions, targets, method, weights, max_steps, tol, progress, say, name)
+            fit = _fit_cage(mesh, positions, targets, method, weights, max_steps, tol, progress, say, name, scan)
         fits.append(fit)
         stages.extend(fit.stages)
         if not fit.successful or (target_rms is not None and fit.rms <= target_rms * fit.diagonal):
@@ -427,7 +437,7 @@ def _fit_cage_and_polish(mesh, positions, targets, filled, seed, *, method, regu
             if round_ == refits:
                 break
             fit = _fit_cage(mesh, last.positions, targets, method, final, min(max_steps, REFIT_STEPS), tol, progress,
-                            say, f"refit {round_ + 1}/{refits}")
+                            say, f"refit {round_ + 1}/{refits}", scan)
             fits.append(fit)
             # The refit is part of the last cage's stage (`stages` has one entry per cage).
             stages[-1] = _merged(stages[-1], fit.stages[0])

@@ -171,7 +171,7 @@ def _fit_method(args):
     import ccjax
 
     if args.robust == "none" and args.coverage is None:
-        return args.method  # by name: the fit's defaults (`fit_scan` adds the surface -> scan term for a point cloud)
+        return args.method  # by name: the fit's defaults (`fit_scan` adds the surface -> scan term)
     robust = None if args.robust == "none" else args.robust
     coverage = {} if args.coverage is None else {"coverage": args.coverage}
     return (ccjax.Lifted if args.method == "lifted" else ccjax.ClosestPoint)(robust=robust, **coverage)
@@ -272,9 +272,10 @@ def _cmd_fit_cage(args) -> int:
     )
     options = _fit_options(args)
     try:
+        triangles = surface if surface is not None and len(getattr(surface, "faces", ())) else None
         result = ccjax.fit_cage(
             mesh, positions, points, _fit_method(args), levels=args.levels, regularization=regularization,
-            progress=not args.no_progress, **options,
+            progress=not args.no_progress, surface=triangles, **options,
         )
     except ccjax.FitError as error:
         return _fail(str(error))
@@ -358,8 +359,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--smoothness", type=float, default=None,
                    help="constant smoothness weight (default: 0.1 decaying to 0.001)")
     p.add_argument("--coverage", type=float, default=None,
-                   help="weight of the fit's surface -> scan term (helps starts whose surface spans gaps); default 0, "
-                        "and 0.1 for a point cloud in the SCAN form without --robust")
+                   help="weight of the fit's surface -> scan term (pulls the surface onto the scan's triangles, or "
+                        "toward a point cloud's points, where the points leave it free); default in the SCAN form "
+                        "without --robust: 0.05 for a mesh, 0.1 for a point cloud; else 0")
     p.add_argument("--points", type=int, default=None,
                    help="sample this many points on a mesh scan (or subsample a point cloud)")
     p.add_argument("--refined", default=None, help="also write the fitted limit surface, triangulated (OBJ/PLY)")

@@ -102,16 +102,36 @@ def test_fits_of_equal_topology_meshes_built_separately_compile_the_solve_once(x
     assert compiles.count == 0
 
 
-@pytest.mark.slow  # ~9 s each; the default run fits a point cloud with the term (`test_fit_scan.py`)
+@pytest.mark.slow  # ~9 s each; the default run fits scans with the term (`test_fit_scan.py`)
+@pytest.mark.parametrize("triangles", [False, True], ids=["to points", "to triangles"])
 @pytest.mark.parametrize("method", [ccjax.Lifted(coverage=0.3), ccjax.ClosestPoint(coverage=0.3)])
-def test_the_coverage_term_fits_in_both_methods(spot, spot_scan, spot_start, method):
-    """With the surface -> scan term (its sites' sparse rows inside the solves) both methods run, bring the
-    surface to the scan and count the term in their objective."""
+def test_the_coverage_term_fits_in_both_methods(spot, spot_scan, spot_start, method, triangles):
+    """With the surface -> scan term (its sites' sparse rows inside the solves), toward the points or onto the
+    scan's triangles, both methods run, bring the surface to the scan and count the term in their objective."""
     mesh, _ = spot
     points, surface = spot_scan
-    fit = ccjax.fit_cage(mesh, spot_start, points, method, max_steps=3, progress=False)
+    fit = ccjax.fit_cage(mesh, spot_start, points, method, max_steps=3, progress=False,
+                         surface=surface if triangles else None)
     before = ccjax.surface_distance(mesh, spot_start, points, surface, levels=2, n_samples=2000)
     after = ccjax.surface_distance(mesh, fit.positions, points, surface, levels=2, n_samples=2000)
     assert fit.n_iterations == 3 and np.all(np.isfinite(fit.positions))
     assert after.relative()["to_target_rms"] < 0.2 * before.relative()["to_target_rms"]
     assert after.relative()["rms"] < 0.2 * before.relative()["rms"]
+
+
+@pytest.mark.slow  # three short fits (~20 s)
+def test_the_term_on_triangles_does_not_make_the_cage_slide(spot, spot_scan):
+    """From Spot's own cage (its limit surface is the scan), the term toward the nearest points pulls the sites
+    along the surface and the cage slides (RESULTS.md: a vertex moved by 5.5% of the diagonal); onto the scan's
+    triangles, along their normals, the cage stays where the fit without the term leaves it."""
+    mesh, cage = spot
+    points, surface = spot_scan
+    fits = {name: ccjax.fit_cage(mesh, cage, points, ccjax.Lifted(coverage=coverage), max_steps=6, progress=False,
+                                 surface=triangles)
+            for name, coverage, triangles in (("none", 0.0, None), ("points", 0.3, None), ("triangles", 0.3, surface))}
+    moved = {name: np.abs(fit.positions - cage).max() / fit.diagonal for name, fit in fits.items()}
+    rms = {name: ccjax.surface_distance(mesh, fit.positions, points, surface, levels=2, n_samples=4000).rms
+           for name, fit in fits.items()}
+    assert moved["triangles"] < 0.5 * moved["points"]
+    assert moved["triangles"] < 1.5 * moved["none"] + 1e-3
+    assert rms["triangles"] < 1.1 * rms["none"]

@@ -153,6 +153,28 @@ def test_a_non_manifold_scan_mesh_is_repaired_and_fitted():
     assert distance["to_surface_rms"] < 0.005 and distance["to_target_rms"] < 0.005
 
 
+def test_a_scan_mesh_is_fitted_with_the_term_onto_its_triangles(monkeypatch):
+    """A scan mesh, the method named: its fits get the surface -> scan term of weight `MESH_COVERAGE`, onto the
+    scan's own triangles (the scan, not its hole-filled surface); a method given as such is left as it is."""
+    import ccjax._scan_fit as scan_fit
+
+    fit_cage, calls = scan_fit._fit_cage, []
+
+    def recording_fit(mesh, positions, targets, method, *args):
+        calls.append((method, args[-1]))
+        return fit_cage(mesh, positions, targets, method, *args)
+
+    monkeypatch.setattr(scan_fit, "_fit_cage", recording_fit)
+    scan = holed_sphere()
+    result = ccjax.fit_scan(scan, cage=ccjax.sphere_cage(3), max_steps=2, polish=0, progress=False)
+    assert calls and all(isinstance(m, ccjax.Lifted) and m.coverage == scan_fit.MESH_COVERAGE and triangles is scan
+                         for m, triangles in calls)
+    assert result.surface_distance.relative()["to_surface_rms"] < 0.02
+    calls.clear()
+    ccjax.fit_scan(scan, cage=ccjax.sphere_cage(3), method=ccjax.Lifted(), max_steps=1, polish=0, progress=False)
+    assert calls and all(m.coverage == 0 for m, _ in calls)
+
+
 @pytest.mark.slow  # a fit (~10 s)
 def test_a_polish_that_takes_the_surface_away_from_the_scan_is_not_kept(monkeypatch):
     """The polished cage is kept only if it is no farther from the scan than the fit before it."""
@@ -192,7 +214,7 @@ def test_the_polish_of_a_point_cloud_places_on_its_points(monkeypatch):
     lines = []
     result = ccjax.fit_scan(points, 60, max_steps=3, refits=0, progress=lines.append)
     assert len(given) == 1 and given[0] is not None and np.allclose(np.sort(given[0], 0), np.sort(points, 0))
-    # A point cloud's fit, the method named, gets the surface -> scan term (a mesh's does not: nothing to hold).
+    # A point cloud's fit, the method named, gets the surface -> scan term (to its points: there are no triangles).
     assert methods and all(isinstance(m, ccjax.Lifted) and m.coverage == scan_fit.CLOUD_COVERAGE for m in methods)
     assert any(line.startswith("kept the fit before the polish (scan -> surface") for line in lines)
     assert result.surface_distance.relative()["to_surface_rms"] < 0.01

@@ -46,6 +46,35 @@ def test_closest_points_with_and_without_gpytoolbox(monkeypatch):
     np.testing.assert_allclose(searched, distance, atol=1e-12)
 
 
+def test_triangle_search_is_built_once_and_answers_as_closest_points():
+    """`TriangleSearch` keeps its search structure between queries and gives `closest_points`' answers, with
+    gpytoolbox's tree and with the KD-tree of the vertices alike."""
+    import trimesh
+
+    from ccjax._fit.metrics import TriangleSearch, closest_points
+
+    sphere = trimesh.creation.icosphere(subdivisions=3)
+    vertices = np.asarray(sphere.vertices) * [1.0, 0.7, 0.4]
+    rng = np.random.default_rng(1)
+    search = TriangleSearch(vertices, sphere.faces)
+    for _ in range(2):
+        points = rng.normal(size=(300, 3)) * 0.8
+        distance, triangle, barycentric = search.closest(points)
+        expected = closest_points(vertices, sphere.faces, points)
+        np.testing.assert_allclose(distance, expected[0], atol=1e-12)
+        np.testing.assert_allclose(np.einsum("nk,nkd->nd", barycentric, vertices[sphere.faces[triangle]]),
+                                   np.einsum("nk,nkd->nd", expected[2], vertices[sphere.faces[expected[1]]]),
+                                   atol=1e-12)
+    tree = search._aabb
+    assert tree is not None  # gpytoolbox is a test dependency
+    search.closest(points)
+    assert search._aabb is tree
+    rings = TriangleSearch(vertices, sphere.faces, k=8)
+    rings._gpytoolbox = False  # as without gpytoolbox
+    np.testing.assert_allclose(rings.nearest_triangles(points)[0], distance, atol=1e-12)
+    assert rings._tree is not None and rings._aabb is None
+
+
 def test_plot_panel_rms_is_the_metric_surface_to_scan_rms():
     """The RMS a panel of `plot_fit` prints weights each triangle by its area, like `surface_distance`'s area samples:
     on a cage dense at one corner (the faces there split three times; its triangles' areas vary 80-fold, and the

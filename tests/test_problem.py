@@ -198,6 +198,106 @@ def test_coverage_corrects_for_curvature(spot):
     assert np.all(np.abs(corrected) <= np.abs(plain) + 1e-6)
 
 
+@pytest.fixture(scope="module")
+def on_triangles(spot):
+    """A `FitProblem` whose scan is a fine tessellation of Spot's own limit surface, with its triangles: the
+    coverage sites then lie on the scan."""
+    mesh, positions = spot
+    scan = ccjax.limit_surface_mesh(mesh, positions, levels=3)
+    rng = np.random.default_rng(4)
+    points = np.asarray(scan.vertices)[rng.choice(len(scan.vertices), 1500, replace=False)]
+    return FitProblem(mesh, positions, points, surface=scan), FitProblem(mesh, positions, points)
+
+
+def test_coverage_on_the_scan_triangles(on_triangles):
+    """With the scan's triangles, a site's anchor is its closest point on them and its normal that triangle's:
+    the residual is the site's distance to the scan (up to its sign), which on the scan's own surface is the
+    tessellation's chord error, far below the residual to the nearest of 1,500 points."""
+    problem, without = on_triangles
+    terms = problem.coverage(problem.cage, 0.1)
+    (rows, *_), _ = problem.coverage_stencils()
+    sites = rows @ problem.cage
+    anchor, normal = (np.asarray(a, np.float64) for a in (terms.data.nearest, terms.data.normal))
+    search, _, _ = problem._surface
+    distance = search.nearest_triangles(sites)[0]
+    np.testing.assert_allclose(np.linalg.norm(sites - anchor, axis=1), distance, atol=1e-6)
+    np.testing.assert_allclose(np.linalg.norm(normal, axis=1), 1.0, atol=1e-5)
+    residual = np.sum(normal * (sites - anchor), axis=1)
+    assert np.all(np.abs(residual) <= distance + 1e-6)
+    points = without.coverage(without.cage, 0.1)
+    plain = np.sum(np.asarray(points.data.normal) * (sites - np.asarray(points.data.nearest)), axis=1)
+    rms = lambda r: np.sqrt(np.mean(r**2))  # noqa: E731
+    assert rms(residual) < 1e-4 and rms(residual) < 0.2 * rms(plain)
+    # A cage moved off the scan: the residuals are the distances, along the triangles' normals.
+    moved = problem.cage + 0.01 * np.asarray([0.0, 0.0, 1.0])
+    far = problem.coverage(moved, 0.1)
+    site_far = rows @ moved
+    r = np.sum(np.asarray(far.data.normal) * (site_far - np.asarray(far.data.nearest)), axis=1)
+    assert np.median(np.abs(r)) > 0.3 * 0.01
+
+
+def test_coverage_on_triangles_energy_is_its_residuals(on_triangles):
+    """As `test_coverage_energy_is_its_residuals`, for the residuals to the scan's triangles."""
+    import jax.numpy as jnp
+
+    from ccjax._fit.residuals import Round, cage_residuals
+
+    problem, _ = on_triangles
+    cage = problem.cage + 0.003 * np.random.default_rng(5).standard_normal(problem.cage.shape)
+    terms = problem.coverage(cage, 0.3)
+    n = problem.n_points
+    data = Round(problem.device(cage), jnp.zeros(n, jnp.int32), problem.device(np.zeros((n, 2))),
+                 problem.device(np.ones(n)), problem.device(0.0), problem.device(0.0),
+                 problem.device(np.ones(problem.mesh.n_vertices)), terms.data)
+    _, _, residual = cage_residuals(problem.constants, data, problem.device(cage))
+    np.testing.assert_allclose(0.5 * np.sum(np.asarray(residual, np.float64) ** 2), terms.energy, rtol=1e-3)
+
+
+def test_coverage_drops_sites_over_holes_and_facing_away(spot):
+    """Sites whose closest point on the scan's triangles is on the scan's boundary (over a hole cut in it) or on a
+    triangle facing the other way get no weight; the scan's orientation itself does not matter."""
+    mesh, positions = spot
+    scan = ccjax.limit_surface_mesh(mesh, positions, levels=3)
+    vertices, faces = np.asarray(scan.vertices), np.asarray(scan.faces)
+    rng = np.random.default_rng(6)
+    points = vertices[rng.choice(len(vertices), 1500, replace=False)]
+    centres = vertices[faces].mean(axis=1)
+    region = np.linalg.norm(centres - centres[0], axis=1) < 0.08 * np.ptp(vertices, axis=0).max()
+
+    def weights(faces):
+        problem = FitProblem(mesh, positions, points, surface=(vertices, faces))
+        terms = problem.coverage(problem.cage, 0.1)
+        (rows, *_), _ = problem.coverage_stencils()
+        return terms.weights, rows @ problem.cage, problem
+
+    kept, sites, problem = weights(faces)
+    assert np.all(kept > 0)
+    assert np.all(weights(faces[:, ::-1])[0] > 0)  # the other orientation
+    inner = np.linalg.norm(centres - centres[0], axis=1) < 0.05 * np.ptp(vertices, axis=0).max()
+    inside = np.unique(cKDTree(sites).query((centres[inner] - problem.centre) / problem.diagonal)[1])
+    holed, _, _ = weights(faces[~region])
+    assert inside.size >= 3 and np.all(holed[inside] == 0) and (holed > 0).mean() > 0.9
+    flipped = faces.copy()
+    flipped[region] = flipped[region][:, ::-1]
+    away, _, _ = weights(flipped)
+    assert np.all(away[inside] == 0) and (away > 0).mean() > 0.9
+
+
+@pytest.mark.parametrize(
+    "surface, message",
+    [
+        ("mesh.obj", "trimesh.Trimesh or a \\(vertices, faces\\) pair"),
+        ((np.zeros((3, 3)), np.array([[0, 1, 2, 0]])), "triangles"),
+        ((np.zeros((3, 3)), np.array([[0, 1, 3]])), "face 0 has a vertex index out of range"),
+        ((np.array([[0.0, 0.0, np.nan]] * 3), np.array([[0, 1, 2]])), "NaN"),
+    ],
+)
+def test_bad_scan_triangles_raise(spot, spot_scan, surface, message):
+    mesh, positions = spot
+    with pytest.raises(ccjax.InputError, match=message):
+        FitProblem(mesh, positions, spot_scan[0], surface=surface)
+
+
 def test_nan_is_detected(problem):
     with pytest.raises(NonFiniteError):
         finite(np.array([1.0, np.nan]))

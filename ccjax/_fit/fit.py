@@ -50,6 +50,7 @@ def fit_cage(
     throw: bool = True,
     callback: Callable[[int, np.ndarray, FitHistory], None] | None = None,
     evaluator: LimitEvaluator | None = None,
+    surface=None,
 ) -> FitResult:
     """Fits the cage `cage` of `mesh` so that its limit surface passes through `points`.
 
@@ -75,6 +76,10 @@ def fit_cage(
     - `throw`: raise `FitError` when the fit diverges or hits NaN (otherwise report it in `result.result`).
     - `callback`: called as `callback(iteration, positions (n_vertices, 3), history)` after every iteration.
     - `evaluator`: a limit evaluator to use instead of `ccjax.LimitEvaluator(mesh)`.
+    - `surface`: the scan's triangles when it is a mesh (a `trimesh.Trimesh` or `(vertices, faces)`, in the
+      units of `points`), for the method's surface -> scan term (`coverage > 0`): its sites are then pulled to
+      their closest points on the triangles, along the triangles' normals, instead of toward their nearest
+      target points (which leaves a force along the surface). Unused when `coverage` is 0.
 
     **Returns:** a `FitResult` (`.positions`, `.correspondences`, `.history`, `.result`, `.message`).
 
@@ -94,7 +99,8 @@ def fit_cage(
     tol = check_number(tol, "tol", minimum=0.0)
     regularization = Regularization() if regularization is None else resolve_regularization(regularization)
     with CompileTimer() as timer:
-        problem = FitProblem(mesh, cage, points, levels=levels, evaluator=evaluator)
+        problem = FitProblem(mesh, cage, points, levels=levels, evaluator=evaluator,
+                             surface=surface if method.coverage > 0 else None)
         loop = _Loop(problem, method, regularization)
         try:
             fit = loop.run(int(max_steps), tol, progress, throw, callback, start)

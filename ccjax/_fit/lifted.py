@@ -62,16 +62,19 @@ class Lifted(AbstractFitMethod):
     - `robust_scale`: the robust loss's scale in data units; default `2.5 x 1.4826 x` the median of
       `|distance - neighbours' median distance|` (re-estimated every iteration, at least 0.05% of the
       diagonal).
-    - `coverage`: weight of the surface -> scan term (one site per level-1 quad pulled toward its nearest target
-      point, point-to-plane, Cauchy-reweighted so that sites over holes drop out), relative to the data term;
-      `0` (the default) fits scan -> surface only. It helps poor starts where the surface spans gaps between
-      parts of the scan. It is not the default: its sites sit at fixed `(u, v)` and are pulled along their
-      normals toward their nearest target, which leaves a force along the surface wherever the target is off
-      to one side, and the cage slides (from Spot's own cage with 1,500 points on its surface, 0.1 moved a
-      cage vertex by 5.5% of the diagonal and raised the symmetric RMS from 0.033% to 0.046%; on the meshes of
-      the four benchmark scans it changed it by 0-1%). On a point cloud, where nothing else holds the surface
-      where the points leave it free, `fit_scan` turns it on (`CLOUD_COVERAGE`; `benchmarks/RESULTS.md`,
-      section Scans).
+    - `coverage`: weight of the surface -> scan term relative to the data term: one site per level-1 quad, fixed
+      in `(chart, u, v)`, pulled toward the scan, Cauchy-reweighted by its distance so that sites over holes in
+      the scan drop out; `0` (the default) fits scan -> surface only. Given the scan's triangles
+      (`fit_cage(..., surface=)`), a site is pulled to its closest point on them along that triangle's normal
+      (ICP's point-to-plane residual; sites whose closest point is on the scan's boundary, or on a triangle facing
+      away, drop out), which
+      leaves the surface free to slide along the scan: `fit_scan` uses it for scan meshes (`MESH_COVERAGE`).
+      Without them, a site is pulled along its own normal toward its nearest target point, corrected for the
+      surface's curvature (`FitProblem.coverage`); as the site's `(u, v)` is fixed, that leaves a force along
+      the surface wherever the target is off to one side, and the cage slides (from Spot's own cage with 1,500
+      points on its surface, 0.1 moved a cage vertex by 5.5% of the diagonal and raised the symmetric RMS from
+      0.033% to 0.046%). So it is for point clouds, where nothing else holds the surface where the points leave
+      it free (`fit_scan` turns it on there too; `benchmarks/RESULTS.md`, section Scans).
     - `solver_steps`: Levenberg-Marquardt steps per round.
     - `newton_steps`: the most Newton steps of each foot-point projection (`ccjax.project`'s `steps`): at the
       start, between rounds and when re-seeded.

@@ -36,6 +36,7 @@ from .._refinement.hierarchy import compose, hierarchy
 from .._topology.mesh import Mesh
 from .jacobian import ChartProbes
 from .correspondence import SurfaceSamples
+from .metrics import TriangleSearch
 from .padded_rows import PaddedRows
 from .regularizers import Regularization, thin_plate_factors
 from .residuals import Coverage, FitConstants, robust_scale, robust_weights
@@ -97,6 +98,9 @@ class FitProblem:
       `ccjax.project`) and whose thin-plate energy is the smoothness term.
     - `samples_per_side`: KD-tree samples per level-`k` quad side (`samples_per_side^2` per quad).
     - `evaluator`: a limit evaluator to use instead of `ccjax.LimitEvaluator(mesh)`.
+    - `surface`: the scan's triangles, a `trimesh.Trimesh` or `(vertices (s, 3), faces (t, 3))` in the units of
+      `points`, or `None`: the surface -> scan term then measures each site against its closest point on them
+      (`coverage`) instead of its nearest target point.
 
     **Attributes:** `mesh`, `levels`, `dtype`, `centre (3,)` and `diagonal` (the normalisation),
     `targets (n, 3)` and `cage (V, 3)` (normalised, float64), `n_points`, `refined_mesh` (level `k`),
@@ -116,6 +120,7 @@ class FitProblem:
         levels: int = 2,
         samples_per_side: int = 2,
         evaluator: LimitEvaluator | None = None,
+        surface=None,
     ):
         if not isinstance(mesh, Mesh):
             raise TypeError(f"mesh must be a ccjax.Mesh, got {type(mesh).__name__}")
@@ -143,6 +148,7 @@ class FitProblem:
         self.refined_mesh = meshes[-1]
         subdivision = compose(matrices, mesh.n_vertices)
         self._target_tree = cKDTree(self.targets)
+        self._surface = None if surface is None else _scan_triangles(surface, self.centre, self.diagonal)
         # The patch tables are shared by the evaluator and the coverage term's host stencils.
         self._tables = patch_tables(mesh) if evaluator is None else None
         self.evaluator = LimitEvaluator(mesh, dtype=self.dtype, tables=self._tables) if evaluator is None else evaluator
@@ -267,32 +273,61 @@ class FitProblem:
 
     def coverage(self, positions: Float[np.ndarray, "V 3"], weight: float) -> CoverageTerms:
         """The surface -> scan term of weight `weight` at `positions`: at each site (one per level-1 quad,
-        `COVERAGE_LEVEL`), its nearest target point, moved along the site's normal by the height the surface's
-        osculating paraboloid at the site has under it, the normal, and the site's weight (`weight x n /
-        n_sites`, Cauchy-reweighted so that sites over holes in the scan drop out).
+        `COVERAGE_LEVEL`), an anchor point and a unit normal, the residual being `n . (S - anchor)`, and the
+        site's weight (`weight x n / n_sites`, Cauchy-reweighted by the site's distance so that sites over holes
+        in the scan drop out).
 
-        The plane residual `n . (S - x)` of a site `S` and its nearest target `x` is biased: on a surface
-        that passes through every target it is `-n . (x - S)`, the surface's height over its tangent plane at
-        the target's tangential offset `t`, about `kappa t^2 / 2` (on Spot's surface with 1,500 sampled points,
-        it raised the fit's symmetric RMS from 0.038% to 0.068%). Measured against the paraboloid
-        `S + a S_u + b S_v + (a^2 S_uu + 2 a b S_uv + b^2 S_vv) / 2` (`(a, b)` the target's tangential coordinates)
-        instead, it is of third order in `t`. The paraboloid's height is clamped between 0 and the target's height
-        over the tangent plane, so that the corrected residual is never larger than the plain one (on a wrinkled
-        start the curvature is far from the scan's)."""
+        With the scan's triangles (`surface`), the anchor is the site's closest point on them and the normal
+        that triangle's: the point-to-plane residual of ICP. Moving the surface along itself changes it only to
+        second order, so it pulls the surface onto the scan without making the cage slide. As in ICP, a site
+        drops out when its closest point is on the scan's boundary (it lies over a hole) or on a triangle that
+        faces away from the surface's normal there (cosine below `_FACING`, up to the scan's orientation: the
+        far side of a thin part).
+
+        Without them, the anchor is the site's nearest target point. The plane residual `n . (S - x)` of a site
+        `S` and its nearest target `x` is biased: on a surface that passes through every target it is
+        `-n . (x - S)`, the surface's height over its tangent plane at the target's tangential offset `t`, about
+        `kappa t^2 / 2` (on Spot's surface with 1,500 sampled points, it raised the fit's symmetric RMS from
+        0.038% to 0.068%). So the anchor is moved along the site's normal `n` to the surface's osculating
+        paraboloid `S + a S_u + b S_v + (a^2 S_uu + 2 a b S_uv + b^2 S_vv) / 2` under the target (`(a, b)` the
+        target's tangential coordinates), which leaves a residual of third order in `t`. The paraboloid's height
+        is clamped between 0 and the target's height over the tangent plane, so that the corrected residual is
+        never larger than the plain one (on a wrinkled start the curvature is far from the scan's). What remains
+        is a force along the surface wherever the target lies off to one side (`Lifted`'s `coverage`)."""
         sites = self.coverage_sites
         (position_rows, *derivative_rows), device_rows = self.coverage_stencils()
         position = position_rows @ positions
-        du, dv, duu, duv, dvv = (rows @ positions for rows in derivative_rows)
-        if not all(np.isfinite(a).all() for a in (position, du, dv, duu, duv, dvv)):
+        if not np.isfinite(position).all():
             raise NonFiniteError("the limit surface evaluated to NaN or Inf")
-        distance, nearest = self._target_tree.query(position, workers=-1)
-        normal = np.cross(du, dv)
-        normal /= np.maximum(np.linalg.norm(normal, axis=1, keepdims=True), 1e-30)
-        height = _paraboloid_height(self.targets[nearest] - position, normal, du, dv, duu, duv, dvv)
-        anchor = self.targets[nearest] - height[:, None] * normal
+        if self._surface is not None:
+            search, face_normals, rim = self._surface
+            distance, triangle, barycentric = search.closest(position)
+            corners = search.faces[triangle]
+            anchor = np.einsum("mk,mkd->md", barycentric, search.vertices[corners])
+            normal = face_normals[triangle]
+            # As ICP rejects such pairs, a site gets no residual when its closest point is on the scan's boundary
+            # (the site lies over a hole or beyond the scan's edge) or on a triangle that does not face the same
+            # way as the surface there (the far side of a thin part; the scan's orientation may be either).
+            du, dv = (rows @ positions for rows in derivative_rows[:2])
+            surface_normal = np.cross(du, dv)
+            facing = np.sum(normal * surface_normal, axis=1) / np.maximum(np.linalg.norm(surface_normal, axis=1), 1e-30)
+            facing = facing if np.median(facing) >= 0 else -facing
+            dropped = np.all(rim[corners] | (barycentric <= 1e-9), axis=1) | (facing < _FACING)
+            normal = np.where(dropped[:, None], 0.0, normal)
+        else:
+            du, dv, duu, duv, dvv = (rows @ positions for rows in derivative_rows)
+            if not all(np.isfinite(a).all() for a in (du, dv, duu, duv, dvv)):
+                raise NonFiniteError("the limit surface evaluated to NaN or Inf")
+            distance, nearest = self._target_tree.query(position, workers=-1)
+            normal = np.cross(du, dv)
+            normal /= np.maximum(np.linalg.norm(normal, axis=1, keepdims=True), 1e-30)
+            height = _paraboloid_height(self.targets[nearest] - position, normal, du, dv, duu, duv, dvv)
+            anchor = self.targets[nearest] - height[:, None] * normal
+            dropped = np.zeros(len(sites), dtype=bool)
         residual = np.sum(normal * (position - anchor), axis=1)
-        scale = robust_scale(distance, 2e-3)
+        scale = robust_scale(distance[~dropped] if not dropped.all() else distance, 2e-3)
         weights = weight * self.n_points / len(sites) * robust_weights(distance, "cauchy", scale)
+        weights[dropped] = 0.0
         data = Coverage(device_rows, self.device(anchor), self.device(normal), self.device(np.sqrt(weights)))
         return CoverageTerms(data, 0.5 * float(np.sum(weights * residual**2)), weights)
 
@@ -320,6 +355,44 @@ class FitProblem:
         with_data = data[data > 0]
         typical = float(np.median(with_data)) if with_data.size else max(float(diag.max()), 1e-30)
         return 1.0 / np.sqrt(np.maximum(diag, _SCALE_FLOOR * typical))
+
+
+_FACING = 0.5
+"""The least cosine between the surface's normal at a coverage site and the normal of its closest scan triangle
+for the site to be pulled onto it (`FitProblem.coverage`)."""
+
+
+def _scan_triangles(surface, centre: Float[np.ndarray, " 3"], diagonal: float):
+    """`(TriangleSearch, unit face normals (t, 3), rim (s,) bool)` of a scan's triangles (`FitProblem`'s
+    `surface`: a trimesh or a `(vertices, faces)` pair), normalised like the targets; `rim` marks the vertices on
+    the scan's boundary (edges of one triangle). A degenerate triangle's normal is 0 (its sites get no
+    residual)."""
+    if hasattr(surface, "vertices") and hasattr(surface, "faces"):
+        vertices, faces = surface.vertices, surface.faces
+    elif isinstance(surface, (tuple, list)) and len(surface) == 2:
+        vertices, faces = surface
+    else:
+        raise InputError(f"surface must be a trimesh.Trimesh or a (vertices, faces) pair, got {type(surface).__name__}")
+    vertices = check_points(vertices, "surface vertices")
+    faces = np.asarray(faces)
+    if faces.ndim != 2 or faces.shape[1] != 3 or not faces.size or not np.issubdtype(faces.dtype, np.integer):
+        raise InputError(f"surface faces must be a non-empty (t, 3) integer array of triangles, got shape "
+                         f"{faces.shape} of {faces.dtype}")
+    bad = np.flatnonzero((faces < 0).any(axis=1) | (faces >= len(vertices)).any(axis=1))
+    if bad.size:
+        raise InputError(f"surface face {int(bad[0])} has a vertex index out of range 0..{len(vertices) - 1}: "
+                         f"{faces[bad[0]].tolist()}")
+    vertices = (vertices - centre) / diagonal
+    faces = faces.astype(np.int64)
+    corners = vertices[faces]
+    normals = np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0])
+    length = np.linalg.norm(normals, axis=1, keepdims=True)
+    normals = np.where(length > 0, normals / np.where(length > 0, length, 1.0), 0.0)
+    edges = np.sort(faces[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2), axis=1)
+    unique, counts = np.unique(edges, axis=0, return_counts=True)
+    rim = np.zeros(len(vertices), dtype=bool)
+    rim[unique[counts == 1].ravel()] = True
+    return TriangleSearch(vertices, faces), normals, rim
 
 
 def _paraboloid_height(
