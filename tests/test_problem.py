@@ -151,22 +151,30 @@ def test_coverage_rows_are_the_limit_surface(problem):
         np.testing.assert_allclose(stencil @ cage, tangent, atol=1e-4 * np.abs(tangent).max())
 
 
-def test_coverage_energy_is_its_residuals(problem):
-    """The coverage term's energy on the host is half the squared norm of its residuals in the solves
-    (`residuals.cage_residuals`), and they are point-to-plane and linear in the cage: a change of the cage
-    changes each by `sqrt_weight n . (rows @ change)`."""
+def _coverage_residuals(problem, cage, weight=0.3):
+    """`(terms, data, residual)`: the coverage term of `weight` at `cage` on the host, the solves' `Round` carrying
+    it, and its residuals there as the solves compute them (`residuals.cage_residuals`, float64 numpy)."""
     import jax.numpy as jnp
 
     from ccjax._fit.residuals import Round, cage_residuals
 
-    cage = problem.cage + 0.002 * np.random.default_rng(2).standard_normal(problem.cage.shape)
-    terms = problem.coverage(cage, 0.3)
+    terms = problem.coverage(cage, weight)
     n = problem.n_points
     data = Round(problem.device(cage), jnp.zeros(n, jnp.int32), problem.device(np.zeros((n, 2))),
                  problem.device(np.ones(n)), problem.device(0.0), problem.device(0.0),
                  problem.device(np.ones(problem.mesh.n_vertices)), terms.data)
     _, _, residual = cage_residuals(problem.constants, data, problem.device(cage))
-    residual = np.asarray(residual, np.float64)
+    return terms, data, np.asarray(residual, np.float64)
+
+
+def test_coverage_energy_is_its_residuals(problem):
+    """The coverage term's energy on the host is half the squared norm of its residuals in the solves
+    (`residuals.cage_residuals`), and they are point-to-plane and linear in the cage: a change of the cage
+    changes each by `sqrt_weight n . (rows @ change)`."""
+    from ccjax._fit.residuals import cage_residuals
+
+    cage = problem.cage + 0.002 * np.random.default_rng(2).standard_normal(problem.cage.shape)
+    terms, data, residual = _coverage_residuals(problem, cage)
     assert residual.shape == (len(problem.coverage_sites),)
     np.testing.assert_allclose(0.5 * np.sum(residual**2), terms.energy, rtol=1e-3)
     step = 1e-3 * np.random.default_rng(3).standard_normal(cage.shape)
@@ -238,19 +246,10 @@ def test_coverage_on_the_scan_triangles(on_triangles):
 
 def test_coverage_on_triangles_energy_is_its_residuals(on_triangles):
     """As `test_coverage_energy_is_its_residuals`, for the residuals to the scan's triangles."""
-    import jax.numpy as jnp
-
-    from ccjax._fit.residuals import Round, cage_residuals
-
     problem, _ = on_triangles
     cage = problem.cage + 0.003 * np.random.default_rng(5).standard_normal(problem.cage.shape)
-    terms = problem.coverage(cage, 0.3)
-    n = problem.n_points
-    data = Round(problem.device(cage), jnp.zeros(n, jnp.int32), problem.device(np.zeros((n, 2))),
-                 problem.device(np.ones(n)), problem.device(0.0), problem.device(0.0),
-                 problem.device(np.ones(problem.mesh.n_vertices)), terms.data)
-    _, _, residual = cage_residuals(problem.constants, data, problem.device(cage))
-    np.testing.assert_allclose(0.5 * np.sum(np.asarray(residual, np.float64) ** 2), terms.energy, rtol=1e-3)
+    terms, _, residual = _coverage_residuals(problem, cage)
+    np.testing.assert_allclose(0.5 * np.sum(residual**2), terms.energy, rtol=1e-3)
 
 
 def test_coverage_drops_sites_over_holes_and_facing_away(spot):
