@@ -80,7 +80,7 @@ MESH_COVERAGE = 0.05
 where they leave it free (tips of thin parts, folds, gaps) it drifts; the term pulls one site per level-1 quad onto
 the scan: to its closest point on the scan's triangles, along that triangle's normal (`ccjax.fit_cage(...,
 surface=)`; sites whose closest point is on the scan's boundary, or on a triangle facing away, drop out). On the 12
-benchmark rows (`benchmarks/RESULTS.md`, section Scans, 25 Dec 07:08) the max is then no worse than QEM's in all
+benchmark rows (`benchmarks/RESULTS.md`, section Scans, 25 Dec 07:00) the max is then no worse than QEM's in all
 12 (before: 11; Nefertiti at 500 faces 0.886% -> 0.605%) and the symmetric RMS ratio to QEM's is higher in 9 rows
 (Demosthenes 1.48x -> 1.54x at 1,000 faces, 1.29x -> 1.37x at 2,000), lower by at most 1% in three. With 0.1 the
 RMS is up to 7% lower still, but the fits take up to 1.5x the iterations (the bunny at 1,000 faces 31 against 21;
