@@ -259,6 +259,10 @@ class PtexCharts:
 
     # ----------------------------------------------------------------------------------------------- private
 
+    def refined_mesh(self, level: int) -> Mesh:
+        """The level-`level` mesh of the cage (built on first use and kept), whose faces `frames(level)` place."""
+        return self._mesh(level)
+
     def _mesh(self, level: int) -> Mesh:
         while len(self._meshes) <= level:
             self._meshes.append(refine(self._meshes[-1])[0])

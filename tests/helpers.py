@@ -47,6 +47,26 @@ def grid(n: int, m: int, *, wrap_u: bool = False, wrap_v: bool = False):
     return faces, positions
 
 
+def holed_square(hole: float = 0.6):
+    """An open 6 x 6 quad grid cage over `[0, 6]^2` (flat) and a bumpy scan over `[0.8, 5.2]^2` with a round hole
+    of radius `hole` at `(3, 3)`: the cage's surface reaches 0.8 past the scan's edge all round.
+
+    **Returns:** `(mesh, cage (49, 3), scan (trimesh), points (2000, 3) on the scan)`.
+    """
+    import trimesh
+
+    faces, cage = grid(6, 6)
+    g = np.linspace(0.8, 5.2, 45)
+    x, y = (a.ravel() for a in np.meshgrid(g, g, indexing="ij"))
+    vertices = np.stack([x, y, 0.3 * np.sin(x) * np.cos(y)], axis=1)
+    index = np.arange(45 * 45).reshape(45, 45)
+    quads = np.stack([index[:-1, :-1], index[1:, :-1], index[1:, 1:], index[:-1, 1:]], axis=-1).reshape(-1, 4)
+    centres = vertices[quads].mean(axis=1)
+    quads = quads[np.hypot(centres[:, 0] - 3, centres[:, 1] - 3) > hole]
+    scan = trimesh.Trimesh(vertices, np.concatenate([quads[:, [0, 1, 2]], quads[:, [0, 2, 3]]]), process=False)
+    return ccjax.Mesh(faces, len(cage)), cage, scan, ccjax.sample_surface(scan, 2000, seed=1)
+
+
 def torus(n: int, m: int, major: float = 2.0, minor: float = 1.0):
     """An `n x m` quad torus: `(faces, positions)`."""
     faces, _ = grid(n, m, wrap_u=True, wrap_v=True)

@@ -7,7 +7,7 @@ from scipy.spatial import cKDTree
 
 import ccjax
 from ccjax._fit.problem import FitProblem, NonFiniteError, finite
-from helpers import shape
+from helpers import holed_square, shape
 
 
 @pytest.fixture(scope="module")
@@ -280,6 +280,37 @@ def test_coverage_drops_sites_over_holes_and_facing_away(spot):
     flipped[region] = flipped[region][:, ::-1]
     away, _, _ = weights(flipped)
     assert np.all(away[inside] == 0) and (away > 0).mean() > 0.9
+
+
+def test_an_open_cage_has_sites_on_its_boundary_pulled_back_to_the_scans_edge():
+    """An open cage gets sites on its boundary curve too (the midpoints of the level-2 quads' sides there). Near the
+    cage's boundary, a site whose closest point is on the scan's boundary lies beyond the scan's edge: it is pulled
+    to that point (its normal the direction from it), at full weight; away from the cage's boundary such a site is
+    over a hole of the scan and drops out; the others are pulled along their triangle's normal."""
+    mesh, cage, scan, points = holed_square()
+    problem = FitProblem(mesh, cage, points, surface=scan)
+    n_sites = 4 * mesh.n_faces + 4 * int(mesh.is_boundary_edge.sum())  # level-1 quads, level-2 boundary sides
+    assert len(problem.coverage_sites) == n_sites == 4 * 36 + 96
+    assert len(FitProblem(mesh, cage, points).coverage_sites) == 4 * 36  # without the scan's triangles: none
+    terms = problem.coverage(problem.cage, 0.05)
+    (rows, *_), _ = problem.coverage_stencils()
+    sites = problem.to_data(rows @ problem.cage)
+    anchor = problem.to_data(np.asarray(terms.data.nearest))
+    normal = np.asarray(terms.data.normal)
+    on_boundary = slice(4 * 36, None)
+    uv = problem.coverage_sites.uv[on_boundary]  # on a side of their chart, on the cage's boundary
+    assert np.all((np.isclose(uv, 0.0) | np.isclose(uv, 1.0)).any(axis=1))
+    edge = np.abs(sites[on_boundary, :2] - 3).max(axis=1)  # the boundary curve: the square's edge, corners rounded
+    assert np.all(edge > 2.85) and np.mean(np.abs(edge - 3.0) < 1e-3) >= 0.6
+    beyond = np.abs(sites[:, :2] - 3).max(axis=1) > 2.2 + 1e-6
+    assert beyond.sum() > 96 and np.all(terms.weights[beyond] > 0)
+    assert np.allclose(np.abs(anchor[beyond, :2] - 3).max(axis=1), 2.2)  # anchors on the scan's edge
+    towards = (sites[beyond] - anchor[beyond]) / np.linalg.norm(sites[beyond] - anchor[beyond], axis=1)[:, None]
+    np.testing.assert_allclose(np.sum(normal[beyond] * towards, axis=1), 1.0, atol=1e-5)
+    over_hole = np.hypot(sites[:, 0] - 3, sites[:, 1] - 3) < 0.45
+    assert over_hole.sum() >= 4 and np.all(terms.weights[over_hole] == 0)
+    inside = ~beyond & (np.hypot(sites[:, 0] - 3, sites[:, 1] - 3) > 0.8)
+    assert np.all(terms.weights[inside] > 0) and np.all(np.abs(normal[inside, 2]) > 0.9)
 
 
 @pytest.mark.parametrize(

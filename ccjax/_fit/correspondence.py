@@ -4,7 +4,8 @@ The sites (`per_side^2` cell centres of every level-`k` quad, as chart points) s
 KD-tree over their surface positions gives every target a start `(chart, u, v)` within about half a level-`k`
 quad of its closest point, from which `ccjax.project` finds the foot point on the exact limit surface
 (`FitProblem.closest_points`, `FitProblem.nearest_samples`); and the centres of the level-1 quads carry the
-coverage term (`problem.COVERAGE_LEVEL`).
+coverage term (`problem.COVERAGE_LEVEL`), with the midpoints of the level-2 quads' sides on the surface's
+boundary (`SurfaceSamples.on_boundary`).
 """
 
 import numpy as np
@@ -41,6 +42,30 @@ class SurfaceSamples:
         if holes is not None:
             keep = ~np.asarray(holes, bool)[self.chart]
             self.chart, self.uv = self.chart[keep], self.uv[keep]
+
+    @classmethod
+    def on_boundary(cls, atlas: PtexCharts, levels: int, holes: np.ndarray | None = None) -> "SurfaceSamples":
+        """Sites on the surface's boundary curve instead: the midpoint of every side of a level-`levels` quad
+        that lies on a boundary edge of the level-`levels` mesh (none for a closed cage)."""
+        mesh = atlas.refined_mesh(levels)
+        frames = atlas.frames(levels)
+        corner = np.flatnonzero(mesh.is_boundary_edge[mesh.corner_edge])
+        quad, local = mesh.corner_face[corner], mesh.corner_local[corner]
+        ends = frames.corners()[quad]  # (b, 4, 2)
+        uv = 0.5 * (ends[np.arange(len(quad)), local] + ends[np.arange(len(quad)), (local + 1) % 4])
+        sites = cls.__new__(cls)
+        sites.chart, sites.uv = frames.chart[quad], uv
+        if holes is not None:
+            keep = ~np.asarray(holes, bool)[sites.chart]
+            sites.chart, sites.uv = sites.chart[keep], sites.uv[keep]
+        return sites
+
+    def joined(self, other: "SurfaceSamples") -> "SurfaceSamples":
+        """These sites followed by `other`'s."""
+        sites = type(self).__new__(type(self))
+        sites.chart = np.concatenate([self.chart, other.chart])
+        sites.uv = np.concatenate([self.uv, other.uv])
+        return sites
 
     def __len__(self) -> int:
         return len(self.chart)

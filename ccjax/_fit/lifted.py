@@ -67,8 +67,9 @@ class Lifted(AbstractFitMethod):
       the scan drop out; `0` (the default) fits scan -> surface only. Given the scan's triangles
       (`fit_cage(..., surface=)`), a site is pulled to its closest point on them along that triangle's normal
       (ICP's point-to-plane residual; sites whose closest point is on the scan's boundary, or on a triangle facing
-      away, drop out), which
-      leaves the surface free to slide along the scan: `fit_scan` uses it for scan meshes (`MESH_COVERAGE`).
+      away, drop out), which leaves the surface free to slide along the scan; an open cage's surface that reaches
+      past the scan's edge is pulled back to it (`FitProblem.coverage`). `fit_scan` uses it for scan meshes
+      (`MESH_COVERAGE`).
       Without them, a site is pulled along its own normal toward its nearest target point, corrected for the
       surface's curvature (`FitProblem.coverage`); as the site's `(u, v)` is fixed, that leaves a force along
       the surface wherever the target is off to one side, and the cage slides (from Spot's own cage with 1,500

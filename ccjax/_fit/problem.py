@@ -105,7 +105,8 @@ class FitProblem:
     **Attributes:** `mesh`, `levels`, `dtype`, `centre (3,)` and `diagonal` (the normalisation),
     `targets (n, 3)` and `cage (V, 3)` (normalised, float64), `n_points`, `refined_mesh` (level `k`),
     `evaluator`, `constants` (`FitConstants`), `thin_plate` (scipy `(n_refined, V)`), `samples`,
-    `coverage_sites` (`SurfaceSamples` at `COVERAGE_LEVEL`).
+    `coverage_sites` (`SurfaceSamples` at `COVERAGE_LEVEL`; with `surface`, an open cage's boundary sites
+    follow).
 
     Raises `InputError` for bad shapes, NaN/Inf, empty or flat targets, `TypeError` for a non-`Mesh`,
     `ValueError` for bad `levels` or `samples_per_side`.
@@ -155,6 +156,13 @@ class FitProblem:
         holes = np.asarray(self.evaluator.chart_hole)  # hole faces have no surface: no samples there
         self.samples = SurfaceSamples(self._charts, self.levels, int(samples_per_side), holes)
         self.coverage_sites = SurfaceSamples(self._charts, COVERAGE_LEVEL, 1, holes)
+        if self._surface is not None and mesh.is_boundary_edge.any():  # an open cage: sites on its boundary too
+            self.coverage_sites = self.coverage_sites.joined(
+                SurfaceSamples.on_boundary(self._charts, COVERAGE_LEVEL + 1, holes))
+        # Sites on faces that touch the cage's boundary: there the surface may reach past the scan's edge.
+        touches = np.bincount(mesh.corner_face, weights=mesh.is_boundary_vertex[mesh.face_verts],
+                              minlength=mesh.n_faces) > 0
+        self._at_boundary = touches[self._charts.chart_face[self.coverage_sites.chart]]
         factors = thin_plate_factors(self.refined_mesh, matrices)
         self.thin_plate = compose(factors, mesh.n_vertices)
         thin_plate_op = PaddedRows.from_scipy(self.thin_plate, self.dtype)  # one gather per use when compiled
@@ -273,7 +281,7 @@ class FitProblem:
 
     def coverage(self, positions: Float[np.ndarray, "V 3"], weight: float) -> CoverageTerms:
         """The surface -> scan term of weight `weight` at `positions`: at each site (one per level-1 quad,
-        `COVERAGE_LEVEL`), an anchor point and a unit normal, the residual being `n . (S - anchor)`, and the
+        `COVERAGE_LEVEL`, and with the scan's triangles along an open cage's boundary), an anchor point and a unit normal, the residual being `n . (S - anchor)`, and the
         site's weight (`weight x n / n_sites`, Cauchy-reweighted by the site's distance so that sites over holes
         in the scan drop out).
 
@@ -282,7 +290,12 @@ class FitProblem:
         second order, so it pulls the surface onto the scan without making the cage slide. As in ICP, a site
         drops out when its closest point is on the scan's boundary (it lies over a hole) or on a triangle that
         faces away from the surface's normal there (cosine below `_FACING`, up to the scan's orientation: the
-        far side of a thin part).
+        far side of a thin part). An open cage also has sites on its boundary curve (`SurfaceSamples.on_boundary`,
+        level 2), and on the faces that touch its boundary a site whose closest point is on the scan's boundary
+        lies beyond the scan's edge: it is pulled to that point (point to point: the normal is the direction
+        from it), at full weight. Nothing else holds an open surface where the points end (on a synthetic open
+        height field 0.9% of the surface reached up to 1.1% of the diagonal past the scan's edge, 80% of the
+        surface -> scan error; `benchmarks/RESULTS.md`, section Scans).
 
         Without them, the anchor is the site's nearest target point. The plane residual `n . (S - x)` of a site
         `S` and its nearest target `x` is biased: on a surface that passes through every target it is
@@ -312,7 +325,14 @@ class FitProblem:
             surface_normal = np.cross(du, dv)
             facing = np.sum(normal * surface_normal, axis=1) / np.maximum(np.linalg.norm(surface_normal, axis=1), 1e-30)
             facing = facing if np.median(facing) >= 0 else -facing
-            dropped = np.all(rim[corners] | (barycentric <= 1e-9), axis=1) | (facing < _FACING)
+            on_rim = np.all(rim[corners] | (barycentric <= 1e-9), axis=1)
+            # Near the cage's own boundary, a site whose closest point is on the scan's boundary is beyond the
+            # scan's edge: it is pulled back to that point (point to point), whatever its distance.
+            beyond = on_rim & self._at_boundary
+            offset = position - anchor
+            length = np.linalg.norm(offset, axis=1, keepdims=True)
+            normal = np.where(beyond[:, None], offset / np.maximum(length, 1e-30), normal)
+            dropped = ~beyond & (on_rim | (facing < _FACING))
             normal = np.where(dropped[:, None], 0.0, normal)
         else:
             du, dv, duu, duv, dvv = (rows @ positions for rows in derivative_rows)
@@ -323,10 +343,11 @@ class FitProblem:
             normal /= np.maximum(np.linalg.norm(normal, axis=1, keepdims=True), 1e-30)
             height = _paraboloid_height(self.targets[nearest] - position, normal, du, dv, duu, duv, dvv)
             anchor = self.targets[nearest] - height[:, None] * normal
-            dropped = np.zeros(len(sites), dtype=bool)
+            dropped = beyond = np.zeros(len(sites), dtype=bool)
         residual = np.sum(normal * (position - anchor), axis=1)
-        scale = robust_scale(distance[~dropped] if not dropped.all() else distance, 2e-3)
-        weights = weight * self.n_points / len(sites) * robust_weights(distance, "cauchy", scale)
+        plain = ~dropped & ~beyond
+        scale = robust_scale(distance[plain] if plain.any() else distance, 2e-3)
+        weights = weight * self.n_points / len(sites) * np.where(beyond, 1.0, robust_weights(distance, "cauchy", scale))
         weights[dropped] = 0.0
         data = Coverage(device_rows, self.device(anchor), self.device(normal), self.device(np.sqrt(weights)))
         return CoverageTerms(data, 0.5 * float(np.sum(weights * residual**2)), weights)
