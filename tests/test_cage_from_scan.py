@@ -427,6 +427,32 @@ def test_feature_creases_tag_the_cage_edges_along_a_box_and_nothing_on_smooth_sc
     assert cages.feature_creases(smooth, placed, torus()) is smooth
 
 
+def test_boundary_corners_tag_the_vertices_where_an_open_cage_turns():
+    """`boundary_corners`: the four corners of a square grid are tagged (the boundary turns by 90 degrees there),
+    no vertex along its straight sides or inside; a gentle bend of the boundary is not a corner; a closed cage is
+    left as it is. The limit surface then passes through the corner vertices."""
+    from helpers import grid
+
+    from ccjax._fit import cage_from_scan as cages
+
+    faces, positions = grid(4, 3)
+    mesh = ccjax.Mesh(faces, len(positions))
+    tagged = cages.boundary_corners(mesh, positions)
+    corners = np.flatnonzero(tagged.vertex_sharpness >= 10)
+    np.testing.assert_array_equal(np.sort(positions[corners, :2], axis=0),
+                                  np.sort(np.array([[0, 0], [4, 0], [0, 3], [4, 3]], float), axis=0))
+    limit = np.asarray(ccjax.limit_surface_mesh(tagged, positions, levels=2).vertices)
+    assert np.linalg.norm(limit[:, None] - positions[corners][None], axis=2).min(axis=0).max() < 1e-6
+    rounded = np.asarray(ccjax.limit_surface_mesh(mesh, positions, levels=2).vertices)
+    assert np.linalg.norm(rounded[:, None] - positions[corners][None], axis=2).min(axis=0).min() > 0.1
+    bent = positions.copy()
+    bent[:, 1] += 0.05 * (positions[:, 0] - 2.0) ** 2  # the long sides bend, the corners stay corners
+    assert len(np.flatnonzero(cages.boundary_corners(mesh, bent).vertex_sharpness >= 10)) == 4
+    assert cages.boundary_corners(mesh, positions, angle=100.0) is mesh
+    closed, cube = ccjax.bundled_cage("spot")
+    assert cages.boundary_corners(closed, cube) is closed
+
+
 def test_a_box_scan_gets_a_creased_cage_whose_limit_surface_has_its_edges():
     """`cage_from_scan` on a box: the cage is creased along the box's edges, so that once placed its limit
     surface is closer to the box than the same cage's without creases (RMS 0.11% against 0.18% of the diagonal;

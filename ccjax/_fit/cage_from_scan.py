@@ -64,6 +64,7 @@ __all__ = [
     "ADAPTIVE_SHARE",
     "BRIDGE_FACTOR",
     "CAGE_METHODS",
+    "CORNER_ANGLE",
     "FEATURE_ANGLE",
     "FEATURE_MIN_LENGTH",
     "MAX_EXTRA_FACES",
@@ -76,6 +77,7 @@ __all__ = [
     "cage_on_surface",
     "check_cage_options",
     "clean_surface",
+    "boundary_corners",
     "cage_topology",
     "clean_cage",
     "dissolve_valence_two",
@@ -154,6 +156,9 @@ worse (placement 3% closer, fit 1.6x farther) than the Instant Meshes quads (`be
 
 FEATURE_ANGLE = 60.0
 """`feature_creases`: scan edges whose faces' normals differ by more than this many degrees are feature edges."""
+
+CORNER_ANGLE = 60.0
+"""`boundary_corners`: cage boundary vertices where the boundary turns by more than this many degrees are corners."""
 
 FEATURE_MIN_LENGTH = 0.25
 """`feature_creases`: a chain of cage edges along the scan's features is tagged only if its length is at least this
@@ -290,7 +295,7 @@ def _placed(mesh: Mesh, positions, surface, index: int, caught: list, *, penalty
     """A candidate of step 5: `mesh` creased along the features of `surface` (`positions` on it), placed
     (`fit_limit_to_surface`), its placement error times `penalty` and its reach; `caught` the warnings its
     remeshing gave."""
-    mesh = feature_creases(mesh, positions, surface)
+    mesh = boundary_corners(feature_creases(mesh, positions, surface), positions)
     positions = fit_limit_to_surface(mesh, positions, surface)
     fine, x, nearest = _nearest_vertices(mesh, positions, surface, 2)  # once for the error and the reach
     return _Candidate(len(caught) > 0, penalty * _error_at(fine, x, nearest, surface), _reach_at(x, nearest, surface),
@@ -889,6 +894,37 @@ def feature_creases(mesh: Mesh, positions, surface, *, angle: float = FEATURE_AN
     sharpness = np.array(mesh.edge_sharpness, dtype=np.float64)
     sharpness[edges] = np.maximum(sharpness[edges], 10.0)
     return mesh.with_tags(edge_sharpness=sharpness)
+
+
+def boundary_corners(mesh: Mesh, positions, *, angle: float = CORNER_ANGLE) -> Mesh:
+    """`mesh` with the vertices where its boundary turns by more than `angle` degrees tagged infinitely sharp
+    (corners: the limit surface passes through them and its boundary curve has a kink there). Catmull-Clark's
+    boundary curve rounds every boundary vertex; at a corner of the scan's boundary (a cut sheet, a machined part)
+    the surface then leaves the scan's corner bare and the fit stretches the boundary past the scan's edge
+    beside it to cover it.
+
+    **Arguments:** `mesh` and `positions (n_vertices, 3)` on the scan (a remesher's output).
+
+    **Returns:** `mesh`, or a copy of it with `vertex_sharpness` 10 at the corners (other tags kept).
+    """
+    x = np.asarray(positions, dtype=np.float64)
+    edges = mesh.edges[mesh.is_boundary_edge]
+    if not len(edges):
+        return mesh
+    ends = np.concatenate([edges, edges[:, ::-1]])  # (vertex, boundary neighbour), twice per edge
+    ends = ends[np.argsort(ends[:, 0], kind="stable")]
+    vertex, count = np.unique(ends[:, 0], return_counts=True)
+    simple = count == 2  # a boundary vertex on one boundary loop
+    first = np.concatenate([[0], np.cumsum(count)[:-1]])[simple]
+    vertex = vertex[simple]
+    a, b = x[ends[first, 1]] - x[vertex], x[ends[first + 1, 1]] - x[vertex]
+    cosine = np.einsum("ij,ij->i", a, b) / np.maximum(np.linalg.norm(a, axis=1) * np.linalg.norm(b, axis=1), 1e-300)
+    corners = vertex[cosine > np.cos(np.radians(180.0 - angle))]  # the edges meet at under 180 - angle degrees
+    if not len(corners):
+        return mesh
+    sharpness = np.array(mesh.vertex_sharpness, dtype=np.float64)
+    sharpness[corners] = np.maximum(sharpness[corners], 10.0)
+    return mesh.with_tags(vertex_sharpness=sharpness)
 
 
 def mixed_cage(surface, n_faces: int, expected: dict | None = None) -> tuple[Mesh, np.ndarray]:
