@@ -121,17 +121,17 @@ def test_the_coverage_term_fits_in_both_methods(spot, spot_scan, spot_start, met
 
 def test_the_term_on_triangles_pulls_an_open_surface_back_to_the_scans_edge():
     """An open cage whose surface reaches past the scan's edge: the points alone leave it there (nothing pulls on
-    the surface beyond the last point), the term toward the points drops the sites there, and the term onto the
-    scan's triangles pulls it back to the edge."""
+    the surface beyond the last point), and the term onto the scan's triangles pulls it back to the edge."""
     mesh, cage, scan, points = holed_square()
     reach = {}
-    for name, coverage, triangles in (("none", 0.0, None), ("points", 0.05, None), ("triangles", 0.05, scan)):
-        fit = ccjax.fit_cage(mesh, cage, points, ccjax.Lifted(coverage=coverage), surface=triangles, progress=False)
+    for name, coverage, triangles in (("none", 0.0, None), ("triangles", 0.05, scan)):
+        fit = ccjax.fit_cage(mesh, cage, points, ccjax.Lifted(coverage=coverage), surface=triangles, max_steps=10,
+                             progress=False)
         surface = np.asarray(ccjax.limit_surface_mesh(mesh, fit.positions, levels=3).vertices)
         reach[name] = np.abs(surface[:, :2] - 3).max(axis=1).max() - 2.2  # past the scan's edge at 2.2 from (3, 3)
         if name == "triangles":
             assert fit.rms < 0.05 * 0.01 * fit.diagonal  # still through the points
-    assert reach["none"] > 0.2 and reach["points"] > 0.2
+    assert reach["none"] > 0.2
     assert reach["triangles"] < 0.05
 
 

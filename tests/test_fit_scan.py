@@ -153,6 +153,7 @@ def test_a_non_manifold_scan_mesh_is_repaired_and_fitted():
     assert distance["to_surface_rms"] < 0.005 and distance["to_target_rms"] < 0.005
 
 
+@pytest.mark.slow  # two short fits (~20 s)
 def test_a_scan_mesh_is_fitted_with_the_term_onto_its_triangles(monkeypatch):
     """A scan mesh, the method named: its fits get the surface -> scan term of weight `MESH_COVERAGE`, onto the
     scan's own triangles (the scan, not its hole-filled surface); a method given as such is left as it is."""
