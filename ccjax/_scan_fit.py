@@ -78,8 +78,8 @@ MESH_COVERAGE = 0.05
 """The weight of the surface -> scan term (`ccjax.Lifted(coverage=...)`) in `fit_scan`'s fits of a scan mesh when
 `method` is given by name. The fit proper pulls the surface toward the scan's points only (scan -> surface), so
 where they leave it free (tips of thin parts, folds, gaps) it drifts; the term pulls one site per level-1 quad onto
-the scan: to its closest point on the scan's triangles, along that triangle's normal (`ccjax.fit_cage(...,
-surface=)`; sites whose closest point is on the scan's boundary, or on a triangle facing away, drop out). On the 12
+the scan: to its closest point on the scan's triangles (those the fit keeps: not the small components and faces on
+non-manifold edges that the cage leaves out), along that triangle's normal (`ccjax.fit_cage(..., surface=)`; sites whose closest point is on the scan's boundary, or on a triangle facing away, drop out). On the 12
 benchmark rows (`benchmarks/RESULTS.md`, section Scans, 25 Dec 07:00) the max is then no worse than QEM's in all
 12 (before: 11; Nefertiti at 500 faces 0.886% -> 0.605%) and the symmetric RMS ratio to QEM's is higher in 9 rows
 (Demosthenes 1.48x -> 1.54x at 1,000 faces, 1.29x -> 1.37x at 2,000), lower by at most 1% in three. With 0.1 the
@@ -254,14 +254,15 @@ def fit_scan(
             else "")
     say(f"cage: {mesh.n_faces:,} faces, {mesh.n_vertices:,} vertices ({timings['cage']:.1f} s){also}")
 
-    targets = _targets(*_kept(points, surface, filled, hole_fill), max_points, seed, mesh.n_faces)
+    kept_points, kept_surface = _kept(points, surface, filled, hole_fill)
+    targets = _targets(kept_points, kept_surface, max_points, seed, mesh.n_faces)
     t0 = time.perf_counter()
     is_cloud = not _has_mesh(surface)  # then the polish places on its points and is judged by scan -> surface
     cloud = targets if is_cloud else None
     method = _named_method(method, CLOUD_COVERAGE if is_cloud else MESH_COVERAGE)
     options = dict(method=method, regularization=regularization, max_steps=max_steps, tol=tol, polish=polish,
                    refits=refits, target_rms=target_rms, refinements=refinements, progress=progress, say=say,
-                   cloud=cloud, scan=None if is_cloud else surface)
+                   cloud=cloud, scan=None if is_cloud else kept_surface)  # the term: onto the cleaned scan
     head, raced_compile = None, 0.0
     if len(choices) > 1:  # a race: both fitted `RACE_STEPS` iterations, the closer then fitted on
         race_steps = min(RACE_STEPS, max_steps)

@@ -106,15 +106,26 @@ def test_a_sparse_scan_mesh_is_fitted_to_samples_of_its_triangles_too():
 
 
 @pytest.mark.slow  # a fit, 8-12 s on 2 shared cores
-def test_a_scan_of_several_components_gets_a_cage_per_component():
+def test_a_scan_of_several_components_gets_a_cage_per_component(monkeypatch):
     """Two spheres apart are fitted as one cage of two components; a speck under 2% of the area is dropped with
-    a warning, and its points are not fitted (but measured)."""
+    a warning, and its points are not fitted (but measured), nor its triangles given to the surface -> scan
+    term."""
+    import ccjax._scan_fit as scan_fit
+
+    fit_cage, scans = scan_fit._fit_cage, []
+
+    def recording_fit(*args):
+        scans.append(args[-1])
+        return fit_cage(*args)
+
+    monkeypatch.setattr(scan_fit, "_fit_cage", recording_fit)
     a = trimesh.creation.icosphere(subdivisions=3)
     b = trimesh.creation.icosphere(subdivisions=3).apply_translation([3.0, 0.0, 0.0])
     speck = trimesh.creation.icosphere(subdivisions=1, radius=0.18).apply_translation([0.0, 3.0, 0.0])  # 1.6%
     scan = trimesh.util.concatenate([a, b, speck])
     with pytest.warns(UserWarning, match="connected components"):
         result = ccjax.fit_scan(scan, 120, max_steps=3, refits=0, metrics=False, progress=False)
+    assert scans and all(len(s.faces) == len(a.faces) + len(b.faces) for s in scans)
     assert cage_topology(result.mesh) == {"components": 2, "boundary_loops": 0, "genus": 0}
     centres = result.positions[:, 0] > 1.5
     assert 0.3 < centres.mean() < 0.7  # about half the cage on each sphere
