@@ -178,6 +178,10 @@ class PtexCharts:
     def n_charts(self) -> int:
         return int(self.mesh.n_ptex_faces)
 
+    def refined_mesh(self, level: int) -> Mesh:
+        """The level-`level` mesh of the cage (built on first use and kept), whose faces `frames(level)` place."""
+        return self._mesh(level)
+
     def frames(self, level: int) -> Frames:
         """Frames of the faces of the level-`level` mesh (`level >= 0`), in the order of `hierarchy`'s meshes."""
         if isinstance(level, bool) or int(level) != level or level < 0:
@@ -258,10 +262,6 @@ class PtexCharts:
         return chart, uv
 
     # ----------------------------------------------------------------------------------------------- private
-
-    def refined_mesh(self, level: int) -> Mesh:
-        """The level-`level` mesh of the cage (built on first use and kept), whose faces `frames(level)` place."""
-        return self._mesh(level)
 
     def _mesh(self, level: int) -> Mesh:
         while len(self._meshes) <= level:

@@ -79,14 +79,16 @@ MESH_COVERAGE = 0.05
 `method` is given by name. The fit proper pulls the surface toward the scan's points only (scan -> surface), so
 where they leave it free (tips of thin parts, folds, gaps) it drifts; the term pulls one site per level-1 quad onto
 the scan: to its closest point on the scan's triangles (those the fit keeps: not the small components and faces on
-non-manifold edges that the cage leaves out), along that triangle's normal (`ccjax.fit_cage(..., surface=)`; sites whose closest point is on the scan's boundary, or on a triangle facing away, drop out). On the 12
-benchmark rows (`benchmarks/RESULTS.md`, section Scans, 25 Dec 07:00) the max is then no worse than QEM's in all
-12 (before: 11; Nefertiti at 500 faces 0.886% -> 0.605%) and the symmetric RMS ratio to QEM's is higher in 9 rows
-(Demosthenes 1.48x -> 1.54x at 1,000 faces, 1.29x -> 1.37x at 2,000), lower by at most 1% in three. With 0.1 the
-RMS is up to 7% lower still, but the fits take up to 1.5x the iterations (the bunny at 1,000 faces 31 against 21;
-at 0.05 21, as without the term). An open cage's surface that reaches past the scan's edge is pulled back to it:
-Demosthenes with `close_holes=False` at 1,000 faces 0.0990% / 1.225% -> 0.0888% / 1.009%, a synthetic open height
-field 0.0243% / 0.871% -> 0.0197% / 0.568% (25 Dec 10:00)."""
+non-manifold edges that the cage leaves out), along that triangle's normal (`ccjax.fit_cage(..., surface=)`; sites
+whose closest point is on the scan's boundary, or on a triangle facing away, drop out). On the 12 benchmark rows
+(`benchmarks/RESULTS.md`, section Scans, 25 Dec 07:00) the max is then no worse than QEM's in all 12 (before: 11;
+Nefertiti at 500 faces 0.886% -> 0.605%) and the symmetric RMS ratio to QEM's is higher in 9 rows (Demosthenes
+1.48x -> 1.54x at 1,000 faces, 1.29x -> 1.37x at 2,000), lower by at most 1% in three. With 0.1 the RMS is up to 7%
+lower still, but the fits take up to 1.5x the iterations (the bunny at 1,000 faces 31 against 21; at 0.05 21, as
+without the term). An open cage's surface that reaches past the scan's edge is pulled back to it (with the
+boundary's corners, `boundary_corners`): Demosthenes with `close_holes=False` at 1,000 faces 0.0990% / 1.225% ->
+0.0886% / 1.007%, a synthetic open height field 0.0243% / 0.871% -> 0.0170% / 0.494% (section Scans, 25 Dec
+08:55)."""
 
 CLOUD_COVERAGE = 0.1
 """The weight of the surface -> scan term in `fit_scan`'s fits of a bare point cloud when `method` is given by

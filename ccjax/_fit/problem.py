@@ -281,9 +281,9 @@ class FitProblem:
 
     def coverage(self, positions: Float[np.ndarray, "V 3"], weight: float) -> CoverageTerms:
         """The surface -> scan term of weight `weight` at `positions`: at each site (one per level-1 quad,
-        `COVERAGE_LEVEL`, and with the scan's triangles along an open cage's boundary), an anchor point and a unit normal, the residual being `n . (S - anchor)`, and the
-        site's weight (`weight x n / n_sites`, Cauchy-reweighted by the site's distance so that sites over holes
-        in the scan drop out).
+        `COVERAGE_LEVEL`, and with the scan's triangles along an open cage's boundary), an anchor point and a unit
+        normal, the residual being `n . (S - anchor)`, and the site's weight (`weight x n / n_sites`,
+        Cauchy-reweighted by the site's distance so that sites over holes in the scan drop out).
 
         With the scan's triangles (`surface`), the anchor is the site's closest point on them and the normal
         that triangle's: the point-to-plane residual of ICP. Moving the surface along itself changes it only to
@@ -347,7 +347,8 @@ class FitProblem:
         residual = np.sum(normal * (position - anchor), axis=1)
         plain = ~dropped & ~beyond
         scale = robust_scale(distance[plain] if plain.any() else distance, 2e-3)
-        weights = weight * self.n_points / len(sites) * np.where(beyond, 1.0, robust_weights(distance, "cauchy", scale))
+        cauchy = np.where(beyond, 1.0, robust_weights(distance, "cauchy", scale))  # beyond the edge: full weight
+        weights = weight * self.n_points / len(sites) * cauchy
         weights[dropped] = 0.0
         data = Coverage(device_rows, self.device(anchor), self.device(normal), self.device(np.sqrt(weights)))
         return CoverageTerms(data, 0.5 * float(np.sum(weights * residual**2)), weights)
