@@ -119,6 +119,7 @@ def test_the_coverage_term_fits_in_both_methods(spot, spot_scan, spot_start, met
     assert after.relative()["rms"] < 0.2 * before.relative()["rms"]
 
 
+@pytest.mark.slow  # two fits (~14 s); test_problem checks the pull on the sites by default
 def test_the_term_on_triangles_pulls_an_open_surface_back_to_the_scans_edge():
     """An open cage whose surface reaches past the scan's edge: the points alone leave it there (nothing pulls on
     the surface beyond the last point), and the term onto the scan's triangles pulls it back to the edge."""

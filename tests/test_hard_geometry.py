@@ -18,7 +18,8 @@ def _charts(mesh, n=64, seed=0):
     return rng.integers(0, mesh.n_ptex_faces, n), rng.random(n), rng.random(n)
 
 
-@pytest.mark.parametrize("x64", [False, pytest.param(True, marks=pytest.mark.slow)])
+@pytest.mark.slow  # ~9 s a dtype (the default run keeps the hard cages and the float32 normalisation)
+@pytest.mark.parametrize("x64", [False, True])
 def test_results_are_scale_equivariant(x64):
     mesh, positions = shape("nonquads")  # triangles, quads and n-gons, extraordinary vertices, a boundary
     chart, u, v = _charts(mesh)
