@@ -107,7 +107,11 @@ POLISH_RMS_SLACK = 1.05
 RMS 0.0408% -> 0.0411%, max 0.476% -> 0.443%; at 2,000 faces with `tol=1e-5`: 0.0247% -> 0.0259%, max 0.843% ->
 0.339%, a fold the fit had left); a larger RMS loss is not taken."""
 
-REFIT_STEPS = 10
+REFIT_STEPS = 6
+"""The most iterations of each refit (`refits`). With the surface -> scan term the refit of the armadillo at 2,000
+faces ran to the 10 it had: at 6 the benchmark's 12 rows (`benchmarks/RESULTS.md`, section Scans, 25 Dec 10:15)
+keep their RMS within 0.6% and their max no worse than QEM's (Demosthenes at 1,000 faces 0.879% -> 0.976%, QEM
+1.048%), and the armadillo at 2,000 takes 59.3 s instead of 61.8."""
 
 RACE_STEPS = 8
 """When `cage_choices` gives two cages (the adaptive cage placed closest, and the next best), both are fitted this
