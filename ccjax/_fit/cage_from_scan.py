@@ -908,16 +908,12 @@ def boundary_corners(mesh: Mesh, positions, *, angle: float = CORNER_ANGLE) -> M
     **Returns:** `mesh`, or a copy of it with `vertex_sharpness` 10 at the corners (other tags kept).
     """
     x = np.asarray(positions, dtype=np.float64)
-    edges = mesh.edges[mesh.is_boundary_edge]
-    if not len(edges):
-        return mesh
-    ends = np.concatenate([edges, edges[:, ::-1]])  # (vertex, boundary neighbour), twice per edge
-    ends = ends[np.argsort(ends[:, 0], kind="stable")]
-    vertex, count = np.unique(ends[:, 0], return_counts=True)
-    simple = count == 2  # a boundary vertex on one boundary loop
-    first = np.concatenate([[0], np.cumsum(count)[:-1]])[simple]
-    vertex = vertex[simple]
-    a, b = x[ends[first, 1]] - x[vertex], x[ends[first + 1, 1]] - x[vertex]
+    corner = np.flatnonzero(mesh.is_boundary_edge[mesh.corner_edge])  # boundary half-edges (start -> end)
+    start, end = mesh.face_verts[corner], mesh.face_verts[mesh.corner_next[corner]]
+    following, preceding = np.full(mesh.n_vertices, -1), np.full(mesh.n_vertices, -1)
+    following[start], preceding[end] = end, start
+    vertex = start[np.bincount(start, minlength=mesh.n_vertices)[start] == 1]  # on one boundary fan
+    a, b = x[preceding[vertex]] - x[vertex], x[following[vertex]] - x[vertex]
     cosine = np.einsum("ij,ij->i", a, b) / np.maximum(np.linalg.norm(a, axis=1) * np.linalg.norm(b, axis=1), 1e-300)
     corners = vertex[cosine > np.cos(np.radians(180.0 - angle))]  # the edges meet at under 180 - angle degrees
     if not len(corners):

@@ -37,11 +37,7 @@ class SurfaceSamples:
         n_quads = len(frames.chart)
         quad = np.repeat(np.arange(n_quads), len(local))
         st = np.tile(local, (n_quads, 1))
-        self.chart = frames.chart[quad]
-        self.uv = frames.to_chart(quad, st)
-        if holes is not None:
-            keep = ~np.asarray(holes, bool)[self.chart]
-            self.chart, self.uv = self.chart[keep], self.uv[keep]
+        self.chart, self.uv = _without_holes(frames.chart[quad], frames.to_chart(quad, st), holes)
 
     @classmethod
     def on_boundary(cls, atlas: PtexCharts, levels: int, holes: np.ndarray | None = None) -> "SurfaceSamples":
@@ -53,19 +49,25 @@ class SurfaceSamples:
         quad, local = mesh.corner_face[corner], mesh.corner_local[corner]
         ends = frames.corners()[quad]  # (b, 4, 2)
         uv = 0.5 * (ends[np.arange(len(quad)), local] + ends[np.arange(len(quad)), (local + 1) % 4])
-        sites = cls.__new__(cls)
-        sites.chart, sites.uv = frames.chart[quad], uv
-        if holes is not None:
-            keep = ~np.asarray(holes, bool)[sites.chart]
-            sites.chart, sites.uv = sites.chart[keep], sites.uv[keep]
-        return sites
+        return cls._of(*_without_holes(frames.chart[quad], uv, holes))
 
     def joined(self, other: "SurfaceSamples") -> "SurfaceSamples":
         """These sites followed by `other`'s."""
-        sites = type(self).__new__(type(self))
-        sites.chart = np.concatenate([self.chart, other.chart])
-        sites.uv = np.concatenate([self.uv, other.uv])
+        return self._of(np.concatenate([self.chart, other.chart]), np.concatenate([self.uv, other.uv]))
+
+    @classmethod
+    def _of(cls, chart: Int[np.ndarray, " m"], uv: Float[np.ndarray, "m 2"]) -> "SurfaceSamples":
+        sites = cls.__new__(cls)
+        sites.chart, sites.uv = chart, uv
         return sites
 
     def __len__(self) -> int:
         return len(self.chart)
+
+
+def _without_holes(chart, uv, holes):
+    """`(chart, uv)` without the sites on hole charts (`holes (n_charts,)` bool, or `None`)."""
+    if holes is None:
+        return chart, uv
+    keep = ~np.asarray(holes, bool)[chart]
+    return chart[keep], uv[keep]

@@ -35,6 +35,7 @@ from .._ptex import PtexCharts
 from .._refinement.hierarchy import compose, hierarchy
 from .._topology.mesh import Mesh
 from .jacobian import ChartProbes
+from .cage_from_scan import boundary_loops
 from .correspondence import SurfaceSamples
 from .metrics import TriangleSearch
 from .padded_rows import PaddedRows
@@ -156,13 +157,14 @@ class FitProblem:
         holes = np.asarray(self.evaluator.chart_hole)  # hole faces have no surface: no samples there
         self.samples = SurfaceSamples(self._charts, self.levels, int(samples_per_side), holes)
         self.coverage_sites = SurfaceSamples(self._charts, COVERAGE_LEVEL, 1, holes)
-        if self._surface is not None and mesh.is_boundary_edge.any():  # an open cage: sites on its boundary too
-            self.coverage_sites = self.coverage_sites.joined(
-                SurfaceSamples.on_boundary(self._charts, COVERAGE_LEVEL + 1, holes))
-        # Sites on faces that touch the cage's boundary: there the surface may reach past the scan's edge.
-        touches = np.bincount(mesh.corner_face, weights=mesh.is_boundary_vertex[mesh.face_verts],
-                              minlength=mesh.n_faces) > 0
-        self._at_boundary = touches[self._charts.chart_face[self.coverage_sites.chart]]
+        self._at_boundary = None  # the sites on faces that touch the cage's boundary (with the scan's triangles)
+        if self._surface is not None:
+            if mesh.is_boundary_edge.any():  # an open cage: sites on its boundary curve too
+                self.coverage_sites = self.coverage_sites.joined(
+                    SurfaceSamples.on_boundary(self._charts, COVERAGE_LEVEL + 1, holes))
+            touches = np.bincount(mesh.corner_face, weights=mesh.is_boundary_vertex[mesh.face_verts],
+                                  minlength=mesh.n_faces) > 0
+            self._at_boundary = touches[self._charts.chart_face[self.coverage_sites.chart]]
         factors = thin_plate_factors(self.refined_mesh, matrices)
         self.thin_plate = compose(factors, mesh.n_vertices)
         thin_plate_op = PaddedRows.from_scipy(self.thin_plate, self.dtype)  # one gather per use when compiled
@@ -312,38 +314,8 @@ class FitProblem:
         position = position_rows @ positions
         if not np.isfinite(position).all():
             raise NonFiniteError("the limit surface evaluated to NaN or Inf")
-        if self._surface is not None:
-            search, face_normals, rim = self._surface
-            distance, triangle, barycentric = search.closest(position)
-            corners = search.faces[triangle]
-            anchor = np.einsum("mk,mkd->md", barycentric, search.vertices[corners])
-            normal = face_normals[triangle]
-            # As ICP rejects such pairs, a site gets no residual when its closest point is on the scan's boundary
-            # (the site lies over a hole or beyond the scan's edge) or on a triangle that does not face the same
-            # way as the surface there (the far side of a thin part; the scan's orientation may be either).
-            du, dv = (rows @ positions for rows in derivative_rows[:2])
-            surface_normal = np.cross(du, dv)
-            facing = np.sum(normal * surface_normal, axis=1) / np.maximum(np.linalg.norm(surface_normal, axis=1), 1e-30)
-            facing = facing if np.median(facing) >= 0 else -facing
-            on_rim = np.all(rim[corners] | (barycentric <= 1e-9), axis=1)
-            # Near the cage's own boundary, a site whose closest point is on the scan's boundary is beyond the
-            # scan's edge: it is pulled back to that point (point to point), whatever its distance.
-            beyond = on_rim & self._at_boundary
-            offset = position - anchor
-            length = np.linalg.norm(offset, axis=1, keepdims=True)
-            normal = np.where(beyond[:, None], offset / np.maximum(length, 1e-30), normal)
-            dropped = ~beyond & (on_rim | (facing < _FACING))
-            normal = np.where(dropped[:, None], 0.0, normal)
-        else:
-            du, dv, duu, duv, dvv = (rows @ positions for rows in derivative_rows)
-            if not all(np.isfinite(a).all() for a in (du, dv, duu, duv, dvv)):
-                raise NonFiniteError("the limit surface evaluated to NaN or Inf")
-            distance, nearest = self._target_tree.query(position, workers=-1)
-            normal = np.cross(du, dv)
-            normal /= np.maximum(np.linalg.norm(normal, axis=1, keepdims=True), 1e-30)
-            height = _paraboloid_height(self.targets[nearest] - position, normal, du, dv, duu, duv, dvv)
-            anchor = self.targets[nearest] - height[:, None] * normal
-            dropped = beyond = np.zeros(len(sites), dtype=bool)
+        pair = self._onto_triangles if self._surface is not None else self._toward_points
+        anchor, normal, distance, dropped, beyond = pair(position, [rows @ positions for rows in derivative_rows])
         residual = np.sum(normal * (position - anchor), axis=1)
         plain = ~dropped & ~beyond
         scale = robust_scale(distance[plain] if plain.any() else distance, 2e-3)
@@ -352,6 +324,42 @@ class FitProblem:
         weights[dropped] = 0.0
         data = Coverage(device_rows, self.device(anchor), self.device(normal), self.device(np.sqrt(weights)))
         return CoverageTerms(data, 0.5 * float(np.sum(weights * residual**2)), weights)
+
+    def _onto_triangles(self, position, derivatives):
+        """`coverage`'s pairs on the scan's triangles: `(anchor, normal, distance, dropped, beyond)` of each site
+        at `position (m, 3)`, `derivatives` the surface's `(du, dv, duu, duv, dvv)` there."""
+        search, face_normals, rim = self._surface
+        distance, triangle, barycentric = search.closest(position)
+        corners = search.faces[triangle]
+        anchor = np.einsum("mk,mkd->md", barycentric, search.vertices[corners])
+        normal = face_normals[triangle]
+        # As ICP rejects such pairs, a site gets no residual when its closest point is on the scan's boundary (the
+        # site lies over a hole) or on a triangle that does not face the same way as the surface there (the far
+        # side of a thin part; the scan's orientation may be either).
+        surface_normal = np.cross(derivatives[0], derivatives[1])
+        facing = np.sum(normal * surface_normal, axis=1) / np.maximum(np.linalg.norm(surface_normal, axis=1), 1e-30)
+        facing = facing if np.median(facing) >= 0 else -facing
+        on_rim = np.all(rim[corners] | (barycentric <= 1e-9), axis=1)
+        # Near the cage's own boundary such a site is beyond the scan's edge instead: it is pulled back to that
+        # point (point to point), whatever its distance.
+        beyond = on_rim & self._at_boundary
+        offset = position - anchor
+        normal = np.where(beyond[:, None], offset / np.maximum(np.linalg.norm(offset, axis=1, keepdims=True), 1e-30),
+                          normal)
+        return anchor, normal, distance, ~beyond & (on_rim | (facing < _FACING)), beyond
+
+    def _toward_points(self, position, derivatives):
+        """`coverage`'s pairs with the nearest target points, the anchor on the osculating paraboloid (as
+        `_onto_triangles`; no site is dropped or beyond)."""
+        du, dv, duu, duv, dvv = derivatives
+        if not all(np.isfinite(a).all() for a in derivatives):
+            raise NonFiniteError("the limit surface evaluated to NaN or Inf")
+        distance, nearest = self._target_tree.query(position, workers=-1)
+        normal = np.cross(du, dv)
+        normal /= np.maximum(np.linalg.norm(normal, axis=1, keepdims=True), 1e-30)
+        height = _paraboloid_height(self.targets[nearest] - position, normal, du, dv, duu, duv, dvv)
+        none = np.zeros(len(position), dtype=bool)
+        return self.targets[nearest] - height[:, None] * normal, normal, distance, none, none
 
     def vertex_scales(
         self,
@@ -410,10 +418,8 @@ def _scan_triangles(surface, centre: Float[np.ndarray, " 3"], diagonal: float):
     normals = np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0])
     length = np.linalg.norm(normals, axis=1, keepdims=True)
     normals = np.where(length > 0, normals / np.where(length > 0, length, 1.0), 0.0)
-    edges = np.sort(faces[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2), axis=1)
-    unique, counts = np.unique(edges, axis=0, return_counts=True)
     rim = np.zeros(len(vertices), dtype=bool)
-    rim[unique[counts == 1].ravel()] = True
+    rim[boundary_loops(faces, len(vertices))[0].ravel()] = True
     return TriangleSearch(vertices, faces), normals, rim
 
 
